@@ -1,0 +1,55 @@
+# Sequential interaction landscapes on ROS 2: every user-facing command.
+# `make run` and `make test` set everything up first (a venv in .venv), so two commands work on
+# a fresh machine. Setup is re-run only when requirements.txt or a package's setup.py changes.
+
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+PY     := $(BIN)/python
+STAMP  := $(VENV)/.setup-stamp
+PKG_DIRS := $(sort $(dir $(wildcard ros_ws/src/*/setup.py)))
+
+# Knobs shared by the data, training and evaluation targets.
+SCALE ?= full
+SEED  ?= 0
+DATA  ?= data/$(SCALE)-seed$(SEED)
+TASK  ?= ABCDEF
+RTF   ?= 4.0
+JOBS  ?= 2
+
+# Every process started by make stays on this host unless the user says otherwise.
+export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
+export PYTHONUNBUFFERED := 1
+
+.PHONY: setup test run data train eval eval-offline bench bench-lasa bench-primitives \
+        bench-graph eval-closed-loop clean-venv help
+
+help:
+	@echo "make run    - set up, then run the main job on the shipped models"
+	@echo "make test   - set up, then run the test suite"
+	@echo "make data [SCALE=tiny|small|full] [SEED=n]   - generate demonstration data sets"
+	@echo "make bench-data | bench-lasa | bench-primitives | bench-graph | eval-offline | eval-closed-loop"
+
+$(STAMP): requirements.txt $(addsuffix setup.py,$(PKG_DIRS))
+	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install --quiet --disable-pip-version-check -r requirements.txt
+	$(BIN)/pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation \
+		$(addprefix -e ,$(PKG_DIRS))
+	@touch $@
+
+setup: $(STAMP)
+
+test: setup
+	$(PY) -m pytest -q tests
+
+run: setup
+	$(PY) scripts/demo.py --task $(TASK) --seed $(SEED)
+
+data: setup
+	$(PY) -m sim_bridge.datagen --scale $(SCALE) --seed $(SEED) --out $(DATA) --jobs $(JOBS)
+
+bench-data: setup
+	$(PY) -m sim_bridge.bench_data --seed $(SEED)
+
+clean-venv:
+	rm -rf $(VENV)

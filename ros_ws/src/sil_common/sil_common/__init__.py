@@ -1,0 +1,1 @@
+"""The one contract module (symbols, tasks, topics, QoS, frames) and shared ROS-free utilities."""

@@ -1,0 +1,240 @@
+"""The one contract module: symbol tables, tasks, topic names, QoS, frame ids.
+
+Everything that two parts of the system must agree on lives here and nowhere else
+(as lerobot keeps its ``constants.py``). It is plain Python: no rclpy import, so cores and
+their tests can use it; ``sil_common.ros_qos`` turns the QoS descriptions into rclpy profiles.
+
+Symbol tables follow the paper's Table 4 (DESIGN.md section 2). The blocks table in the paper
+numbers its symbols 0,1,3,3,4,5, a typo: we use 0..5.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from types import MappingProxyType
+
+# ----------------------------------------------------------------------------------------------
+# Symbols
+# ----------------------------------------------------------------------------------------------
+
+#: Manipulation symbols; the index is the paper's action integer.
+MANIP_SYMBOLS: tuple[str, ...] = ("A", "B", "C", "D", "E", "F", "G", "H", "I", "J", "_", "#")
+MANIP_MEANING = MappingProxyType({
+    "A": "move cup",
+    "B": "move ball",
+    "C": "move ball into cup",
+    "D": "move ball and cup",
+    "E": "open door",
+    "F": "close door",
+    "G": "approach cup",
+    "H": "approach ball",
+    "I": "approach to open",
+    "J": "approach to close",
+    "_": "no action",
+    "#": "terminal / done",
+})
+
+#: Block-stacking symbols (instance symbols, one per block colour); index 0..5.
+BLOCK_SYMBOLS: tuple[str, ...] = ("B", "R", "Y", "G", "P", "_")
+BLOCK_MEANING = MappingProxyType({
+    "B": "move blue",
+    "R": "move red",
+    "Y": "move yellow",
+    "G": "move green",
+    "P": "move pink",
+    "_": "no action",
+})
+BLOCK_COLOURS = MappingProxyType({"B": "blue", "R": "red", "Y": "yellow", "G": "green", "P": "pink"})
+
+NO_ACTION = "_"
+TERMINAL = "#"
+
+#: The approach symbol that precedes each manipulation action in a demonstration: the arm
+#: reaches the object (or the door handle) under the approach symbol, then the action's own
+#: symbol covers grasp, carry and release.
+APPROACH_OF = MappingProxyType({
+    "A": "G",  # move cup: approach cup
+    "B": "H",  # move ball: approach ball
+    "C": "H",  # move ball into cup: approach ball
+    "D": "G",  # move ball and cup: approach cup
+    "E": "I",  # open door: approach to open
+    "F": "J",  # close door: approach to close
+})
+ACTIONS: tuple[str, ...] = ("A", "B", "C", "D", "E", "F")
+APPROACHES: tuple[str, ...] = ("G", "H", "I", "J")
+
+
+@dataclass(frozen=True)
+class SymbolTable:
+    """An ordered symbol alphabet with lookups both ways."""
+
+    name: str
+    symbols: tuple[str, ...]
+
+    def __post_init__(self) -> None:
+        if len(set(self.symbols)) != len(self.symbols):
+            raise ValueError(f"symbol table {self.name!r} has duplicate symbols: {self.symbols}")
+
+    def __len__(self) -> int:
+        return len(self.symbols)
+
+    def index(self, symbol: str) -> int:
+        try:
+            return self.symbols.index(symbol)
+        except ValueError:
+            raise ValueError(
+                f"unknown symbol {symbol!r} for table {self.name!r}; expected one of "
+                f"{''.join(self.symbols)}") from None
+
+    def symbol(self, index: int) -> str:
+        if not 0 <= int(index) < len(self.symbols):
+            raise ValueError(f"symbol index {index} out of range for table {self.name!r} "
+                             f"(0..{len(self.symbols) - 1})")
+        return self.symbols[int(index)]
+
+    def encode(self, symbols: str | list[str]) -> list[int]:
+        return [self.index(s) for s in symbols]
+
+    def decode(self, indices) -> str:
+        return "".join(self.symbol(i) for i in indices)
+
+
+MANIP_TABLE = SymbolTable("manipulation", MANIP_SYMBOLS)
+BLOCK_TABLE = SymbolTable("blocks", BLOCK_SYMBOLS)
+
+# ----------------------------------------------------------------------------------------------
+# Tasks
+# ----------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    """A task: its symbol table, the actions it may use, and what it starts from.
+
+    ``initial`` names the allowed initial scene families (see sim_bridge.scenario):
+    ``outside`` = object in front of the cabinet, ``inside`` = in the cabinet.
+    """
+
+    name: str
+    table: SymbolTable
+    actions: tuple[str, ...]
+    description: str
+    goal: str
+
+
+TASKS = MappingProxyType({
+    "C": TaskSpec(
+        "C", MANIP_TABLE, ("C",),
+        "cup and ball stand in front of the cabinet; put the ball into the cup",
+        "ball in cup"),
+    "ABC": TaskSpec(
+        "ABC", MANIP_TABLE, ("A", "B", "C"),
+        "door open, cup and ball inside; move both out (either first), then ball into cup",
+        "ball in cup, cup outside the cabinet"),
+    "ABCD": TaskSpec(
+        "ABCD", MANIP_TABLE, ("A", "B", "C", "D"),
+        "as ABC, then move the cup with the ball back into the cabinet",
+        "ball in cup, cup in cabinet"),
+    "ABCDEF": TaskSpec(
+        "ABCDEF", MANIP_TABLE, ("A", "B", "C", "D", "E", "F"),
+        "as ABCD with the door to open first and to close last; initial scenes vary "
+        "(door open or closed, each object inside or outside); the plan skips what is done",
+        "ball in cup, cup in cabinet, door closed"),
+    "BLOCKS": TaskSpec(
+        "BLOCKS", BLOCK_TABLE, ("B", "R", "Y", "G", "P"),
+        "five blocks placed at random on the table; build two stacks and one single block",
+        "yellow under green, red under pink, blue alone"),
+})
+MANIP_TASKS: tuple[str, ...] = ("C", "ABC", "ABCD", "ABCDEF")
+ALL_TASKS: tuple[str, ...] = MANIP_TASKS + ("BLOCKS",)
+
+#: Block precedence (paper section 4): green needs yellow placed first, pink needs red;
+#: blue any time.
+BLOCK_PRECEDENCE = MappingProxyType({"G": ("Y",), "P": ("R",), "B": (), "Y": (), "R": ()})
+#: Block stacks of the goal: (bottom, top) pairs, and the block that stands alone.
+BLOCK_STACKS: tuple[tuple[str, str], ...] = (("Y", "G"), ("R", "P"))
+BLOCK_ALONE = "B"
+
+
+def task_spec(name: str) -> TaskSpec:
+    try:
+        return TASKS[name]
+    except KeyError:
+        raise ValueError(f"unknown task {name!r}; expected one of {', '.join(ALL_TASKS)}") from None
+
+
+def symbol_table_for(task: str) -> SymbolTable:
+    return task_spec(task).table
+
+
+# ----------------------------------------------------------------------------------------------
+# Robot, frames, rates
+# ----------------------------------------------------------------------------------------------
+
+BASE_FRAME = "panda_link0"          # robot base frame; every object pose is expressed in it
+EE_FRAME = "panda_grasptarget"      # the tool point between the fingertips
+CAMERA_FRAME = "camera_color_optical_frame"  # x right, y down, z forward (REP 103 optical)
+
+ARM_JOINTS: tuple[str, ...] = tuple(f"panda_joint{i}" for i in range(1, 8))
+FINGER_JOINTS: tuple[str, ...] = ("panda_finger_joint1", "panda_finger_joint2")
+GRIPPER_MAX_WIDTH = 0.08            # metres between the fingers when fully open
+
+PHYSICS_HZ = 240.0
+CAMERA_HZ = 10.0
+SYMBOL_HZ = 2.0
+CONTROL_HZ = 20.0
+
+#: Objects perception reports and the controller targets.
+MANIP_OBJECTS: tuple[str, ...] = ("cup", "ball", "handle")
+BLOCK_OBJECTS: tuple[str, ...] = tuple(f"block_{c}" for c in BLOCK_COLOURS.values())
+
+# ----------------------------------------------------------------------------------------------
+# Topics and QoS (refined by the graph issue; docs/interfaces.md describes them)
+# ----------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class QoS:
+    """A QoS profile described without rclpy (see sil_common.ros_qos)."""
+
+    reliability: str = "reliable"   # "reliable" | "best_effort"
+    durability: str = "volatile"    # "volatile" | "transient_local"
+    depth: int = 10
+
+    def __post_init__(self) -> None:
+        if self.reliability not in ("reliable", "best_effort"):
+            raise ValueError(f"bad reliability {self.reliability!r}")
+        if self.durability not in ("volatile", "transient_local"):
+            raise ValueError(f"bad durability {self.durability!r}")
+        if self.depth < 1:
+            raise ValueError(f"QoS depth must be >= 1, got {self.depth}")
+
+
+QOS_SENSOR = QoS("best_effort", "volatile", 5)     # camera streams (REP 2003 sensor data)
+QOS_RELIABLE = QoS("reliable", "volatile", 10)     # commands, joint states, symbols
+QOS_LATCHED = QoS("reliable", "transient_local", 1)  # state that late joiners need
+
+
+@dataclass(frozen=True)
+class Topic:
+    name: str
+    type: str       # ROS interface name, e.g. "sensor_msgs/msg/Image"
+    qos: QoS
+    rate_hz: float | None = None
+
+
+TOPICS = MappingProxyType({
+    "clock": Topic("/clock", "rosgraph_msgs/msg/Clock", QoS("best_effort", "volatile", 1)),
+    "joint_states": Topic("/joint_states", "sensor_msgs/msg/JointState", QOS_RELIABLE, 60.0),
+    "joint_trajectory": Topic("/arm_controller/joint_trajectory",
+                              "trajectory_msgs/msg/JointTrajectory", QOS_RELIABLE, CONTROL_HZ),
+    "gripper_command": Topic("/gripper_controller/command", "std_msgs/msg/Float64",
+                             QOS_RELIABLE),
+    "color_image": Topic("/camera/color/image_raw", "sensor_msgs/msg/Image", QOS_SENSOR,
+                         CAMERA_HZ),
+    "color_info": Topic("/camera/color/camera_info", "sensor_msgs/msg/CameraInfo", QOS_SENSOR,
+                        CAMERA_HZ),
+    "depth_image": Topic("/camera/depth/image_raw", "sensor_msgs/msg/Image", QOS_SENSOR,
+                         CAMERA_HZ),
+    "diagnostics": Topic("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray", QOS_RELIABLE,
+                         1.0),
+})

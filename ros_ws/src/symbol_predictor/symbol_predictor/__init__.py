@@ -1,0 +1,1 @@
+"""Frame embeddings, seq2seq symbol prediction, action queue."""
