@@ -1,0 +1,167 @@
+"""Training data for the learning core: frame samples for the embedding CNN, the per-episode
+embedding cache, and sliding windows for the sequence models.
+
+Works on anything with the ``sil_common.dataset`` interface: ``dataset.episodes(split)`` returns
+light refs with ``task``, ``length``, ``labels`` (str, one char per frame) and ``load_rgb()``
+-> (T, H, W, 3) uint8. Nothing here holds a data set's full-resolution frames in memory.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import zlib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from sil_common.contract import BLOCK_TABLE, MANIP_TABLE, MANIP_TASKS, SymbolTable
+
+DOMAINS = {"manip": MANIP_TABLE, "blocks": BLOCK_TABLE}
+
+
+def domain_of(task: str) -> str:
+    return "manip" if task in MANIP_TASKS else "blocks"
+
+
+def episode_key(ref) -> str:
+    """A stable id for an episode ref (its id, else its directory)."""
+    for attr in ("episode_id", "id", "name"):
+        v = getattr(ref, attr, None)
+        if v:
+            return str(v)
+    path = getattr(ref, "path", None) or getattr(ref, "root", None)
+    if path is None:
+        raise ValueError(f"episode ref {ref!r} has no id, name or path to key the cache by")
+    return str(path)
+
+
+@dataclass
+class Episode:
+    """One episode as the sequence models see it."""
+
+    key: str
+    task: str
+    emb: np.ndarray         # (T, E) float32
+    labels: np.ndarray      # (T,) int64 symbol indices
+
+
+def episodes_of(dataset, split: str, tasks) -> list:
+    refs = [r for r in dataset.episodes(split) if r.task in tasks]
+    for r in refs:
+        if len(r.labels) != r.length or r.length < 2:
+            raise ValueError(f"episode {episode_key(r)}: {len(r.labels)} labels for "
+                             f"{r.length} frames (need equal, >= 2)")
+    return refs
+
+
+def frame_samples(refs, table: SymbolTable, resize, stride: int, desc: str
+                  ) -> tuple[np.ndarray, np.ndarray]:
+    """Every ``stride``-th frame of each episode, resized: (N, S, S, 3) uint8 and (N,) labels.
+    Consecutive 10 Hz frames are near-duplicates, so striding loses little and saves memory."""
+    xs, ys = [], []
+    for r in tqdm(refs, desc=desc, unit="ep", leave=False):
+        off = zlib.crc32(episode_key(r).encode()) % stride
+        rgb = r.load_rgb()
+        if len(rgb) != r.length:
+            raise ValueError(f"episode {episode_key(r)}: {len(rgb)} frames, {r.length} expected")
+        xs.append(resize(rgb[off::stride]))
+        ys.append(np.array(table.encode(r.labels[off::stride])))
+    return np.concatenate(xs), np.concatenate(ys)
+
+
+def cnn_fingerprint(model) -> str:
+    h = hashlib.sha1()
+    for k, v in sorted(model.state_dict().items()):
+        h.update(k.encode())
+        h.update(v.detach().cpu().numpy().tobytes())
+    return h.hexdigest()[:16]
+
+
+def embed_episodes(cnn, refs, table: SymbolTable, cache: Path | None, desc: str = "embed"
+                   ) -> list[Episode]:
+    """Embeddings of every frame, computed once per (CNN weights, episode) and cached as npz."""
+    fp = cnn_fingerprint(cnn)
+    out = []
+    for r in tqdm(refs, desc=desc, unit="ep", leave=False):
+        key = episode_key(r)
+        f = None if cache is None else \
+            cache / fp / (hashlib.sha1(key.encode()).hexdigest()[:20] + ".npz")
+        emb = None
+        if f is not None and f.is_file():
+            try:
+                with np.load(f) as z:
+                    if str(z["key"]) == key and len(z["emb"]) == r.length:
+                        emb = z["emb"]
+            except (OSError, ValueError, KeyError):
+                emb = None          # unreadable cache entry: recompute and overwrite
+        if emb is None:
+            emb = cnn.embed_frames(r.load_rgb()).astype(np.float32)
+            if f is not None:
+                f.parent.mkdir(parents=True, exist_ok=True)
+                tmp = f.with_suffix(".tmp.npz")
+                np.savez(tmp, emb=emb, key=np.array(key))
+                tmp.replace(f)
+        out.append(Episode(key, r.task, emb, np.array(table.encode(r.labels), dtype=np.int64)))
+    return out
+
+
+class Windows:
+    """All sliding windows over a list of episodes, kept as frame indices into one concatenated
+    array (memory: N x L int32 instead of N x L x E floats).
+
+    Window for frame t (t = 0 .. T-2) covers frames t-L+1 .. t, edge-padded at the start. Per
+    position j: input emb[j]; decoder symbol labels[j - lag] (BOS for frame <= 0 or padding);
+    target labels[j + 1] (ignored on padding)."""
+
+    IGNORE = -100
+
+    def __init__(self, episodes: list[Episode], window: int, stride: int = 1,
+                 task_index: dict[str, int] | None = None):
+        if not episodes:
+            raise ValueError("no episodes to build windows from")
+        self.window = window
+        self.emb = torch.from_numpy(np.concatenate([e.emb for e in episodes]))
+        self.labels = torch.from_numpy(np.concatenate([e.labels for e in episodes]))
+        idx, start, task = [], [], []
+        off = 0
+        rel = np.arange(-window + 1, 1)
+        for e in episodes:
+            T = len(e.labels)
+            ends = np.arange(0, T - 1, stride)
+            idx.append(off + ends[:, None] + rel[None])
+            start.append(np.full(len(ends), off))
+            task.append(np.full(len(ends), task_index[e.task] if task_index else 0))
+            off += T
+        self.idx = torch.from_numpy(np.concatenate(idx).astype(np.int64))
+        self.start = torch.from_numpy(np.concatenate(start).astype(np.int64))
+        self.task = torch.from_numpy(np.concatenate(task).astype(np.int64))
+
+    def __len__(self) -> int:
+        return len(self.idx)
+
+    def batch(self, rows: torch.Tensor, bos: int, sym_noise: float = 0.0, max_lag: int = 0,
+              n_symbols: int = 0, gen: torch.Generator | None = None):
+        """-> x (B, L, E), sym_in (B, L), target (B, L), task (B,)."""
+        idx, start = self.idx[rows], self.start[rows, None]
+        valid = idx >= start
+        frame = idx.clamp_min(start)
+        x = self.emb[frame]
+        target = torch.where(valid, self.labels[frame + 1], torch.full_like(idx, self.IGNORE))
+        lag = torch.randint(0, max_lag + 1, (len(rows), 1), generator=gen) if max_lag else 0
+        src = idx - lag
+        sym = torch.where(src > start, self.labels[src.clamp_min(start)],
+                          torch.full_like(idx, bos))
+        if sym_noise > 0:
+            flip = (torch.rand(sym.shape, generator=gen) < sym_noise) & (sym != bos)
+            sym = torch.where(flip, torch.randint(0, n_symbols, sym.shape, generator=gen), sym)
+        return x, sym, target, self.task[rows]
+
+
+def save_json(path: Path, obj) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(obj, indent=2, sort_keys=True, default=float) + "\n")
+    tmp.replace(path)

@@ -1,0 +1,59 @@
+"""Causal flicker suppression for streamed symbol predictions (usable online).
+
+A new symbol replaces the emitted one only after it has been the arg-max with probability
+>= ``threshold`` for ``min_len`` consecutive frames. This costs min_len - 1 frames of delay at
+every true switch and removes isolated wrong frames, which the structure error punishes hardest
+(one stray frame changes the compact form).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class FlickerConfig:
+    threshold: float = 0.5
+    min_len: int = 3
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.threshold <= 1.0:
+            raise ValueError(f"FlickerConfig.threshold must be in [0, 1], got {self.threshold!r}")
+        if not isinstance(self.min_len, int) or self.min_len < 1:
+            raise ValueError(f"FlickerConfig.min_len must be an int >= 1, got {self.min_len!r}")
+
+
+class FlickerFilter:
+    """Streams of B predictions at once; ``step`` takes (B, K) probabilities per frame."""
+
+    def __init__(self, cfg: FlickerConfig = FlickerConfig(), batch: int = 1):
+        self.cfg, self.batch = cfg, batch
+        self.reset()
+
+    def reset(self) -> None:
+        self.current = np.full(self.batch, -1)      # -1: nothing emitted yet
+        self.pending = np.full(self.batch, -1)
+        self.count = np.zeros(self.batch, dtype=int)
+
+    def step(self, probs: np.ndarray) -> np.ndarray:
+        probs = np.atleast_2d(np.asarray(probs, dtype=np.float64))
+        if probs.shape[0] != self.batch:
+            raise ValueError(f"expected probabilities for {self.batch} streams, got {probs.shape}")
+        cand = probs.argmax(1)
+        sure = probs[np.arange(self.batch), cand] >= self.cfg.threshold
+        first = self.current < 0
+        same = cand == self.current
+        self.count = np.where(sure & ~same & (cand == self.pending), self.count + 1,
+                              np.where(sure & ~same, 1, 0))
+        self.pending = np.where(sure & ~same, cand, -1)
+        switch = first | (self.count >= self.cfg.min_len)
+        self.current = np.where(switch, cand, self.current)
+        self.count[switch] = 0
+        self.pending[switch] = -1
+        return self.current.copy()
+
+    def apply(self, probs: np.ndarray) -> np.ndarray:
+        """(T, K) probabilities of one stream -> (T,) filtered symbol indices (fresh state)."""
+        f = FlickerFilter(self.cfg, 1)
+        return np.array([f.step(p[None])[0] for p in np.asarray(probs)], dtype=int)

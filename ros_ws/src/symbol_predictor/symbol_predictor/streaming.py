@@ -1,0 +1,83 @@
+"""Streaming next-symbol prediction: one embedding in, one prediction for the next frame out.
+
+The same class serves the 2 Hz ROS node and the offline evaluation, so offline numbers are what
+the closed loop gets. The window holds the last SL embeddings; before SL frames exist it is
+edge-padded with the first frame (the scene is still at rest there). The seq2seq decoder reads
+the model's OWN earlier predictions: position j gets the prediction for frame j made at frame
+j-1, BOS where none exists (frame 0 and padding) -- exactly the inputs it was trained with
+(symbol_predictor.data builds the same windows from labels).
+"""
+from __future__ import annotations
+
+import numpy as np
+import torch
+from torch import nn
+
+from .postprocess import FlickerConfig, FlickerFilter
+
+
+class StreamingPredictor:
+    """B independent streams (B = 1 online; B = many test episodes in evaluation)."""
+
+    def __init__(self, model: nn.Module, batch: int = 1, task: int | np.ndarray | None = None,
+                 flicker: FlickerConfig | None = None):
+        self.model = model.eval()
+        self.cfg = model.cfg
+        self.batch = batch
+        if self.cfg.n_tasks:
+            if task is None:
+                raise ValueError("goal-conditioned model: StreamingPredictor needs task=")
+            task = torch.as_tensor(np.broadcast_to(np.asarray(task), (batch,)).copy()).long()
+            if task.min() < 0 or task.max() >= self.cfg.n_tasks:
+                raise ValueError(f"task index out of range 0..{self.cfg.n_tasks - 1}: {task}")
+        self.task = task if self.cfg.n_tasks else None
+        self.flicker = FlickerFilter(flicker, batch) if flicker else None
+        self.reset()
+
+    def reset(self) -> None:
+        L, B = self.cfg.window, self.batch
+        self.t = 0
+        self.x = torch.zeros(B, L, self.cfg.embed_dim)
+        self.sym = torch.full((B, L), self.cfg.bos, dtype=torch.long)
+        self.next_raw = None      # the model's own prediction for the coming frame
+        self.probs = None
+        if self.flicker:
+            self.flicker.reset()
+
+    @torch.no_grad()
+    def step(self, emb: np.ndarray | torch.Tensor) -> np.ndarray:
+        """emb: (B, E) embeddings of the newest frame -> (B,) symbol indices for the next frame
+        (after the flicker filter when configured; ``self.probs`` keeps the raw probabilities)."""
+        e = torch.as_tensor(np.asarray(emb, dtype=np.float32)).reshape(self.batch, -1)
+        if e.shape[1] != self.cfg.embed_dim:
+            raise ValueError(f"expected {self.cfg.embed_dim}-d embeddings, got {tuple(e.shape)}")
+        if self.t == 0:
+            self.x[:] = e[:, None]
+        else:
+            self.x = torch.roll(self.x, -1, dims=1)
+            self.x[:, -1] = e
+            self.sym = torch.roll(self.sym, -1, dims=1)
+            self.sym[:, -1] = self.next_raw
+        self.t += 1
+        logits = self.model(self.x, self.sym, self.task)[:, -1]
+        self.probs = torch.softmax(logits, dim=-1).numpy()
+        self.next_raw = torch.as_tensor(self.probs.argmax(1))
+        return self.flicker.step(self.probs) if self.flicker else self.next_raw.numpy().copy()
+
+
+def predict_episodes(model: nn.Module, embeddings: list[np.ndarray],
+                     tasks: list[int] | None = None, flicker: FlickerConfig | None = None,
+                     batch: int = 128) -> list[np.ndarray]:
+    """Stream every frame of each episode; -> per episode (T-1,) predictions for frames 1..T-1
+    (frame 0 has no past frame to predict it from). Episodes run side by side, shorter ones
+    padded at the end; causality makes that padding harmless."""
+    out: list[np.ndarray] = []
+    for s in range(0, len(embeddings), batch):
+        chunk = embeddings[s:s + batch]
+        T = max(len(e) for e in chunk)
+        pad = np.stack([np.concatenate([e, np.repeat(e[-1:], T - len(e), 0)]) for e in chunk])
+        sp = StreamingPredictor(model, len(chunk), None if tasks is None else
+                                np.asarray(tasks[s:s + batch]), flicker)
+        preds = np.stack([sp.step(pad[:, t]) for t in range(T - 1)], axis=1)   # (B, T-1)
+        out += [p[:len(e) - 1] for p, e in zip(preds, chunk)]
+    return out

@@ -1,0 +1,352 @@
+"""Train everything from a data set: embedding CNNs, then per task and SL the seq2seq (paper),
+the attention LSTM (paper's baseline) and the causal TCN, plus the goal-conditioned multi-task
+seq2seq; extra seeds for the headline model (ABCDEF, SL20).
+
+    python -m symbol_predictor.train --data DIR --out models/ [--tasks ABCDEF C] [--windows 20]
+
+Progress with tqdm; a loss-curve PNG per model under OUT/curves/; checkpoints carry config,
+data set seed and version, code commit, validation and test metrics. Ends with one JSON line.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from tqdm import tqdm
+
+from sil_common.contract import ALL_TASKS, MANIP_TASKS, symbol_table_for
+
+from . import metrics
+from .checkpoint import save_checkpoint
+from .data import DOMAINS, Episode, Windows, domain_of, embed_episodes, episodes_of, \
+    frame_samples, save_json
+from .models import SEQ_KINDS, EmbeddingConfig, EmbeddingNet, build, resize_frames
+from .streaming import predict_episodes
+
+HEADLINE = ("ABCDEF", 20)
+MULTI = "MULTI"
+
+
+@dataclass(frozen=True)
+class FitConfig:
+    """Optimisation of one model (shared by the CNN and the sequence models)."""
+
+    epochs: int = 12
+    batch: int = 256
+    lr: float = 2e-3
+    weight_decay: float = 1e-4
+    seed: int = 0
+    max_steps_per_epoch: int = 0    # 0: whole epoch
+    # Sequence models: window stride, decoder-input corruption (exposure bias: at run time the
+    # decoder reads its own, sometimes wrong or late, predictions).
+    window_stride: int = 2
+    sym_noise: float = 0.1
+    max_lag: int = 2
+    # CNN: every n-th frame, random shift (pixels) augmentation.
+    frame_stride: int = 3
+    shift: int = 3
+
+    def __post_init__(self) -> None:
+        for n in ("epochs", "batch", "window_stride", "frame_stride"):
+            if not isinstance(getattr(self, n), int) or getattr(self, n) < 1:
+                raise ValueError(f"FitConfig.{n} must be an int >= 1, got {getattr(self, n)!r}")
+        for n in ("max_steps_per_epoch", "max_lag", "shift", "seed"):
+            if not isinstance(getattr(self, n), int) or getattr(self, n) < 0:
+                raise ValueError(f"FitConfig.{n} must be an int >= 0, got {getattr(self, n)!r}")
+        if not self.lr > 0 or self.weight_decay < 0:
+            raise ValueError(f"FitConfig needs lr > 0 and weight_decay >= 0, got lr={self.lr}, "
+                             f"weight_decay={self.weight_decay}")
+        if not 0 <= self.sym_noise < 1:
+            raise ValueError(f"FitConfig.sym_noise must be in [0, 1), got {self.sym_noise}")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    tasks: tuple[str, ...] = ALL_TASKS
+    windows: tuple[int, ...] = (10, 20, 30)
+    kinds: tuple[str, ...] = SEQ_KINDS
+    multitask: bool = True
+    headline_seeds: tuple[int, ...] = (0, 1, 2)
+    cnn: FitConfig = FitConfig(epochs=6, batch=128, lr=3e-3)
+    seq: FitConfig = FitConfig()
+    embedding: dict = field(default_factory=dict)      # EmbeddingConfig overrides
+    seq_model: dict = field(default_factory=dict)      # SeqConfig overrides (e.g. hidden)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "tasks", tuple(self.tasks))
+        object.__setattr__(self, "windows", tuple(int(w) for w in self.windows))
+        object.__setattr__(self, "kinds", tuple(self.kinds))
+        bad = [t for t in self.tasks if t not in ALL_TASKS]
+        if bad or not self.tasks:
+            raise ValueError(f"TrainConfig.tasks: unknown or empty {bad or self.tasks}; "
+                             f"expected from {ALL_TASKS}")
+        bad = [k for k in self.kinds if k not in SEQ_KINDS]
+        if bad:
+            raise ValueError(f"TrainConfig.kinds: unknown {bad}; expected from {SEQ_KINDS}")
+        if not self.windows or min(self.windows) < 1:
+            raise ValueError(f"TrainConfig.windows must be positive, got {self.windows}")
+        if not self.headline_seeds:
+            raise ValueError("TrainConfig.headline_seeds must name at least one seed")
+
+
+def plot_curves(path: Path, title: str, history: dict) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5, 3.2), dpi=110)
+    ep = np.arange(1, len(history["loss"]) + 1)
+    ax.plot(ep, history["loss"], "o-", label="train loss")
+    ax.set_xlabel("epoch")
+    ax.set_ylabel("cross-entropy")
+    ax2 = ax.twinx()
+    ax2.plot(ep, history["val_score"], "s--", color="tab:red", label="val error")
+    ax2.set_ylabel("val error (lower is better)", color="tab:red")
+    ax.set_title(title, fontsize=9)
+    fig.legend(loc="upper right", fontsize=7)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def train_loop(model, n: int, loss_fn, val_fn, cfg: FitConfig, desc: str) -> dict:
+    """Mini-batch AdamW with a cosine schedule over all epochs; keeps the weights of the epoch
+    with the lowest validation error. loss_fn(rows, gen) -> scalar loss; val_fn() -> error."""
+    gen = torch.Generator().manual_seed(cfg.seed)
+    torch.manual_seed(cfg.seed)
+    steps = -(-n // cfg.batch)
+    if cfg.max_steps_per_epoch:
+        steps = min(steps, cfg.max_steps_per_epoch)
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, cfg.lr, total_steps=steps * cfg.epochs,
+                                                pct_start=0.15)
+    hist = {"loss": [], "val_score": []}
+    best, best_state = float("inf"), None
+    bar = tqdm(range(cfg.epochs), desc=desc, unit="ep", leave=False)
+    for _ in bar:
+        model.train()
+        perm = torch.randperm(n, generator=gen)
+        total = 0.0
+        for s in range(steps):
+            loss = loss_fn(perm[s * cfg.batch:(s + 1) * cfg.batch], gen)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+            opt.step()
+            sched.step()
+            total += float(loss)
+        model.eval()
+        score = float(val_fn())
+        hist["loss"].append(total / steps)
+        hist["val_score"].append(score)
+        bar.set_postfix(loss=f"{total / steps:.3f}", val=f"{score:.3f}")
+        if score < best:
+            best, best_state = score, {k: v.clone() for k, v in model.state_dict().items()}
+    model.load_state_dict(best_state)
+    model.eval()
+    hist["best_epoch"] = int(np.argmin(hist["val_score"])) + 1
+    return hist
+
+
+def fit_cnn(cnn: EmbeddingNet, train_xy, val_xy, cfg: FitConfig, desc: str = "cnn") -> dict:
+    x, y = (torch.from_numpy(a) for a in train_xy)
+    vx, vy = (torch.from_numpy(a) for a in val_xy)
+
+    def loss_fn(rows, gen):
+        xb = x[rows].float()
+        if cfg.shift:
+            # One random translation per batch (cheap) and a per-frame brightness gain.
+            dy, dx = (int(v) for v in torch.randint(-cfg.shift, cfg.shift + 1, (2,), generator=gen))
+            xb = torch.roll(xb, (dy, dx), dims=(1, 2))
+            xb = (xb * (0.85 + 0.3 * torch.rand(len(rows), 1, 1, 1, generator=gen))).clamp(0, 255)
+        return F.cross_entropy(cnn(xb), y[rows])
+
+    def val_fn():
+        with torch.no_grad():
+            pred = torch.cat([cnn(vx[i:i + 512]).argmax(1) for i in range(0, len(vx), 512)])
+        return float((pred != vy).float().mean())
+
+    return train_loop(cnn, len(x), loss_fn, val_fn, cfg, desc)
+
+
+def stream_metrics(model, episodes: list[Episode], table, task_index=None, flicker=None) -> dict:
+    """Streaming predictions over whole episodes, scored on frames 1..T-1 (docs/metrics.md)."""
+    tasks = None if task_index is None else [task_index[e.task] for e in episodes]
+    preds = predict_episodes(model, [e.emb for e in episodes], tasks, flicker)
+    return metrics.evaluate([table.decode(p) for p in preds],
+                            [table.decode(e.labels[1:]) for e in episodes])
+
+
+def fit_sequence(model, train_eps: list[Episode], val_eps: list[Episode], cfg: FitConfig,
+                 table, task_index=None, desc: str = "seq") -> dict:
+    mc = model.cfg
+    win = Windows(train_eps, mc.window, cfg.window_stride, task_index)
+    val_sub = val_eps[:64]      # streaming validation is serial in time: keep it bounded
+
+    def loss_fn(rows, gen):
+        x, sym, tgt, task = win.batch(rows, mc.bos, cfg.sym_noise, cfg.max_lag, mc.n_symbols, gen)
+        logits = model(x, sym, task if mc.n_tasks else None)
+        return F.cross_entropy(logits.reshape(-1, mc.n_symbols), tgt.reshape(-1),
+                               ignore_index=Windows.IGNORE)
+
+    def val_fn():
+        m = stream_metrics(model, val_sub, table, task_index)
+        return m["symbol_error"] + m["edit_distance"]
+
+    return train_loop(model, len(win), loss_fn, val_fn, cfg, desc)
+
+
+def dataset_meta(dataset) -> dict:
+    meta = getattr(dataset, "meta", None)
+    meta = meta() if callable(meta) else (meta or {})
+    return {k: meta.get(k) for k in ("seed", "version", "format_version", "scale", "root",
+                                      "code_commit") if k in meta}
+
+
+def train_all(dataset, out: Path, cfg: TrainConfig = TrainConfig(), cache: Path | None = None
+              ) -> dict:
+    out = Path(out)
+    t_start = time.time()
+    dmeta = dataset_meta(dataset)
+    summary = {"models": {}, "data": dmeta, "config": asdict(cfg)}
+    split_eps: dict[str, dict[str, list[Episode]]] = {}
+    domains = sorted({domain_of(t) for t in cfg.tasks})
+    for dom in domains:
+        table = DOMAINS[dom]
+        tasks = [t for t in cfg.tasks if domain_of(t) == dom]
+        # The manipulation CNN sees all manipulation tasks, whatever subset is trained here: the
+        # robot runs one CNN.
+        cnn_tasks = MANIP_TASKS if dom == "manip" else ("BLOCKS",)
+        refs = {sp: episodes_of(dataset, sp, cnn_tasks) for sp in ("train", "val", "test")}
+        if not refs["train"] or not refs["val"]:
+            raise ValueError(f"data set has no train/val episodes for {dom} tasks {cnn_tasks}")
+        ecfg = EmbeddingConfig(n_classes=len(table), **cfg.embedding)
+        torch.manual_seed(cfg.cnn.seed)
+        cnn = EmbeddingNet(ecfg)
+        t0 = time.time()
+        resize = lambda f: resize_frames(f, ecfg.input_size)  # noqa: E731
+        tr = frame_samples(refs["train"], table, resize, cfg.cnn.frame_stride,
+                           f"frames {dom}/train")
+        va = frame_samples(refs["val"], table, resize, cfg.cnn.frame_stride, f"frames {dom}/val")
+        hist = fit_cnn(cnn, tr, va, cfg.cnn, f"cnn {dom}")
+        n_train = len(tr[0])
+        del tr, va
+        meta = {"data": dmeta, "domain": dom, "symbols": "".join(table.symbols),
+                "fit": asdict(cfg.cnn), "history": hist, "train_frames": n_train,
+                "train_s": round(time.time() - t0, 1),
+                "metrics": {"val_frame_accuracy": 1 - min(hist["val_score"]),
+                            "test_frame_accuracy": cnn_accuracy(cnn, refs["test"], table)}}
+        save_checkpoint(out / f"embedding_{dom}.pt", cnn, meta)
+        plot_curves(out / "curves" / f"embedding_{dom}.png", f"embedding CNN ({dom})", hist)
+        summary["models"][f"embedding_{dom}"] = meta["metrics"]
+        tqdm.write(f"embedding {dom}: val acc {meta['metrics']['val_frame_accuracy']:.4f} "
+                   f"test acc {meta['metrics']['test_frame_accuracy']:.4f} "
+                   f"({meta['train_s']} s, {n_train} frames)")
+        for sp, rs in refs.items():
+            eps = embed_episodes(cnn, rs, table, cache, f"embed {dom}/{sp}")
+            for e in eps:
+                split_eps.setdefault(e.task, {}).setdefault(sp, []).append(e)
+
+    jobs = []   # (group, kind, window, seed, tasks)
+    for task in cfg.tasks:
+        for w in cfg.windows:
+            for kind in cfg.kinds:
+                seeds = cfg.headline_seeds if (task, w) == HEADLINE and kind == "seq2seq" \
+                    else cfg.headline_seeds[:1]
+                jobs += [(task, kind, w, s, (task,)) for s in seeds]
+    manip = tuple(t for t in cfg.tasks if t in MANIP_TASKS)
+    if cfg.multitask and len(manip) > 1:
+        jobs += [(MULTI, "seq2seq", w, cfg.headline_seeds[0], MANIP_TASKS) for w in cfg.windows]
+    for group, kind, w, seed, tasks in tqdm(jobs, desc="sequence models", unit="model"):
+        table = symbol_table_for(tasks[0])
+        task_index = {t: i for i, t in enumerate(MANIP_TASKS)} if group == MULTI else None
+        eps = {sp: [e for t in tasks for e in split_eps.get(t, {}).get(sp, [])]
+               for sp in ("train", "val", "test")}
+        if not eps["train"] or not eps["val"]:
+            raise ValueError(f"no train/val episodes for {group}")
+        torch.manual_seed(seed)
+        model = build(kind, n_symbols=len(table), window=w,
+                      n_tasks=len(MANIP_TASKS) if group == MULTI else 0, **cfg.seq_model)
+        fcfg = replace(cfg.seq, seed=seed)
+        t0 = time.time()
+        name = f"{kind}_sl{w}" + (f"_seed{seed}" if seed != cfg.headline_seeds[0] else "")
+        hist = fit_sequence(model, eps["train"], eps["val"], fcfg, table, task_index,
+                            f"{group}/{name}")
+        test = {t: stream_metrics(model, [e for e in eps["test"] if e.task == t], table,
+                                  task_index) for t in tasks if any(e.task == t for e in
+                                                                    eps["test"])}
+        meta = {"data": dmeta, "task": group, "tasks": list(tasks), "symbols":
+                "".join(table.symbols), "task_index": task_index, "fit": asdict(fcfg),
+                "history": hist, "train_s": round(time.time() - t0, 1), "metrics": test}
+        save_checkpoint(out / group / f"{name}.pt", model, meta)
+        plot_curves(out / "curves" / f"{group}_{name}.png", f"{group} {name}", hist)
+        summary["models"][f"{group}/{name}"] = test
+        first = next(iter(test.values()), {})
+        tqdm.write(f"{group}/{name}: test symbol {first.get('symbol_error', float('nan')):.4f} "
+                   f"structure {first.get('structure_error', float('nan')):.4f} "
+                   f"edit {first.get('edit_distance', float('nan')):.4f} ({meta['train_s']} s)")
+    summary["train_s"] = round(time.time() - t_start, 1)
+    save_json(out / "train_summary.json", summary)
+    return summary
+
+
+def cnn_accuracy(cnn: EmbeddingNet, refs, table, stride: int = 1) -> float:
+    """Per-frame accuracy of the CNN's own classifier head over every frame of ``refs``."""
+    right = total = 0
+    with torch.no_grad():
+        for r in refs:
+            rgb = r.load_rgb()[::stride]
+            y = torch.tensor(table.encode(r.labels[::stride]))
+            x = cnn.preprocess(rgb)
+            pred = torch.cat([cnn(x[i:i + 512]).argmax(1) for i in range(0, len(x), 512)])
+            right += int((pred == y).sum())
+            total += len(y)
+    return right / max(total, 1)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--data", required=True, help="data set root (sil_common.dataset format)")
+    ap.add_argument("--out", default="models", help="output folder for checkpoints")
+    ap.add_argument("--cache", default="runs/cache/embeddings", help="embedding cache folder")
+    ap.add_argument("--tasks", nargs="+", default=list(ALL_TASKS))
+    ap.add_argument("--windows", nargs="+", type=int, default=[10, 20, 30])
+    ap.add_argument("--kinds", nargs="+", default=list(SEQ_KINDS))
+    ap.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2],
+                    help="training seeds of the headline model (ABCDEF SL20 seq2seq)")
+    ap.add_argument("--no-multitask", action="store_true")
+    ap.add_argument("--epochs", type=int, default=FitConfig.epochs)
+    ap.add_argument("--cnn-epochs", type=int, default=TrainConfig.cnn.epochs)
+    ap.add_argument("--threads", type=int, default=2)
+    a = ap.parse_args(argv)
+    torch.set_num_threads(a.threads)
+    from sil_common.dataset import Dataset       # lazily: tests use the synthetic stand-in
+    try:
+        ds = Dataset(a.data)
+        cfg = TrainConfig(tasks=tuple(a.tasks), windows=tuple(a.windows), kinds=tuple(a.kinds),
+                          multitask=not a.no_multitask, headline_seeds=tuple(a.seeds),
+                          cnn=replace(TrainConfig.cnn, epochs=a.cnn_epochs),
+                          seq=replace(FitConfig(), epochs=a.epochs))
+    except (ValueError, FileNotFoundError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    s = train_all(ds, Path(a.out), cfg, Path(a.cache) if a.cache else None)
+    line = {"train_s": s["train_s"], "models": len(s["models"])}
+    for dom in DOMAINS:
+        if f"embedding_{dom}" in s["models"]:
+            line[f"embedding_{dom}_test_accuracy"] = s["models"][f"embedding_{dom}"][
+                "test_frame_accuracy"]
+    print(json.dumps(line))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
