@@ -1,0 +1,413 @@
+"""The 20 Hz controller core (ROS-free): runs one action symbol's primitive, tick by tick.
+
+Each tick (``Controller.step``): joint state (9) + object observations + the active primitive ->
+the DS in the phase's target frame gives the next tool position, an orientation DS the next tool
+rotation -> ``PandaKinematics.diff_ik_step`` turns them into joint targets within position and
+velocity limits (null-space posture toward home). Gripper events fire at phase boundaries
+(library.py). The outcome of every tick is a status value, never an exception:
+
+- ``RUNNING`` / ``DONE`` (all phases ended: converged, grasp made, released) / ``IDLE``;
+- ``HOLD``: no motion command this tick, because an input is bad (NaN joint state, a stale
+  joint state, a target object never seen or not seen for ``max_pose_age_s``);
+- ``FAILED_*``: no progress within ``no_progress_s``, phase timeout, grasp missed (the fingers
+  closed on nothing), grasp lost (fingers closed while carrying, or the held object seen away
+  from the hand), or inputs bad for longer than ``max_hold_s``. A failed primitive stays failed
+  until the next ``start``.
+
+Grasp state comes from the finger joints (as a real gripper reports it), object positions only
+from the observations passed in: the controller never sees simulator ground truth.
+"""
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass, field, replace
+from typing import Mapping, NamedTuple, Protocol, runtime_checkable
+
+import numpy as np
+
+from sil_common import contract
+
+from .kinematics import HOME_Q, N_ARM, IKConfig, PandaKinematics
+from .library import (LIBRARY, SPECIAL_TARGETS, STYLE_ROTATION, Phase, PrimitiveSpec,
+                      pregrasp_offset, primitive_spec)
+
+
+@runtime_checkable
+class Primitive(Protocol):
+    """A DS in its target frame, target at the origin: what the DS learners provide.
+
+    ``step`` must make the Lyapunov function decrease over one control period (substeps or
+    backtracking, speed cap). Optional attributes ``goal_offset`` (3,) and ``goal_rotation``
+    (3, 3) override the library's attractor offset and tool orientation.
+    """
+
+    def velocity(self, x: np.ndarray) -> np.ndarray: ...
+
+    def step(self, x: np.ndarray, dt: float) -> np.ndarray: ...
+
+
+class RotationPolicy(Protocol):
+    """Converges a tool rotation to a goal rotation: ``step(R, R_goal, dt) -> R_next``."""
+
+    def step(self, R: np.ndarray, R_goal: np.ndarray, dt: float) -> np.ndarray: ...
+
+
+class ObjectObs(NamedTuple):
+    """One perceived object: position (3), quaternion xyzw (4), stamp (s), detected this frame."""
+
+    pos: np.ndarray
+    quat: np.ndarray
+    stamp: float
+    visible: bool
+
+
+class Status(str, enum.Enum):
+    IDLE = "idle"
+    RUNNING = "running"
+    DONE = "done"
+    HOLD = "hold"
+    FAILED_NO_PROGRESS = "failed_no_progress"
+    FAILED_TIMEOUT = "failed_timeout"
+    FAILED_GRASP_MISSED = "failed_grasp_missed"
+    FAILED_GRASP_LOST = "failed_grasp_lost"
+    FAILED_BAD_INPUT = "failed_bad_input"
+
+    @property
+    def failed(self) -> bool:
+        return self.value.startswith("failed")
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    rate_hz: float = contract.CONTROL_HZ
+    pos_tol: float = 0.01             # m: a phase has converged within this radius ...
+    rot_tol: float = 0.1              # rad: ... and this orientation error
+    no_progress_s: float = 3.0        # fail when the error has not shrunk for this long
+    progress_eps: float = 0.005       # m (+ rad * rot_weight): what counts as progress
+    rot_weight: float = 0.1           # m per rad in the progress measure
+    max_pose_age_s: float = 3.0       # use an object's last sighting for this long (occlusion)
+    max_joint_age_s: float = 0.25     # a joint state older than this is stale
+    max_hold_s: float = 2.0           # HOLD longer than this fails the primitive
+    open_width: float = contract.GRIPPER_MAX_WIDTH
+    close_width: float = 0.0          # commanded; the fingers stop on the object
+    min_grasp_width: float = 0.008    # fingers settled below this: nothing between them
+    gripper_settle_s: float = 0.4     # fingers must not move for this long to count as settled
+    gripper_settle_eps: float = 0.0015  # m of finger width change still counted as settled
+    gripper_timeout_s: float = 3.0
+    lost_distance: float = 0.08       # held object seen further than this from the tool: lost
+    side_grasp_min_x: float = 0.56    # 'auto' style: targets beyond the cabinet front -> side
+    home_q: tuple[float, ...] = HOME_Q
+    ik: IKConfig = IKConfig()
+
+    def __post_init__(self) -> None:
+        for name in ("rate_hz", "pos_tol", "rot_tol", "no_progress_s", "progress_eps",
+                     "max_pose_age_s", "max_joint_age_s", "max_hold_s", "open_width",
+                     "gripper_settle_s", "gripper_settle_eps", "gripper_timeout_s",
+                     "lost_distance"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
+                raise ValueError(f"ControllerConfig.{name} must be a finite number > 0, got {v!r}")
+        for name in ("rot_weight", "close_width", "min_grasp_width"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0):
+                raise ValueError(f"ControllerConfig.{name} must be a finite number >= 0, got {v!r}")
+        if not self.close_width < self.min_grasp_width < self.open_width:
+            raise ValueError("ControllerConfig: need close_width < min_grasp_width < open_width, "
+                             f"got {self.close_width}, {self.min_grasp_width}, {self.open_width}")
+        if not np.isfinite(self.side_grasp_min_x):
+            raise ValueError(f"ControllerConfig.side_grasp_min_x must be finite, got "
+                             f"{self.side_grasp_min_x!r}")
+        home = np.asarray(self.home_q, dtype=float)
+        if home.shape != (N_ARM,) or not np.all(np.isfinite(home)):
+            raise ValueError(f"ControllerConfig.home_q must be {N_ARM} finite angles, got "
+                             f"{self.home_q!r}")
+        if not isinstance(self.ik, IKConfig):
+            raise ValueError(f"ControllerConfig.ik must be an IKConfig, got {self.ik!r}")
+
+    @property
+    def dt(self) -> float:
+        return 1.0 / self.rate_hz
+
+
+@dataclass
+class ControlOutput:
+    status: Status
+    q_target: np.ndarray | None = None     # 7 arm joint targets; None: send nothing
+    gripper: float | None = None           # a gripper width command (event), or None
+    symbol: str | None = None
+    phase: str | None = None
+    message: str = ""
+    goal_pos: np.ndarray | None = None     # the current attractor in the base frame
+    error: float = float("nan")            # distance to it (m)
+
+
+@dataclass
+class _PhaseState:
+    spec: Phase
+    style: str | None = None
+    t0: float | None = None
+    frame_pos: np.ndarray | None = None     # latched target position
+    goal_R: np.ndarray | None = None
+    offset: np.ndarray | None = None
+    gripper_since: float | None = None      # the end event fired at this time
+    widths: list = field(default_factory=list)
+    best: float = np.inf
+    best_t: float = 0.0
+
+
+#: Targets that need no ``places`` entry: perceived objects and the special frames.
+TARGETS = contract.MANIP_OBJECTS + contract.BLOCK_OBJECTS + SPECIAL_TARGETS
+
+
+def _finite(a, shape) -> bool:
+    a = np.asarray(a, dtype=float)
+    return a.shape == shape and bool(np.all(np.isfinite(a)))
+
+
+class Controller:
+    """Runs primitives from ``library.LIBRARY`` with the given learned DS models.
+
+    ``primitives``: DS name -> Primitive (see ``library.load_primitives``). ``places``: fixed
+    scene frames (name -> base-frame position) that the library's targets name, e.g.
+    ``place_cup_front``; an object target is looked up in the observations instead.
+    """
+
+    def __init__(self, primitives: Mapping[str, Primitive], places: Mapping[str, np.ndarray],
+                 config: ControllerConfig = ControllerConfig(),
+                 table: str = contract.MANIP_TABLE.name,
+                 kinematics: PandaKinematics | None = None,
+                 orientation: RotationPolicy | None = None):
+        if table not in LIBRARY:
+            raise ValueError(f"unknown symbol table {table!r}")
+        bad = [k for k, v in primitives.items() if not isinstance(v, Primitive)]
+        if bad:
+            raise ValueError(f"primitives {bad} lack velocity(x)/step(x, dt)")
+        for k, v in places.items():
+            if not _finite(v, (3,)):
+                raise ValueError(f"place {k!r} must be 3 finite numbers, got {v!r}")
+        self.primitives = dict(primitives)
+        self.places = {k: np.asarray(v, dtype=float) for k, v in places.items()}
+        self.config = config
+        self.table = table
+        self.kin = kinematics or PandaKinematics()
+        self.ik = replace(config.ik, home=tuple(config.home_q))
+        if orientation is None:
+            from .ds import OrientationDS     # the one orientation DS (docs/ds.md)
+            orientation = OrientationDS()
+        self.orientation = orientation
+        self.home_pos, self.home_R = self.kin.fk(np.asarray(config.home_q))
+        self.spec: PrimitiveSpec | None = None
+        self.status = Status.IDLE
+        self.holding: str | None = None
+        self._phases: list[_PhaseState] = []
+        self._seen: dict[str, ObjectObs] = {}
+        self._hold_since: float | None = None
+        self._last_cmd: np.ndarray | None = None
+
+    # -- lifecycle ----------------------------------------------------------------------------
+    def start(self, symbol: str) -> PrimitiveSpec:
+        """Begin a symbol's primitive (the previous one, if any, is abandoned)."""
+        spec = primitive_spec(symbol, self.table)
+        for phase in spec.phases:
+            if "{style}" not in phase.ds and phase.ds not in self.primitives:
+                raise ValueError(f"symbol {symbol!r} phase {phase.name!r} needs DS {phase.ds!r}, "
+                                 f"which is not loaded (have: {sorted(self.primitives)})")
+            if phase.target not in self.places and phase.target not in TARGETS:
+                raise ValueError(f"symbol {symbol!r} phase {phase.name!r}: target "
+                                 f"{phase.target!r} is neither an object nor a known place")
+        self.spec = spec
+        self._phases = [_PhaseState(p) for p in spec.phases]
+        self.status = Status.RUNNING if spec.phases else Status.DONE
+        self._hold_since = None
+        return spec
+
+    def cancel(self) -> None:
+        self.spec, self._phases, self.status = None, [], Status.IDLE
+
+    @property
+    def phase(self) -> str | None:
+        return self._phases[0].spec.name if self._phases else None
+
+    # -- inputs -------------------------------------------------------------------------------
+    def _observe(self, objects: Mapping[str, ObjectObs]) -> None:
+        for name, ob in objects.items():
+            if ob.visible and _finite(ob.pos, (3,)) and np.isfinite(ob.stamp):
+                prev = self._seen.get(name)
+                if prev is None or ob.stamp >= prev.stamp:
+                    self._seen[name] = ob
+
+    def _object_pos(self, name: str, now: float) -> np.ndarray | None:
+        ob = self._seen.get(name)
+        if ob is None or now - ob.stamp > self.config.max_pose_age_s:
+            return None
+        return np.asarray(ob.pos, dtype=float)
+
+    def _target_pos(self, ps: _PhaseState, now: float, tool_pos) -> np.ndarray | None:
+        t = ps.spec.target
+        if ps.frame_pos is not None:
+            return ps.frame_pos
+        if t == "tool":
+            pos = tool_pos.copy()
+        elif t == "home":
+            pos = self.home_pos
+        elif t in self.places:
+            pos = self.places[t]
+        else:
+            pos = self._object_pos(t, now)
+        if pos is not None and (ps.spec.latch or t == "tool"):
+            ps.frame_pos = pos
+        return pos
+
+    # -- the tick -----------------------------------------------------------------------------
+    def step(self, now: float, joint_positions, objects: Mapping[str, ObjectObs] | None = None,
+             joint_stamp: float | None = None) -> ControlOutput:
+        """One control tick at time ``now`` (s); see the module docstring for the outcomes."""
+        sym = self.spec.symbol if self.spec else None
+        self._observe(objects or {})
+        if self.status is not Status.RUNNING and self.status is not Status.HOLD:
+            return ControlOutput(self.status, symbol=sym)
+        q = np.asarray(joint_positions, dtype=float).ravel()
+        if q.shape != (N_ARM + 2,) or not np.all(np.isfinite(q)):
+            return self._hold(now, f"bad joint state {q.tolist()}")
+        if joint_stamp is not None and not (now - joint_stamp <= self.config.max_joint_age_s):
+            return self._hold(now, f"joint state is {now - joint_stamp:.3f} s old")
+        ps = self._phases[0]
+        tool_pos, tool_R = self.kin.fk(q)
+        width = float(q[N_ARM] + q[N_ARM + 1])
+        gripper = None
+        if ps.t0 is None:                     # the phase begins
+            target = self._target_pos(ps, now, tool_pos)
+            if target is None:
+                return self._hold(now, f"no recent pose of {ps.spec.target!r}")
+            self._begin_phase(ps, now, target, tool_R)
+            if ps.spec.on_start:
+                gripper = self._gripper_event(ps.spec.on_start)
+        target = self._target_pos(ps, now, tool_pos)
+        if target is None:
+            return self._hold(now, f"no recent pose of {ps.spec.target!r}")
+        self._hold_since, self.status = None, Status.RUNNING
+        if (lost := self._grasp_lost(width, tool_pos, now)) is not None:
+            return self._finish(Status.FAILED_GRASP_LOST, lost)
+        goal = target + ps.offset
+        x = tool_pos - goal
+        err = float(np.linalg.norm(x))
+        out = dict(symbol=sym, phase=ps.spec.name, goal_pos=goal, error=err, gripper=gripper)
+        if ps.gripper_since is not None:       # waiting for the fingers
+            return self._gripper_wait(ps, now, width, out)
+        ang = float(np.linalg.norm(self.orientation_error(tool_R, ps.goal_R)))
+        tol = ps.spec.tol or self.config.pos_tol
+        if err <= tol and ang <= self.config.rot_tol:
+            if ps.spec.on_end:
+                ps.gripper_since, ps.widths = now, [(now, width)]
+                out["gripper"] = self._gripper_event(ps.spec.on_end)
+                return ControlOutput(Status.RUNNING, self._last_cmd, **out)
+            return self._next_phase(out)
+        measure = err + self.config.rot_weight * ang
+        if measure < ps.best - self.config.progress_eps:
+            ps.best, ps.best_t = measure, now
+        if now - ps.best_t > self.config.no_progress_s:
+            return self._finish(Status.FAILED_NO_PROGRESS, f"phase {ps.spec.name!r}: error "
+                                f"{err:.3f} m / {ang:.2f} rad, no progress for "
+                                f"{self.config.no_progress_s} s", **out)
+        if now - ps.t0 > ps.spec.timeout_s:
+            return self._finish(Status.FAILED_TIMEOUT, f"phase {ps.spec.name!r} took longer "
+                                f"than {ps.spec.timeout_s} s", **out)
+        dt = self.config.dt
+        x_next = np.asarray(self._ds(ps).step(x, dt), dtype=float)
+        R_next = self.orientation.step(tool_R, ps.goal_R, dt)
+        self._last_cmd = self.kin.diff_ik_step(q, goal + x_next, R_next, dt, self.ik)
+        return ControlOutput(Status.RUNNING, self._last_cmd, **out)
+
+    # -- pieces of the tick -------------------------------------------------------------------
+    @staticmethod
+    def orientation_error(R, R_goal) -> np.ndarray:
+        from pinocchio import log3
+        return log3(np.asarray(R_goal).T @ R)
+
+    def _ds(self, ps: _PhaseState) -> Primitive:
+        return self.primitives[ps.spec.ds.format(style=ps.style)]
+
+    def _begin_phase(self, ps: _PhaseState, now: float, target, tool_R) -> None:
+        spec = ps.spec
+        style = spec.style
+        if style == "auto":
+            style = "side" if target[0] >= self.config.side_grasp_min_x else "top"
+        ps.style = style
+        name = spec.ds.format(style=style)
+        if name not in self.primitives:
+            raise ValueError(f"phase {spec.name!r} needs DS {name!r}, which is not loaded")
+        prim = self.primitives[name]
+        offset = np.asarray(spec.offset, dtype=float)
+        if spec.pregrasp:
+            offset = np.asarray(pregrasp_offset(style, offset))
+        learned = getattr(prim, "goal_offset", None)
+        ps.offset = offset if learned is None else np.asarray(learned, dtype=float)
+        learned_R = getattr(prim, "goal_rotation", None)
+        if style == "keep":
+            ps.goal_R = tool_R.copy()
+        elif learned_R is not None:
+            ps.goal_R = np.asarray(learned_R, dtype=float)
+        elif style == "home":
+            ps.goal_R = self.home_R
+        else:
+            ps.goal_R = STYLE_ROTATION[style]
+        ps.t0, ps.best, ps.best_t = now, np.inf, now
+
+    def _gripper_event(self, event: str) -> float:
+        if event == "open":
+            self.holding = None
+            return self.config.open_width
+        return self.config.close_width
+
+    def _grasp_lost(self, width: float, tool_pos, now: float) -> str | None:
+        if self.holding is None:
+            return None
+        if width < self.config.min_grasp_width:
+            return f"the fingers closed ({width * 1000:.1f} mm): {self.holding!r} slipped out"
+        ob = self._seen.get(self.holding)
+        if ob is not None and now - ob.stamp <= self.config.max_pose_age_s:
+            d = float(np.linalg.norm(np.asarray(ob.pos) - tool_pos))
+            if d > self.config.lost_distance:
+                return f"{self.holding!r} seen {d:.3f} m from the hand"
+        return None
+
+    def _gripper_wait(self, ps: _PhaseState, now: float, width: float, out: dict) -> ControlOutput:
+        c = self.config
+        ps.widths.append((now, width))
+        recent = [w for t, w in ps.widths if t >= now - c.gripper_settle_s]
+        settled = (now - ps.gripper_since >= c.gripper_settle_s
+                   and max(recent) - min(recent) <= c.gripper_settle_eps)
+        closing = ps.spec.on_end == "close"
+        if closing and settled:
+            if width < c.min_grasp_width:
+                return self._finish(Status.FAILED_GRASP_MISSED, f"phase {ps.spec.name!r}: the "
+                                    f"fingers closed on nothing ({width * 1000:.1f} mm)", **out)
+            self.holding = ps.spec.target
+            return self._next_phase(out)
+        if not closing and (settled or width >= c.open_width - c.gripper_settle_eps):
+            return self._next_phase(out)
+        if now - ps.gripper_since > c.gripper_timeout_s:
+            return self._finish(Status.FAILED_TIMEOUT, f"phase {ps.spec.name!r}: gripper did "
+                                f"not settle in {c.gripper_timeout_s} s", **out)
+        return ControlOutput(Status.RUNNING, self._last_cmd, **out)
+
+    def _next_phase(self, out: dict) -> ControlOutput:
+        self._phases.pop(0)
+        if self._phases:
+            return ControlOutput(Status.RUNNING, self._last_cmd, **out)
+        return self._finish(Status.DONE, "all phases done", **out)
+
+    def _finish(self, status: Status, message: str, **out) -> ControlOutput:
+        self.status = status
+        out.setdefault("symbol", self.spec.symbol if self.spec else None)
+        return ControlOutput(status, None, message=message, **out)
+
+    def _hold(self, now: float, why: str) -> ControlOutput:
+        if self._hold_since is None:
+            self._hold_since = now
+        sym = self.spec.symbol if self.spec else None
+        if now - self._hold_since > self.config.max_hold_s:
+            return self._finish(Status.FAILED_BAD_INPUT, f"held {now - self._hold_since:.1f} s: "
+                                f"{why}", symbol=sym)
+        self.status = Status.HOLD
+        return ControlOutput(Status.HOLD, None, symbol=sym, phase=self.phase, message=why)

@@ -1,0 +1,275 @@
+"""The 20 Hz controller core on a kinematic arm (joint targets reached each tick, a gripper
+whose fingers stop on an object of a given width): phases, events, re-targeting, failures."""
+import numpy as np
+import pytest
+
+from dsp_primitives.controller import (Controller, ControllerConfig, ObjectObs, Status)
+from dsp_primitives.kinematics import HOME_Q, PandaKinematics
+from dsp_primitives.library import (LIBRARY, PREGRASP, STYLE_ROTATION, all_ds_names,
+                                    places_from_layout, primitive_spec)
+from sil_common import contract
+
+DT = 1.0 / contract.CONTROL_HZ
+
+
+class LinearDS:
+    """x_dot = -k x with a speed cap: the stand-in for a learned primitive."""
+
+    def __init__(self, k=2.0, vmax=0.25):
+        self.k, self.vmax = k, vmax
+
+    def velocity(self, x):
+        v = -self.k * np.asarray(x)
+        n = np.linalg.norm(v)
+        return v if n <= self.vmax else v * self.vmax / n
+
+    def step(self, x, dt):
+        x = np.asarray(x, float)
+        dx = x * (np.exp(-self.k * dt) - 1.0)
+        n = np.linalg.norm(dx)
+        return x + (dx if n <= self.vmax * dt else dx * self.vmax * dt / n)
+
+
+class KinematicArm:
+    """Joint targets are reached within one tick; fingers move at 0.1 m/s and stop at
+    ``object_width`` when something is between them. ``carry(name, pos)`` makes that object
+    follow the hand while the fingers hold it (what perception would then report)."""
+
+    def __init__(self, q7=HOME_Q, width=0.08):
+        self.q = np.concatenate([q7, [width / 2, width / 2]])
+        self.cmd_width = width
+        self.object_width = 0.0
+        self.objects = {}
+        self.kin = PandaKinematics()
+
+    def held(self):
+        w = self.q[7] + self.q[8]
+        return self.object_width > 0 and self.cmd_width < w <= self.object_width + 1e-9
+
+    def apply(self, out):
+        tool_before = self.kin.fk(self.q)[0]
+        if out.q_target is not None:
+            self.q[:7] = out.q_target
+        if self.held():
+            for name in self.objects:
+                self.objects[name] = self.objects[name] + self.kin.fk(self.q)[0] - tool_before
+        if out.gripper is not None:
+            self.cmd_width = out.gripper
+        w = self.q[7] + self.q[8]
+        stop = max(self.cmd_width, self.object_width if self.cmd_width < w else 0.0)
+        w = w + np.clip(stop - w, -0.1 * DT, 0.1 * DT)
+        self.q[7:] = w / 2
+
+    def seen(self, t):
+        return {name: obs(pos, t) for name, pos in self.objects.items()}
+
+
+@pytest.fixture(scope="module")
+def kin():
+    return PandaKinematics()
+
+
+@pytest.fixture
+def ctrl(kin):
+    prims = {name: LinearDS() for name in all_ds_names()}
+    return Controller(prims, places_from_layout(), kinematics=kin)
+
+
+def obs(pos, t):
+    return ObjectObs(np.asarray(pos, float), np.array([0, 0, 0, 1.0]), t, True)
+
+
+def run(ctrl, arm, objects_at, t0=0.0, max_s=20.0, on_tick=None):
+    """Tick until the primitive ends; returns (final output, list of outputs)."""
+    outs, t = [], t0
+    while t < t0 + max_s:
+        out = ctrl.step(t, arm.q.copy(), objects_at(t), joint_stamp=t)
+        outs.append(out)
+        arm.apply(out)
+        if on_tick:
+            on_tick(t, arm, out)
+        if out.status not in (Status.RUNNING, Status.HOLD):
+            return out, outs
+        t += DT
+    raise AssertionError(f"primitive still {out.status} after {max_s} s ({out.phase})")
+
+
+def test_every_symbol_has_a_primitive_and_known_events():
+    for table in (contract.MANIP_TABLE, contract.BLOCK_TABLE):
+        for sym in table.symbols + ("#",):
+            spec = primitive_spec(sym, table.name)
+            for ph in spec.phases:
+                assert ph.on_end in (None, "open", "close")
+    assert primitive_spec("_").phases == ()
+    with pytest.raises(ValueError, match="no primitive"):
+        primitive_spec("Z")
+
+
+def test_approach_converges_to_pregrasp_pose(ctrl, kin):
+    arm = KinematicArm()
+    ball = np.array([0.42, 0.0, 0.021])
+    ctrl.start("H")
+    out, outs = run(ctrl, arm, lambda t: {"ball": obs(ball, t)})
+    assert out.status is Status.DONE
+    pos, R = kin.fk(arm.q)
+    assert np.linalg.norm(pos - (ball + [0, 0, PREGRASP])) < 0.01          # top pre-grasp
+    assert np.degrees(np.linalg.norm(ctrl.orientation_error(R, STYLE_ROTATION["top"]))) < 6
+    assert outs[0].gripper == pytest.approx(0.08)                          # opened at start
+    # every command within the joint velocity limits and the joint limits
+    qs = np.array([o.q_target for o in outs if o.q_target is not None])
+    assert np.all(np.abs(np.diff(qs, axis=0)) <= kin.velocity_limits * DT + 1e-9)
+    assert all(kin.within_limits(q) for q in qs)
+
+
+def test_auto_style_grasps_inside_the_cabinet_from_the_side(ctrl, kin):
+    arm = KinematicArm()
+    ball = np.array([0.65, -0.08, 0.05])
+    ctrl.start("H")
+    out, _ = run(ctrl, arm, lambda t: {"ball": obs(ball, t)})
+    assert out.status is Status.DONE
+    pos, R = kin.fk(arm.q)
+    assert np.linalg.norm(pos - (ball + [-PREGRASP, 0, 0])) < 0.01
+    assert np.linalg.norm(ctrl.orientation_error(R, STYLE_ROTATION["side"])) < 0.1
+
+
+def test_moved_object_moves_the_attractor_without_replanning(ctrl, kin):
+    arm = KinematicArm()
+    a, b = np.array([0.40, -0.15, 0.021]), np.array([0.45, 0.12, 0.021])
+    ctrl.start("H")
+    out, outs = run(ctrl, arm, lambda t: {"ball": obs(a if t < 1.0 else b, t)})
+    assert out.status is Status.DONE
+    assert np.linalg.norm(kin.fk(arm.q)[0] - (b + [0, 0, PREGRASP])) < 0.01
+    assert any(np.allclose(o.goal_pos, a + [0, 0, PREGRASP]) for o in outs)
+
+
+def test_pick_and_place_fires_gripper_events_in_order(ctrl, kin):
+    arm = KinematicArm()
+    arm.objects["ball"] = np.array([0.42, -0.05, 0.021])
+    ctrl.start("H")
+    run(ctrl, arm, arm.seen)
+    arm.object_width = 0.042                  # the ball sits between the fingers
+    ctrl.start("B")
+    out, outs = run(ctrl, arm, arm.seen, t0=10.0, max_s=40.0)
+    assert out.status is Status.DONE, out.message
+    events = [o.gripper for o in outs if o.gripper is not None]
+    assert events == [0.0, 0.08]              # close at the grasp, open at the place
+    phases = [o.phase for o in outs]
+    assert [p for i, p in enumerate(phases) if i == 0 or p != phases[i - 1]] == \
+        ["grasp", "lift", "carry", "retreat"]
+    assert ctrl.holding is None
+    assert np.linalg.norm(arm.objects["ball"] - places_from_layout()["place_ball_front"]) < 0.015
+
+
+def test_grasp_on_nothing_is_missed(ctrl):
+    arm = KinematicArm()
+    ball = np.array([0.42, -0.05, 0.021])
+    ctrl.start("B")                           # object_width 0: the fingers close fully
+    out, _ = run(ctrl, arm, lambda t: {"ball": obs(ball, t)})
+    assert out.status is Status.FAILED_GRASP_MISSED
+    assert out.q_target is None
+
+
+def test_grasp_lost_while_carrying(ctrl):
+    arm = KinematicArm()
+    arm.objects["ball"] = np.array([0.42, -0.05, 0.021])
+    arm.object_width = 0.042
+
+    def drop(t, arm, out):
+        if out.phase == "carry":
+            arm.object_width = 0.0            # it slipped out: the fingers close
+
+    ctrl.start("B")
+    out, _ = run(ctrl, arm, arm.seen, on_tick=drop)
+    assert out.status is Status.FAILED_GRASP_LOST, out.message
+
+
+def test_held_object_seen_away_from_hand_is_lost(ctrl):
+    arm = KinematicArm()
+    ball = np.array([0.42, -0.05, 0.021])
+    arm.object_width = 0.042
+    ctrl.start("C")
+    # perception sees the ball stay on the table while the hand lifts and carries
+    out, _ = run(ctrl, arm, lambda t: {"ball": obs(ball, t),
+                                       "cup": obs([0.42, 0.1, 0.0], t)})
+    assert out.status is Status.FAILED_GRASP_LOST and "from the hand" in out.message
+
+
+def test_nan_and_stale_inputs_hold_then_fail(ctrl):
+    arm = KinematicArm()
+    ball = np.array([0.42, 0.0, 0.021])
+    ctrl.start("H")
+    for i in range(5):
+        ctrl.step(i * DT, arm.q, {"ball": obs(ball, i * DT)}, joint_stamp=i * DT)
+    q = arm.q.copy()
+    q[2] = np.nan
+    out = ctrl.step(0.3, q, {"ball": obs(ball, 0.3)}, joint_stamp=0.3)
+    assert out.status is Status.HOLD and out.q_target is None and "joint" in out.message
+    out = ctrl.step(0.35, arm.q, {"ball": obs(ball, 0.35)}, joint_stamp=0.0)   # stale
+    assert out.status is Status.HOLD and out.q_target is None and "old" in out.message
+    out = ctrl.step(0.4, arm.q, {"ball": obs(ball, 0.4)}, joint_stamp=0.4)
+    assert out.status is Status.RUNNING and out.q_target is not None        # recovers
+    # a NaN object pose is ignored; the last good sighting is used while it is recent
+    nan_ball = ObjectObs(np.full(3, np.nan), np.zeros(4), 0.45, True)
+    out = ctrl.step(0.45, arm.q, {"ball": nan_ball}, joint_stamp=0.45)
+    assert out.status is Status.RUNNING and np.all(np.isfinite(out.q_target))
+    t = 0.5
+    while out.status is not Status.FAILED_BAD_INPUT:   # then bad for too long -> failed
+        out = ctrl.step(t, q, {}, joint_stamp=t)
+        assert out.q_target is None
+        t += DT
+        assert t < 4.0
+    assert ctrl.step(t, arm.q, {"ball": obs(ball, t)}).status is Status.FAILED_BAD_INPUT
+
+
+def test_object_never_seen_holds(ctrl):
+    arm = KinematicArm()
+    ctrl.start("G")
+    out = ctrl.step(0.0, arm.q, {"ball": obs([0.4, 0, 0.02], 0.0)})
+    assert out.status is Status.HOLD and "cup" in out.message and out.q_target is None
+    old = ObjectObs(np.array([0.4, 0.0, 0.0]), np.zeros(4), -10.0, True)
+    assert ctrl.step(0.05, arm.q, {"cup": old}).status is Status.HOLD       # too old
+
+
+def test_unreachable_target_fails_without_progress_and_stays_in_limits(ctrl, kin):
+    arm = KinematicArm()
+    far = np.array([1.6, 0.0, 0.3])
+    ctrl.start("G")
+    out, outs = run(ctrl, arm, lambda t: {"cup": obs(far, t)}, max_s=30.0)
+    assert out.status is Status.FAILED_NO_PROGRESS
+    qs = np.array([o.q_target for o in outs if o.q_target is not None])
+    assert np.all(np.abs(np.diff(qs, axis=0)) <= kin.velocity_limits * DT + 1e-9)
+    assert all(kin.within_limits(q) for q in qs)
+
+
+def test_terminal_symbol_goes_home(ctrl, kin):
+    arm = KinematicArm(q7=np.array(HOME_Q) + [0.4, 0.3, -0.2, 0.3, 0.2, -0.3, 0.4], width=0.0)
+    ctrl.start("#")
+    out, outs = run(ctrl, arm, lambda t: {})
+    assert out.status is Status.DONE
+    assert outs[0].gripper == pytest.approx(0.08)
+    home_pos, home_R = kin.fk(np.array(HOME_Q))
+    pos, R = kin.fk(arm.q)
+    assert np.linalg.norm(pos - home_pos) < 0.01
+
+
+def test_no_action_is_done_at_once(ctrl):
+    ctrl.start("_")
+    assert ctrl.step(0.0, KinematicArm().q).status is Status.DONE
+
+
+def test_missing_primitive_and_place_are_clear_errors(kin):
+    with pytest.raises(ValueError, match="not loaded"):
+        Controller({}, places_from_layout(), kinematics=kin).start("#")
+    prims = {name: LinearDS() for name in all_ds_names()}
+    with pytest.raises(ValueError, match="place_cup_front"):
+        Controller(prims, {}, kinematics=kin).start("A")
+    with pytest.raises(ValueError, match="lack velocity"):
+        Controller({"home": object()}, {}, kinematics=kin)
+
+
+@pytest.mark.parametrize("field,value", [("pos_tol", 0.0), ("rate_hz", -20.0),
+                                         ("min_grasp_width", 0.5), ("home_q", (0.0,) * 3),
+                                         ("max_hold_s", float("nan"))])
+def test_config_validation_names_field(field, value):
+    with pytest.raises(ValueError, match=field):
+        ControllerConfig(**{field: value})
