@@ -124,3 +124,14 @@ def test_bad_input_is_a_clear_error():
         is_plausible("ABC", INSIDE_OPEN, ["G"])
     with pytest.raises(ValueError, match="unknown keys"):
         ManipState.from_dict({"door": "open", "drawer": "x"})
+
+
+def test_state_from_scenario_dict():
+    from sil_common.task_model import state_from_scenario
+    sc = {"task": "ABCDEF", "door": "closed",
+          "objects": {"cup": {"region": "front", "x": 0.5, "y": 0.1},
+                      "ball": {"region": "inside", "x": 0.6, "y": 0.0}}}
+    assert state_from_scenario(sc) == ManipState("closed", "outside", "inside")
+    assert state_from_scenario({"task": "BLOCKS", "objects": {}}) == BlockState()
+    with pytest.raises(ValueError, match="state_from_scenario"):
+        state_from_scenario({"task": "ABC", "objects": {"cup": {"region": "shelf"}}})

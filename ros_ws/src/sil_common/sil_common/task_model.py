@@ -90,6 +90,26 @@ class BlockState:
 
 State = ManipState | BlockState
 
+#: Scenario regions (sim_bridge.scenario) as task-model places.
+_REGION_PLACE = {"front": "outside", "inside": "inside", "in_cup": "in_cup"}
+
+
+def state_from_scenario(scenario: Mapping) -> State:
+    """The symbolic initial state of a scenario in its dict form (``Scenario.to_dict()``):
+    door, and per object ``{"region": "front"|"inside"|...}``. Blocks start unplaced."""
+    try:
+        task = scenario["task"]
+        if task == "BLOCKS":
+            return BlockState()
+        objs = scenario["objects"]
+        place = {n: _REGION_PLACE[objs[n]["region"]] for n in ("cup", "ball")}
+        return ManipState(door=scenario.get("door", "open"), **place)
+    except (KeyError, TypeError) as e:
+        raise ValueError(f"state_from_scenario: scenario lacks or mis-states {e} (expected "
+                         f"task, door, objects.cup/ball.region in "
+                         f"{sorted(_REGION_PLACE)})") from None
+
+
 _MANIP_GOALS = {
     "C": lambda s: s.ball == "in_cup",
     "ABC": lambda s: s.ball == "in_cup" and s.cup == "outside",
