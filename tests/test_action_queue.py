@@ -1,0 +1,57 @@
+"""Action queue push rules (paper section 5.2 and the debounce variant)."""
+import pytest
+
+from symbol_predictor.action_queue import ActionQueue, QueueConfig
+
+
+def feed(q, symbols):
+    return [q.offer(s) for s in symbols]
+
+
+def test_paper_rule_pushes_on_change_only():
+    q = ActionQueue()
+    feed(q, "__IIIIEEEJJ")
+    assert q.pending == ("I", "E", "J")
+
+
+def test_popping_does_not_requeue_the_running_action():
+    q = ActionQueue()
+    feed(q, "GG")
+    assert q.pop() == "G"
+    feed(q, "GGG")
+    assert q.pop() is None
+    feed(q, "A")
+    assert q.pop() == "A"
+
+
+def test_no_action_is_never_queued_but_counts_as_change():
+    q = ActionQueue()
+    feed(q, "H_H")
+    assert q.pending == ("H", "H")
+
+
+def test_debounce_drops_single_frame_flicker():
+    q = ActionQueue(QueueConfig(rule="debounce", min_repeats=2))
+    feed(q, "GGHGGAA")
+    assert q.pending == ("G", "A")
+
+
+def test_force_bypasses_rule_and_overflow_is_counted():
+    q = ActionQueue(QueueConfig(max_length=2))
+    feed(q, "ABC")
+    assert q.pending == ("B", "C") and q.dropped == 1
+    q.force("C")
+    assert q.pending == ("B", "C", "C")
+
+
+@pytest.mark.parametrize("kwargs, match", [({"rule": "vote"}, "rule"),
+                                           ({"min_repeats": 0}, "min_repeats"),
+                                           ({"max_length": 0}, "max_length")])
+def test_bad_config_is_a_clear_error(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        QueueConfig(**kwargs)
+
+
+def test_unknown_symbol_is_rejected():
+    with pytest.raises(ValueError, match="unknown symbol"):
+        ActionQueue().offer("Z")
