@@ -132,7 +132,7 @@ def test_seeded_and_validated():
     a = label_from_states(states, HZ, stamps, ImuConfig(), np.random.default_rng(5))
     assert a == label_from_states(states, HZ, stamps, ImuConfig(), np.random.default_rng(5))
     assert label_agreement(a, a) == 1.0 and label_agreement("GG", "G_") == 0.5
-    with pytest.raises(ValueError, match="imu_hz"):
+    with pytest.raises(ValueError, match="imu_hz must be"):
         label_from_states(states, 50.0, stamps)
     with pytest.raises(ValueError, match="unknown blocks"):
         label_from_states({"block_black": states["block_green"]}, HZ, stamps)

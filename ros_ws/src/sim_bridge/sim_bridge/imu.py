@@ -219,6 +219,40 @@ def motion_signals(q: np.ndarray, accel: np.ndarray, imu_hz: float, config: ImuC
     return flag, change
 
 
+def imu_signals(block_states: Mapping[str, np.ndarray], imu_hz: float, config: ImuConfig,
+                rng: np.random.Generator, t0: float = 0.0) -> dict[str, np.ndarray]:
+    """The labeller's intermediate signals: names (B,), t (N,), fused q (B,N,4) xyzw,
+    quantised q, motion flags (B,N) and changes (B,N)."""
+    if not block_states:
+        raise ValueError("imu_signals: block_states is empty")
+    unknown = sorted(set(block_states) - set(_SYMBOL_OF_BLOCK))
+    if unknown:
+        raise ValueError(f"imu_signals: unknown blocks {unknown}; expected names from "
+                         f"{sorted(_SYMBOL_OF_BLOCK)}")
+    if not imu_hz >= 100:
+        raise ValueError(f"imu_signals: imu_hz must be >= 100, got {imu_hz!r}")
+    names = sorted(block_states)
+    states = [_check_states(n, block_states[n]) for n in names]
+    if len({len(s) for s in states}) != 1:
+        raise ValueError("imu_signals: all blocks need the same number of samples")
+    N = len(states[0])
+    calib = max(3, int(config.calib_s * imu_hz))
+    if N <= calib:
+        raise ValueError(f"imu_signals: {N} samples, need more than the {calib} of the "
+                         f"calibration rest")
+    sensors = [simulate_imu(s, imu_hz, config, rng) for s in states]
+    accel = np.stack([a for a, _ in sensors])
+    gyro = np.stack([g for _, g in sensors])
+    gyro = gyro - gyro[:, :calib].mean(axis=1, keepdims=True)
+    q0 = np.stack([tilt_quaternion(a[:calib].mean(axis=0)) for a in accel])
+    q = madgwick(gyro, accel, imu_hz, config.beta, q0)
+    flags, changes = zip(*(motion_signals(q[b], accel[b], imu_hz, config)
+                           for b in range(len(names))))
+    return {"names": np.array(names), "t": t0 + np.arange(N) / imu_hz, "q": q,
+            "q_quantised": np.round(q / config.quant_step) * config.quant_step,
+            "flags": np.stack(flags), "changes": np.stack(changes)}
+
+
 def label_from_states(block_states: Mapping[str, np.ndarray], imu_hz: float,
                       frame_stamps: np.ndarray, config: ImuConfig = ImuConfig(),
                       rng: np.random.Generator | None = None, t0: float = 0.0) -> str:
@@ -229,52 +263,23 @@ def label_from_states(block_states: Mapping[str, np.ndarray], imu_hz: float,
     covers the IMU samples in (stamp[k-1], stamp[k]]. The blocks must rest for
     ``config.calib_s`` at the start (gyro bias calibration, like a real IMU's).
     """
-    if not block_states:
-        raise ValueError("label_from_states: block_states is empty")
-    unknown = sorted(set(block_states) - set(_SYMBOL_OF_BLOCK))
-    if unknown:
-        raise ValueError(f"label_from_states: unknown blocks {unknown}; expected names from "
-                         f"{sorted(_SYMBOL_OF_BLOCK)}")
-    if not imu_hz >= 100:
-        raise ValueError(f"label_from_states: imu_hz must be >= 100, got {imu_hz!r}")
     stamps = np.asarray(frame_stamps, float)
     if stamps.ndim != 1 or len(stamps) == 0 or np.any(np.diff(stamps) <= 0):
         raise ValueError("label_from_states: frame_stamps must be a non-empty increasing 1-D array")
     rng = np.random.default_rng() if rng is None else rng
-    names = sorted(block_states)
-    states = [_check_states(n, block_states[n]) for n in names]
-    if len({len(s) for s in states}) != 1:
-        raise ValueError("label_from_states: all blocks need the same number of samples")
-    N = len(states[0])
-    calib = max(3, int(config.calib_s * imu_hz))
-    if N <= calib:
-        raise ValueError(f"label_from_states: {N} samples, need more than the {calib} of the "
-                         f"calibration rest")
-    sensors = [simulate_imu(s, imu_hz, config, rng) for s in states]
-    accel = np.stack([a for a, _ in sensors])
-    gyro = np.stack([g for _, g in sensors])
-    gyro = gyro - gyro[:, :calib].mean(axis=1, keepdims=True)
-    q0 = np.stack([tilt_quaternion(a[:calib].mean(axis=0)) for a in accel])
-    q = madgwick(gyro, accel, imu_hz, config.beta, q0)
-    flags, scores = zip(*(motion_signals(q[b], accel[b], imu_hz, config)
-                          for b in range(len(names))))
-    flags, scores = np.stack(flags), np.stack(scores)
-
-    t = t0 + np.arange(N) / imu_hz
+    sig = imu_signals(block_states, imu_hz, config, rng, t0)
+    flags, scores, names = sig["flags"], sig["changes"], sig["names"]
     first_dt = stamps[1] - stamps[0] if len(stamps) > 1 else 1.0 / contract.CAMERA_HZ
-    edges = np.searchsorted(t, np.r_[stamps[0] - first_dt, stamps], side="right")
+    edges = np.searchsorted(sig["t"], np.r_[stamps[0] - first_dt, stamps], side="right")
     out = []
     for k in range(len(stamps)):
         lo, hi = edges[k], edges[k + 1]
-        if hi <= lo:
-            out.append(contract.NO_ACTION)
-            continue
-        moving = flags[:, lo:hi].any(axis=1)
+        moving = flags[:, lo:hi].any(axis=1) if hi > lo else np.zeros(len(names), bool)
         if not moving.any():
             out.append(contract.NO_ACTION)
             continue
         change = np.where(moving, scores[:, lo:hi].mean(axis=1), -np.inf)
-        out.append(_SYMBOL_OF_BLOCK[names[int(np.argmax(change))]])
+        out.append(_SYMBOL_OF_BLOCK[str(names[int(np.argmax(change))])])
     return "".join(out)
 
 
