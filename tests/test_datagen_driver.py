@@ -87,6 +87,7 @@ def test_tiny_set_sizes_splits_stats_and_figures(tmp_path):
     assert "| Manipulation | 4 |" in (ds.root / "stats.md").read_text()
     for task in contract.ALL_TASKS:
         assert (ds.root / "figures" / f"samples_{task}.png").stat().st_size > 5000
+    assert len(list((ds.root / "figures").glob("imu_BLOCKS-*.png"))) == 1
     assert ds.meta["last_run"]["sequences"] == n
 
 

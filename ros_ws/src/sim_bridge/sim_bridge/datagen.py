@@ -87,10 +87,18 @@ class Backend:
     describe: Callable[[], dict] = dict
 
 
+def sim_description() -> dict:
+    """The simulator's configuration (camera included), stored in meta.json."""
+    from .demonstrator import DemoConfig
+    from .world import WorldConfig
+    return {"world": asdict(WorldConfig()), "demonstrator": asdict(DemoConfig())}
+
+
 def sim_backend() -> Backend:
+    """The PyBullet world and scripted demonstrator (sim_bridge.demonstrator)."""
     from . import demonstrator, scenario
     return Backend(demonstrator.record_episode, scenario.sample_scenario,
-                   demonstrator.default_config, demonstrator.describe)
+                   demonstrator.DemoConfig, sim_description)
 
 
 def episode_id(task: str, index: int) -> str:
