@@ -1,0 +1,433 @@
+"""Scripted demonstrator: the stand-in for the paper's tele-operator (ROS-free).
+
+Given a scenario and a plan (action symbols from sil_common.task_model), it executes every action
+with reaching, grasping, carrying and releasing motions: Cartesian minimum-jerk paths through
+via-points (dsp_primitives.trajectory) tracked by Pinocchio differential IK
+(dsp_primitives.kinematics), with human-like variation drawn from a seeded rng (speed, via-points,
+pauses). Every camera frame (10 Hz) is labelled with the symbol in progress.
+
+Every grasp is top-down (the Panda cannot hold its hand horizontal near table height); the hand
+passes the cabinet opening low, between the cup rims and the roof.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import pybullet as p
+
+from dsp_primitives.kinematics import HOME_Q as READY_Q
+from dsp_primitives.kinematics import IKConfig, PandaKinematics
+from dsp_primitives.trajectory import CartesianPath, min_jerk
+from sil_common import contract
+
+from . import assets, goals
+from .scenario import Placement, Scenario, Spot, sample_placements, scene_family
+from .world import World
+
+SAFE_Z = 0.22          # tool height for moves over the table (a carried cup clears the ball)
+ENTER_Z = 0.13         # tool height of the empty hand passing the opening (clears a cup rim)
+PRE_GRASP = 0.06       # the hand stops this far above the grasp point before going down
+
+
+@dataclass(frozen=True)
+class DemoConfig:
+    control_hz: float = 60.0
+    speed: tuple[float, float] = (0.20, 0.32)        # mean tool speed (m/s), drawn per motion
+    pause: tuple[float, float] = (0.0, 0.5)          # s of stillness between actions ('_')
+    start_idle: tuple[float, float] = (0.4, 1.2)     # s of '_' before the first action
+    tail: tuple[float, float] = (1.0, 1.8)           # s of '#' rest after the arm is home
+    via_jitter: float = 0.025                        # m of random offset on via-points
+    grasp_timeout: float = 1.0                       # s to wait for a grasp to register
+    max_frames: int = 900
+    record_depth: bool = True
+    imu_hz: float = 120.0                            # block-state rate for the IMU labeller
+
+    def __post_init__(self) -> None:
+        if not 10 <= self.control_hz <= 240 or 240 % self.control_hz:
+            raise ValueError(f"DemoConfig.control_hz must divide 240 and be >= 10, got "
+                             f"{self.control_hz!r}")
+        for k in ("speed", "pause", "start_idle", "tail"):
+            lo, hi = getattr(self, k)
+            if not 0 <= lo <= hi:
+                raise ValueError(f"DemoConfig.{k} must be a range 0 <= lo <= hi, got "
+                                 f"{getattr(self, k)!r}")
+        if self.speed[0] <= 0:
+            raise ValueError(f"DemoConfig.speed must be > 0, got {self.speed!r}")
+        if self.via_jitter < 0 or self.grasp_timeout <= 0 or self.max_frames < 10:
+            raise ValueError("DemoConfig: via_jitter >= 0, grasp_timeout > 0, max_frames >= 10 "
+                             f"needed, got {self.via_jitter!r}, {self.grasp_timeout!r}, "
+                             f"{self.max_frames!r}")
+        if not 100 <= self.imu_hz <= 240 or 240 % self.imu_hz:
+            raise ValueError(f"DemoConfig.imu_hz must divide 240 and be >= 100, got "
+                             f"{self.imu_hz!r}")
+
+
+class DemoFailed(RuntimeError):
+    """A motion did not do what it had to (missed grasp, lost object, too long)."""
+
+
+def _rot(z_axis, y_axis) -> np.ndarray:
+    z = np.asarray(z_axis, float) / np.linalg.norm(z_axis)
+    y = np.asarray(y_axis, float)
+    y = y - z * (y @ z)
+    y /= np.linalg.norm(y)
+    return np.column_stack([np.cross(y, z), y, z])
+
+
+def top_rotation(closing_yaw: float) -> np.ndarray:
+    """Tool axis straight down, fingers closing along the horizontal direction ``closing_yaw``.
+    The yaw is folded into [-pi, 0), around the ready pose's -pi/2, so joint 7 stays in range."""
+    a = closing_yaw % np.pi - np.pi
+    return _rot((0, 0, -1), (np.cos(a), np.sin(a), 0.0))
+
+
+class Recorder:
+    """Collects what the episode record needs, every camera frame (and block states at imu_hz)."""
+
+    def __init__(self, world: World, record_depth: bool, imu_every: int | None):
+        self.w, self.record_depth, self.imu_every = world, record_depth, imu_every
+        self.names = world.object_names()
+        self.rgb, self.depth, self.stamps, self.q, self.ee, self.labels = [], [], [], [], [], []
+        self.poses = {n: [] for n in self.names}
+        self.blocks = {n: [] for n in world.bodies} if imu_every else None
+
+    def on_step(self, step: int, label: str) -> None:
+        w = self.w
+        if self.blocks is not None and step % self.imu_every == 0:
+            for n in self.blocks:
+                pos, quat = w.object_pose(n)
+                lin, ang = w.object_velocity(n)
+                self.blocks[n].append(np.concatenate([pos, quat, lin, ang]))
+        if step % w.config.steps_per_frame == 0:
+            f = w.render()
+            self.rgb.append(f.rgb)
+            if self.record_depth:
+                self.depth.append(f.depth.astype(np.float16))
+            self.stamps.append(f.stamp)
+            self.q.append(w.joint_positions())
+            self.ee.append(np.concatenate(w.ee_pose()))
+            for n in self.names:
+                self.poses[n].append(np.concatenate(w.object_pose(n)))
+            self.labels.append(label)
+
+    def __len__(self) -> int:
+        return len(self.labels)
+
+
+class Demonstrator:
+    """Executes plans in a World. One instance per process; reuse it across episodes."""
+
+    def __init__(self, world: World, config: DemoConfig | None = None):
+        self.w = world
+        self.cfg = config or DemoConfig()
+        self.kin = PandaKinematics()
+        self.ik = IKConfig()
+        self.steps_per_tick = int(round(world.config.physics_hz / self.cfg.control_hz))
+        self.dt = 1.0 / self.cfg.control_hz
+        self.rng = np.random.default_rng(0)
+        self.rec: Recorder | None = None
+        self.label = contract.NO_ACTION
+        self.q_cmd = np.array(assets.HOME_Q)
+
+    # -- low level -------------------------------------------------------------------------------
+
+    def _tick(self, q7=None) -> None:
+        if q7 is not None:
+            self.q_cmd = np.asarray(q7, float)
+            self.w.set_arm_joint_targets(self.q_cmd)
+        for _ in range(self.steps_per_tick):
+            self.rec.on_step(self.w._step_count, self.label)
+            self.w.step()
+        if len(self.rec) > self.cfg.max_frames:
+            raise DemoFailed(f"demonstration longer than {self.cfg.max_frames} frames")
+
+    def wait(self, seconds: float) -> None:
+        for _ in range(int(round(seconds * self.cfg.control_hz))):
+            self._tick()
+
+    def _speed(self) -> float:
+        return float(self.rng.uniform(*self.cfg.speed))
+
+    def joint_move(self, q_goal, duration: float) -> None:
+        q0 = self.q_cmd.copy()
+        n = max(2, int(duration * self.cfg.control_hz))
+        for i in range(1, n + 1):
+            s, _ = min_jerk(i / n)
+            self._tick(q0 + s * (np.asarray(q_goal) - q0))
+
+    def move(self, points, R_goal, speed: float | None = None, settle: float = 0.15) -> None:
+        """Follow a min-jerk Cartesian path from the current commanded tool pose through
+        ``points`` (via-points then goal), ending at orientation ``R_goal``."""
+        pos0, R0 = self.kin.fk(self.q_cmd)
+        pts = np.vstack([pos0, np.atleast_2d(points)])
+        path = CartesianPath(pts, [R0, R_goal], speed=speed or self._speed(), angular_speed=1.5)
+        q = self.q_cmd
+        for t in np.arange(self.dt, path.duration + 1e-9, self.dt):
+            # min_jerk can round to 1 + 1e-16 just below the end, which Slerp rejects.
+            pos, R = path.sample(min(t, path.duration * (1 - 1e-4)))
+            q = self.kin.diff_ik_step(q, pos, R, self.dt, self.ik)
+            self._tick(q)
+        goal, _ = path.sample(path.duration)
+        for _ in range(int(settle * self.cfg.control_hz)):
+            q = self.kin.diff_ik_step(q, goal, R_goal, self.dt, self.ik)
+            self._tick(q)
+        err = np.linalg.norm(self.kin.fk(q)[0] - goal)
+        if err > 0.01:
+            raise DemoFailed(f"IK could not reach {np.round(goal, 3)} (residual {err:.3f} m)")
+
+    def via(self, point) -> np.ndarray:
+        j = self.cfg.via_jitter
+        return np.asarray(point, float) + self.rng.uniform(-j, j, 3) * (1, 1, 0.5)
+
+    def grasp(self, name: str) -> None:
+        self.w.set_gripper(0.0)
+        for _ in range(int(self.cfg.grasp_timeout * self.cfg.control_hz)):
+            self._tick()
+            if self.w.grasped_object() == name:
+                self.wait(0.15)
+                return
+        raise DemoFailed(f"grasp of {name!r} did not register")
+
+    def release(self, settle: float = 0.3) -> None:
+        self.w.set_gripper(contract.GRIPPER_MAX_WIDTH)
+        self.wait(settle)
+
+    def check_held(self, name: str) -> None:
+        if self.w.grasped_object() != name:
+            raise DemoFailed(f"lost {name!r} while carrying it")
+
+    def tool(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.kin.fk(self.q_cmd)
+
+    # -- grasp geometry --------------------------------------------------------------------------
+
+    def grasp_pose(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        """Top-down grasp point and tool rotation for ``name`` as it lies now."""
+        pos, quat = self.w.object_pose(name)
+        yaw = p.getEulerFromQuaternion(quat)[2]
+        if name == "cup":   # square cup: close across the pair of walls facing +-y the most
+            k = np.round((np.pi / 2 - yaw) / (np.pi / 2))
+            return pos + (0, 0, assets.CUP_HEIGHT - 0.02), top_rotation(yaw + k * np.pi / 2)
+        if name == "ball":
+            return pos.copy(), top_rotation(np.pi / 2 + self.rng.uniform(-0.2, 0.2))
+        if name == "handle":
+            return np.array([assets.HANDLE_GRASP_X, pos[1], pos[2]]), top_rotation(np.pi / 2)
+        shape = assets.BLOCK_SHAPES[name.removeprefix("block_")]
+        c, s = np.cos(yaw), np.sin(yaw)
+        off = shape.grasp_offset()
+        g = pos + (c * off[0] - s * off[1], s * off[0] + c * off[1], assets.BLOCK_HEIGHT / 2 - 0.015)
+        return g, top_rotation(yaw + (np.pi / 2 if shape.grasp_axis == "y" else 0.0))
+
+    # -- routes ----------------------------------------------------------------------------------
+
+    def route(self, goal, R, z_in: float = ENTER_Z, z_out: float = SAFE_Z,
+              speed: float | None = None) -> None:
+        """Move the tool to ``goal`` avoiding table clutter and the cabinet: over the table at
+        z_out, through the cabinet opening at z_in."""
+        goal = np.asarray(goal, float)
+        cur, _ = self.tool()
+        inside = lambda pt: pt[0] > assets.CAB_FRONT - 0.03  # noqa: E731
+        pts = []
+        if inside(cur):
+            pts += [(cur[0], cur[1], z_in), (assets.CAB_FRONT - 0.10, cur[1], z_in)]
+            cur = np.array(pts[-1])
+        hz = max(z_out, goal[2]) if not inside(goal) else z_out
+        pts.append(self.via((cur[0], cur[1], max(cur[2], hz))))
+        if inside(goal):
+            pts += [self.via((assets.CAB_FRONT - 0.10, goal[1], hz)),
+                    (assets.CAB_FRONT - 0.10, goal[1], z_in), (goal[0], goal[1], z_in)]
+        else:
+            mid = (cur[:2] + goal[:2]) / 2
+            pts += [self.via((mid[0], mid[1], hz + 0.02)), (goal[0], goal[1], hz)]
+        self.move(pts + [goal], R, speed=speed)
+
+    def retreat(self, R, up: float = 0.06) -> None:
+        cur, _ = self.tool()
+        pts = [cur + (0, 0, up)]
+        if cur[0] > assets.CAB_FRONT - 0.03:
+            pts.append((assets.CAB_FRONT - 0.10, cur[1], max(cur[2] + up, ENTER_Z)))
+        self.move(pts, R, speed=0.15, settle=0.05)
+
+    # -- manipulation actions --------------------------------------------------------------------
+
+    def _current_spots(self, skip: str) -> dict[str, Spot]:
+        out = {}
+        for n in self.w.bodies:
+            if n != skip:
+                pos, _ = self.w.object_pose(n)
+                region = "inside" if self.w.cabinet is not None and \
+                    goals.object_inside_cabinet(self.w, n) else (
+                        "front" if self.w.cabinet is not None else "table")
+                out[n] = Spot(region, float(pos[0]), float(pos[1]))
+        return out
+
+    def free_spot(self, name: str, region: str) -> Placement:
+        taken = self._current_spots(skip=name)
+        if name == "cup" and "ball" in taken and goals.ball_in_cup(self.w):
+            taken.pop("ball")          # the ball travels with the cup
+        return sample_placements([name], {name: region}, self.rng, taken=taken)[name]
+
+    def approach(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        """Open the hand and bring it above ``name``'s grasp point."""
+        self.w.set_gripper(contract.GRIPPER_MAX_WIDTH)
+        g, R = self.grasp_pose(name)
+        self.route(g + (0, 0, PRE_GRASP), R, z_out=max(SAFE_Z, g[2] + 0.1))
+        return g, R
+
+    def pick(self, name: str, g, R) -> None:
+        self.move([g], R, speed=0.07, settle=0.2)
+        self.grasp(name)
+
+    def carry_to(self, name: str, g, R, target_g, z_in: float, z_out: float = SAFE_Z) -> None:
+        """Lift the held object, carry it so that the grasp point reaches ``target_g``."""
+        cur, _ = self.tool()
+        self.move([cur + (0, 0, 0.04)], R, speed=0.1, settle=0.05)
+        self.check_held(name)
+        self.route(np.asarray(target_g) + (0, 0, 0.03), R, z_in=z_in, z_out=z_out)
+        self.check_held(name)
+
+    def act_move(self, name: str, region: str) -> None:
+        target = self.free_spot(name, region)
+        g, R = self.approach(name)
+        self.label = self.action
+        self.pick(name, g, R)
+        pos, _ = self.w.object_pose(name)
+        goal_g = np.array([target.x, target.y, assets.REST_Z[name] + 0.003]) + (g - pos)
+        self.carry_to(name, g, R, goal_g, z_in=goal_g[2] + 0.045)
+        self.move([goal_g], R, speed=0.06, settle=0.2)
+        self.release()
+        self.retreat(R)
+
+    def act_ball_into_cup(self) -> None:
+        g, R = self.approach("ball")
+        self.label = self.action
+        self.pick("ball", g, R)
+        cup, _ = self.w.object_pose("cup")
+        above = np.array([cup[0], cup[1], assets.CUP_HEIGHT + assets.BALL_RADIUS + 0.03])
+        self.carry_to("ball", g, R, above, z_in=g[2] + 0.06)
+        self.move([above], R, speed=0.06, settle=0.2)
+        self.release(settle=0.5)
+        self.retreat(R)
+
+    def act_door(self, open_: bool) -> None:
+        g, R = self.approach("handle")
+        self.label = self.action
+        self.pick("handle", g, R)
+        dq = (assets.DOOR_TRAVEL if open_ else 0.0) - self.w.door_position()
+        self.move([g + (0, dq, 0)], R, speed=0.12, settle=0.25)
+        self.check_held("handle")
+        self.release(settle=0.2)
+        self.retreat(R, up=0.08)
+
+    def act_block(self, letter: str, targets: dict) -> None:
+        name = f"block_{contract.BLOCK_COLOURS[letter]}"
+        g, R = self.grasp_pose(name)
+        self.label = contract.NO_ACTION       # blocks: the symbol marks the block's own motion
+        self.w.set_gripper(contract.GRIPPER_MAX_WIDTH)
+        cur, _ = self.tool()
+        above = g + (0, 0, 0.08)
+        self.move([self.via((cur[0], cur[1], max(cur[2], 0.15))), self.via(above), above], R)
+        self.move([g], R, speed=0.08, settle=0.2)
+        self.w.set_gripper(0.0)
+        for _ in range(int(self.cfg.grasp_timeout * self.cfg.control_hz)):
+            self._tick()
+            if self.w.grasped_object() == name:
+                break
+        else:
+            raise DemoFailed(f"grasp of {name!r} did not register")
+        self.label = letter
+        pos, quat = self.w.object_pose(name)
+        off = g - pos
+        tx, ty, tz, tyaw = targets[letter]()
+        yaw = p.getEulerFromQuaternion(quat)[2]
+        c, s = np.cos(tyaw - yaw), np.sin(tyaw - yaw)
+        off_t = np.array([c * off[0] - s * off[1], s * off[0] + c * off[1], off[2]])
+        goal_g = np.array([tx, ty, tz + 0.003]) + off_t
+        shape = assets.BLOCK_SHAPES[contract.BLOCK_COLOURS[letter]]
+        R_goal = top_rotation(tyaw + (np.pi / 2 if shape.grasp_axis == "y" else 0.0))
+        up = g + (0, 0, 0.08)
+        self.move([up], R, speed=0.12)
+        self.check_held(name)
+        self.move([self.via(((up[0] + goal_g[0]) / 2, (up[1] + goal_g[1]) / 2, 0.15)),
+                   goal_g + (0, 0, 0.07)], R_goal)
+        self.move([goal_g], R_goal, speed=0.06, settle=0.2)
+        self.w.set_gripper(contract.GRIPPER_MAX_WIDTH)
+        self.wait(0.25)
+        self.label = contract.NO_ACTION
+        self.move([goal_g + (0, 0, 0.08)], R_goal, speed=0.15, settle=0.05)
+
+    # -- episodes --------------------------------------------------------------------------------
+
+    def run(self, scenario: Scenario, plan: list[str], seed: int) -> dict:
+        """Execute ``plan`` in ``scenario``; returns the recorded arrays and the outcome."""
+        self.rng = np.random.default_rng(seed)
+        self.w.reset(scenario)
+        blocks = scene_family(scenario.task) == "blocks"
+        imu_every = int(round(self.w.config.physics_hz / self.cfg.imu_hz)) if blocks else None
+        self.rec = Recorder(self.w, self.cfg.record_depth, imu_every)
+        self.q_cmd = np.array(assets.HOME_Q)
+        self.label = contract.NO_ACTION
+        t0 = time.perf_counter()
+        durations = {}
+        error = None
+        try:
+            self.wait(self.rng.uniform(*self.cfg.start_idle))
+            targets = self._block_targets() if blocks else None
+            for i, a in enumerate(plan):
+                ts = self.w.sim_time
+                self.action = a
+                self.w.notify_action_started(a)
+                self.label = a if blocks else contract.APPROACH_OF[a]
+                if i == 0:   # leave the tucked rest pose for the ready pose
+                    self.joint_move(READY_Q, float(self.rng.uniform(1.0, 1.5)))
+                if blocks:
+                    self.act_block(a, targets)
+                elif a in "AB":
+                    self.act_move("cup" if a == "A" else "ball", "front")
+                elif a == "C":
+                    self.act_ball_into_cup()
+                elif a == "D":
+                    self.act_move("cup", "inside")
+                else:
+                    self.act_door(a == "E")
+                durations[a] = round(self.w.sim_time - ts, 3)
+                self.label = contract.NO_ACTION
+                self.wait(self.rng.uniform(*self.cfg.pause))
+            ok = goals.goal_reached(scenario.task, self.w)
+            if ok:
+                self.label = contract.NO_ACTION if blocks else contract.TERMINAL
+                self.joint_move(READY_Q, float(self.rng.uniform(0.8, 1.2)))
+                self.joint_move(assets.HOME_Q, float(self.rng.uniform(1.0, 1.5)))
+                self.wait(self.rng.uniform(*self.cfg.tail))
+                ok = goals.goal_reached(scenario.task, self.w)
+        except DemoFailed as e:
+            ok, error = False, str(e)
+        return {"success": bool(ok), "error": error, "recorder": self.rec,
+                "durations": durations, "wall_s": time.perf_counter() - t0}
+
+    def _block_targets(self) -> dict:
+        """Goal spots: yellow and red at fresh spots, blue alone; green/pink on top of their base
+        wherever it actually landed (looked up when the move starts)."""
+        spots = {}
+
+        def fresh(letter):
+            def f():
+                if letter not in spots:
+                    name = f"block_{contract.BLOCK_COLOURS[letter]}"
+                    taken = self._current_spots(skip=name)
+                    taken.update({f"{k}@goal": v for k, v in spots.items()})
+                    spots[letter] = sample_placements([name], {name: "table"}, self.rng,
+                                                      taken=taken)[name]
+                pl = spots[letter]
+                return pl.x, pl.y, assets.BLOCK_HEIGHT / 2, pl.yaw
+            return f
+
+        def on(base):
+            def f():
+                pos, quat = self.w.object_pose(f"block_{contract.BLOCK_COLOURS[base]}")
+                return pos[0], pos[1], pos[2] + assets.BLOCK_HEIGHT, p.getEulerFromQuaternion(quat)[2]
+            return f
+        return {"Y": fresh("Y"), "R": fresh("R"), "B": fresh("B"), "G": on("Y"), "P": on("R")}
+
