@@ -5,8 +5,9 @@ import pytest
 
 from dsp_primitives.controller import (Controller, ControllerConfig, ObjectObs, Status)
 from dsp_primitives.kinematics import HOME_Q, PandaKinematics
-from dsp_primitives.library import (LIBRARY, PREGRASP, STYLE_ROTATION, all_ds_names,
-                                    places_from_layout, primitive_spec)
+from dsp_primitives.library import (BLOCK_GRASPS, BLOCK_HEIGHT, CUP_GRASP, PREGRASP, STYLE_ROTATION,
+                                    all_ds_names, places_from_layout, primitive_spec,
+                                    yaw_rotation)
 from sil_common import contract
 
 DT = 1.0 / contract.CONTROL_HZ
@@ -101,6 +102,7 @@ def test_every_symbol_has_a_primitive_and_known_events():
             for ph in spec.phases:
                 assert ph.on_end in (None, "open", "close")
     assert primitive_spec("_").phases == ()
+    assert primitive_spec("B", "blocks").meaning == "move blue"
     with pytest.raises(ValueError, match="no primitive"):
         primitive_spec("Z")
 
@@ -112,8 +114,9 @@ def test_approach_converges_to_pregrasp_pose(ctrl, kin):
     out, outs = run(ctrl, arm, lambda t: {"ball": obs(ball, t)})
     assert out.status is Status.DONE
     pos, R = kin.fk(arm.q)
-    assert np.linalg.norm(pos - (ball + [0, 0, PREGRASP])) < 0.01          # top pre-grasp
-    assert np.degrees(np.linalg.norm(ctrl.orientation_error(R, STYLE_ROTATION["top"]))) < 6
+    R_goal = STYLE_ROTATION["top"]
+    assert np.linalg.norm(pos - (ball + [0, 0, PREGRASP])) < 0.01       # above the grasp
+    assert np.degrees(np.linalg.norm(ctrl.orientation_error(R, R_goal))) < 6
     assert outs[0].gripper == pytest.approx(0.08)                          # opened at start
     # every command within the joint velocity limits and the joint limits
     qs = np.array([o.q_target for o in outs if o.q_target is not None])
@@ -121,25 +124,51 @@ def test_approach_converges_to_pregrasp_pose(ctrl, kin):
     assert all(kin.within_limits(q) for q in qs)
 
 
-def test_auto_style_grasps_inside_the_cabinet_from_the_side(ctrl, kin):
+def test_cup_inside_the_cabinet_is_reached(ctrl, kin):
     arm = KinematicArm()
-    ball = np.array([0.65, -0.08, 0.05])
-    ctrl.start("H")
-    out, _ = run(ctrl, arm, lambda t: {"ball": obs(ball, t)})
+    cup = places_from_layout()["place_cup_inside"]
+    ctrl.start("G")
+    out, _ = run(ctrl, arm, lambda t: {"cup": obs(cup, t)})
     assert out.status is Status.DONE
     pos, R = kin.fk(arm.q)
-    assert np.linalg.norm(pos - (ball + [-PREGRASP, 0, 0])) < 0.01
-    assert np.linalg.norm(ctrl.orientation_error(R, STYLE_ROTATION["side"])) < 0.1
+    assert np.linalg.norm(pos - (cup + CUP_GRASP + [0, 0, PREGRASP])) < 0.01
+    assert np.linalg.norm(ctrl.orientation_error(R, STYLE_ROTATION["top"])) < 0.1
+
+
+def test_block_grasp_turns_with_the_block(ctrl, kin):
+    bctrl = Controller(ctrl.primitives, places_from_layout(), table="blocks", kinematics=kin)
+    arm = KinematicArm()
+    yaw = 0.6
+    block = np.array([0.45, -0.1, 0.0175])
+    quat = np.array([0, 0, np.sin(yaw / 2), np.cos(yaw / 2)])
+    bctrl.start("G")                                         # green: fingers along its x
+    arm.object_width = 0.03
+
+    def seen(t):
+        return {"block_green": ObjectObs(block, quat, t, True)}
+    t = 0.0
+    while bctrl.phase == "reach":
+        arm.apply(bctrl.step(t, arm.q.copy(), seen(t)))
+        t += DT
+        assert t < 10
+    pos, R = kin.fk(arm.q)
+    grasp, finger_yaw = BLOCK_GRASPS["green"]
+    g = block + yaw_rotation(yaw) @ np.array(grasp)
+    assert np.linalg.norm(pos - (g + [0, 0, PREGRASP])) < 0.012
+    fingers = R[:, 1]
+    axis = yaw_rotation(yaw + finger_yaw)[:, 0]              # the block's x turned by the grasp
+    assert abs(abs(fingers @ axis) - 1) < 0.02
 
 
 def test_moved_object_moves_the_attractor_without_replanning(ctrl, kin):
     arm = KinematicArm()
     a, b = np.array([0.40, -0.15, 0.021]), np.array([0.45, 0.12, 0.021])
+    back = PREGRASP * STYLE_ROTATION["top"][:, 2]
     ctrl.start("H")
     out, outs = run(ctrl, arm, lambda t: {"ball": obs(a if t < 1.0 else b, t)})
     assert out.status is Status.DONE
-    assert np.linalg.norm(kin.fk(arm.q)[0] - (b + [0, 0, PREGRASP])) < 0.01
-    assert any(np.allclose(o.goal_pos, a + [0, 0, PREGRASP]) for o in outs)
+    assert np.linalg.norm(kin.fk(arm.q)[0] - (b - back)) < 0.01
+    assert any(np.allclose(o.goal_pos, a - back) for o in outs)
 
 
 def test_pick_and_place_fires_gripper_events_in_order(ctrl, kin):
@@ -273,3 +302,12 @@ def test_missing_primitive_and_place_are_clear_errors(kin):
 def test_config_validation_names_field(field, value):
     with pytest.raises(ValueError, match=field):
         ControllerConfig(**{field: value})
+
+
+def test_library_geometry_matches_the_world_layout():
+    from sim_bridge import assets
+    assert assets.BLOCK_HEIGHT == pytest.approx(BLOCK_HEIGHT)
+    for colour, shape in assets.BLOCK_SHAPES.items():
+        grasp, yaw = BLOCK_GRASPS[colour]
+        assert np.allclose(grasp[:2], shape.grasp_offset(), atol=1e-9), colour
+        assert yaw == pytest.approx(0.0 if shape.grasp_axis == "y" else np.pi / 2), colour

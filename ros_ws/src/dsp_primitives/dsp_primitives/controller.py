@@ -28,8 +28,7 @@ import numpy as np
 from sil_common import contract
 
 from .kinematics import HOME_Q, N_ARM, IKConfig, PandaKinematics
-from .library import (LIBRARY, SPECIAL_TARGETS, STYLE_ROTATION, Phase, PrimitiveSpec,
-                      pregrasp_offset, primitive_spec)
+from .library import LIBRARY, SPECIAL_TARGETS, Phase, PrimitiveSpec, primitive_spec, yaw_rotation
 
 
 @runtime_checkable
@@ -37,8 +36,7 @@ class Primitive(Protocol):
     """A DS in its target frame, target at the origin: what the DS learners provide.
 
     ``step`` must make the Lyapunov function decrease over one control period (substeps or
-    backtracking, speed cap). Optional attributes ``goal_offset`` (3,) and ``goal_rotation``
-    (3, 3) override the library's attractor offset and tool orientation.
+    backtracking, speed cap); ``ds.StableDS`` is one.
     """
 
     def velocity(self, x: np.ndarray) -> np.ndarray: ...
@@ -95,7 +93,6 @@ class ControllerConfig:
     gripper_settle_eps: float = 0.0015  # m of finger width change still counted as settled
     gripper_timeout_s: float = 3.0
     lost_distance: float = 0.08       # held object seen further than this from the tool: lost
-    side_grasp_min_x: float = 0.56    # 'auto' style: targets beyond the cabinet front -> side
     home_q: tuple[float, ...] = HOME_Q
     ik: IKConfig = IKConfig()
 
@@ -114,9 +111,6 @@ class ControllerConfig:
         if not self.close_width < self.min_grasp_width < self.open_width:
             raise ValueError("ControllerConfig: need close_width < min_grasp_width < open_width, "
                              f"got {self.close_width}, {self.min_grasp_width}, {self.open_width}")
-        if not np.isfinite(self.side_grasp_min_x):
-            raise ValueError(f"ControllerConfig.side_grasp_min_x must be finite, got "
-                             f"{self.side_grasp_min_x!r}")
         home = np.asarray(self.home_q, dtype=float)
         if home.shape != (N_ARM,) or not np.all(np.isfinite(home)):
             raise ValueError(f"ControllerConfig.home_q must be {N_ARM} finite angles, got "
@@ -144,11 +138,10 @@ class ControlOutput:
 @dataclass
 class _PhaseState:
     spec: Phase
-    style: str | None = None
     t0: float | None = None
-    frame_pos: np.ndarray | None = None     # latched target position
+    frame: tuple | None = None              # latched target frame (pos, R_f)
     goal_R: np.ndarray | None = None
-    offset: np.ndarray | None = None
+    attractor: np.ndarray | None = None
     gripper_since: float | None = None      # the end event fired at this time
     widths: list = field(default_factory=list)
     best: float = np.inf
@@ -157,6 +150,11 @@ class _PhaseState:
 
 #: Targets that need no ``places`` entry: perceived objects and the special frames.
 TARGETS = contract.MANIP_OBJECTS + contract.BLOCK_OBJECTS + SPECIAL_TARGETS
+
+
+def _yaw(quat_xyzw) -> float:
+    x, y, z, w = np.asarray(quat_xyzw, dtype=float)
+    return float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
 
 
 def _finite(a, shape) -> bool:
@@ -209,7 +207,7 @@ class Controller:
         """Begin a symbol's primitive (the previous one, if any, is abandoned)."""
         spec = primitive_spec(symbol, self.table)
         for phase in spec.phases:
-            if "{style}" not in phase.ds and phase.ds not in self.primitives:
+            if phase.ds not in self.primitives:
                 raise ValueError(f"symbol {symbol!r} phase {phase.name!r} needs DS {phase.ds!r}, "
                                  f"which is not loaded (have: {sorted(self.primitives)})")
             if phase.target not in self.places and phase.target not in TARGETS:
@@ -231,21 +229,21 @@ class Controller:
     # -- inputs -------------------------------------------------------------------------------
     def _observe(self, objects: Mapping[str, ObjectObs]) -> None:
         for name, ob in objects.items():
-            if ob.visible and _finite(ob.pos, (3,)) and np.isfinite(ob.stamp):
+            if ob.visible and _finite(ob.pos, (3,)) and _finite(ob.quat, (4,)) \
+                    and np.isfinite(ob.stamp):
                 prev = self._seen.get(name)
                 if prev is None or ob.stamp >= prev.stamp:
                     self._seen[name] = ob
 
-    def _object_pos(self, name: str, now: float) -> np.ndarray | None:
+    def _object(self, name: str, now: float) -> ObjectObs | None:
         ob = self._seen.get(name)
-        if ob is None or now - ob.stamp > self.config.max_pose_age_s:
-            return None
-        return np.asarray(ob.pos, dtype=float)
+        return None if ob is None or now - ob.stamp > self.config.max_pose_age_s else ob
 
-    def _target_pos(self, ps: _PhaseState, now: float, tool_pos) -> np.ndarray | None:
-        t = ps.spec.target
-        if ps.frame_pos is not None:
-            return ps.frame_pos
+    def _target_frame(self, ps: _PhaseState, now: float, tool_pos):
+        """(position, rotation R_f) of the phase's target frame, or None when not known."""
+        if ps.frame is not None:
+            return ps.frame
+        t, R_f = ps.spec.target, np.eye(3)
         if t == "tool":
             pos = tool_pos.copy()
         elif t == "home":
@@ -253,10 +251,16 @@ class Controller:
         elif t in self.places:
             pos = self.places[t]
         else:
-            pos = self._object_pos(t, now)
-        if pos is not None and (ps.spec.latch or t == "tool"):
-            ps.frame_pos = pos
-        return pos
+            ob = self._object(t, now)
+            if ob is None:
+                return None
+            pos = np.asarray(ob.pos, dtype=float)
+            if ps.spec.frame == "yaw":
+                R_f = yaw_rotation(_yaw(ob.quat))
+        frame = (pos, R_f)
+        if ps.spec.latch or t == "tool":
+            ps.frame = frame
+        return frame
 
     # -- the tick -----------------------------------------------------------------------------
     def step(self, now: float, joint_positions, objects: Mapping[str, ObjectObs] | None = None,
@@ -275,21 +279,19 @@ class Controller:
         tool_pos, tool_R = self.kin.fk(q)
         width = float(q[N_ARM] + q[N_ARM + 1])
         gripper = None
+        frame = self._target_frame(ps, now, tool_pos)
+        if frame is None:
+            return self._hold(now, f"no recent pose of {ps.spec.target!r}")
         if ps.t0 is None:                     # the phase begins
-            target = self._target_pos(ps, now, tool_pos)
-            if target is None:
-                return self._hold(now, f"no recent pose of {ps.spec.target!r}")
-            self._begin_phase(ps, now, target, tool_R)
+            self._begin_phase(ps, now, frame[1], tool_R)
             if ps.spec.on_start:
                 gripper = self._gripper_event(ps.spec.on_start)
-        target = self._target_pos(ps, now, tool_pos)
-        if target is None:
-            return self._hold(now, f"no recent pose of {ps.spec.target!r}")
         self._hold_since, self.status = None, Status.RUNNING
         if (lost := self._grasp_lost(width, tool_pos, now)) is not None:
             return self._finish(Status.FAILED_GRASP_LOST, lost)
-        goal = target + ps.offset
-        x = tool_pos - goal
+        p_f, R_f = frame
+        goal = p_f + R_f @ ps.attractor
+        x = R_f.T @ (tool_pos - goal)
         err = float(np.linalg.norm(x))
         out = dict(symbol=sym, phase=ps.spec.name, goal_pos=goal, error=err, gripper=gripper)
         if ps.gripper_since is not None:       # waiting for the fingers
@@ -315,7 +317,7 @@ class Controller:
         dt = self.config.dt
         x_next = np.asarray(self._ds(ps).step(x, dt), dtype=float)
         R_next = self.orientation.step(tool_R, ps.goal_R, dt)
-        self._last_cmd = self.kin.diff_ik_step(q, goal + x_next, R_next, dt, self.ik)
+        self._last_cmd = self.kin.diff_ik_step(q, goal + R_f @ x_next, R_next, dt, self.ik)
         return ControlOutput(Status.RUNNING, self._last_cmd, **out)
 
     # -- pieces of the tick -------------------------------------------------------------------
@@ -325,32 +327,22 @@ class Controller:
         return log3(np.asarray(R_goal).T @ R)
 
     def _ds(self, ps: _PhaseState) -> Primitive:
-        return self.primitives[ps.spec.ds.format(style=ps.style)]
+        return self.primitives[ps.spec.ds]
 
-    def _begin_phase(self, ps: _PhaseState, now: float, target, tool_R) -> None:
+    def _begin_phase(self, ps: _PhaseState, now: float, R_f, tool_R) -> None:
         spec = ps.spec
-        style = spec.style
-        if style == "auto":
-            style = "side" if target[0] >= self.config.side_grasp_min_x else "top"
-        ps.style = style
-        name = spec.ds.format(style=style)
-        if name not in self.primitives:
-            raise ValueError(f"phase {spec.name!r} needs DS {name!r}, which is not loaded")
-        prim = self.primitives[name]
-        offset = np.asarray(spec.offset, dtype=float)
-        if spec.pregrasp:
-            offset = np.asarray(pregrasp_offset(style, offset))
-        learned = getattr(prim, "goal_offset", None)
-        ps.offset = offset if learned is None else np.asarray(learned, dtype=float)
-        learned_R = getattr(prim, "goal_rotation", None)
-        if style == "keep":
-            ps.goal_R = tool_R.copy()
-        elif learned_R is not None:
-            ps.goal_R = np.asarray(learned_R, dtype=float)
-        elif style == "home":
-            ps.goal_R = self.home_R
+        goal_R = spec.goal_rotation(R_f)
+        if goal_R is not None:
+            # The parallel gripper is symmetric: of the two equivalent grasps, take the nearer.
+            flipped = goal_R @ np.diag([-1.0, -1.0, 1.0])
+            if np.trace(flipped.T @ tool_R) > np.trace(goal_R.T @ tool_R):
+                goal_R = flipped
+        elif spec.style == "home":
+            goal_R = self.home_R
         else:
-            ps.goal_R = STYLE_ROTATION[style]
+            goal_R = tool_R.copy()
+        ps.goal_R = goal_R
+        ps.attractor = spec.attractor(goal_R, R_f)
         ps.t0, ps.best, ps.best_t = now, np.inf, now
 
     def _gripper_event(self, event: str) -> float:

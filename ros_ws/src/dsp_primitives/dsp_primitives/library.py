@@ -1,36 +1,30 @@
 """The primitive library: what the controller runs for each action symbol, in one table.
 
 A symbol's primitive is a short sequence of phases. Each phase runs ONE stable DS in ONE target
-frame and may fire a gripper event at its start or end:
-
-    Phase(name, ds, target, offset, style, pregrasp, latch, on_start, on_end, tol, timeout_s)
+frame and may fire a gripper event at its start or end (``Phase`` below).
 
 - ``target``: an object that perception reports (``cup``, ``ball``, ``handle``, ``block_*``), a
   fixed frame of the scene given to the controller (``place_*``, ``handle_open`` ...), ``tool``
-  (the tool pose when the phase starts) or ``home`` (the tool pose of the home posture).
-- Target frames have the robot base's axes at the target's position: the DS state is
-  ``x = p_tool - (p_target + offset)``, so the attractor (x = 0) sits at ``offset`` from the
-  target. The objects here are round or square, so their own orientation is not needed. An
-  object target is tracked every tick (a moved object moves the attractor, no re-planning)
-  unless ``latch`` freezes it when the phase starts.
-- ``style``: the tool orientation at the goal: ``top`` (tool z down), ``side`` (tool z along
-  +x, into the cabinet, fingers closing along y), ``auto`` (``side`` for a target inside the
-  cabinet, else ``top``), ``keep`` (the orientation when the phase starts: carry what you hold
-  as you grasped it) or ``home``. ``{style}`` in a DS name is replaced by the resolved style,
-  so top and side approaches are separate learned primitives.
-- ``pregrasp``: the attractor stands ``PREGRASP`` back from ``offset`` along the approach axis
-  of the resolved style (above it for ``top``, before it in -x for ``side``).
+  (the tool position when the phase starts) or ``home`` (the tool pose of the home posture).
+- Target frame: at the target's position, with the base's axes (``frame="position"``; the cup,
+  ball and handle do not turn) or turned by the object's yaw (``frame="yaw"``, blocks). With R_f
+  that frame's rotation, the DS state is ``x = R_f^T (p_tool - p_target) - attractor``: the DS
+  converges to x = 0, the attractor, which is ``offset`` (backed off by ``PREGRASP`` along the
+  approach axis for a pre-grasp). An object target is tracked every tick (a moved object moves
+  the attractor, no re-planning) unless ``latch`` freezes it when the phase starts.
+- ``style``: the tool orientation at the goal: ``top`` (tool z down, turned by ``yaw`` in the
+  target frame), ``keep`` (the orientation when the phase starts: carry what you hold as you
+  grasped it) or ``home``. A parallel gripper is symmetric, so a grasp may be taken turned by
+  180 deg about the tool axis: the controller takes whichever is nearer the current tool.
 - ``on_end``: ``close`` ends the phase when the grasp is made (fingers settled on an object),
   ``open`` when released; without an event the phase ends when the DS has converged.
 
-``offset`` and the style rotation are defaults: a learned primitive that carries
-``goal_offset`` / ``goal_rotation`` (the mean demonstration end point and tool orientation in
-the target frame) overrides them. The DS parameters themselves come from
-models/primitives/<ds>.npz (``load_primitives``).
+Grasp points and orientations follow the scripted demonstrator (sim_bridge.demonstrator), so
+demonstrations expressed in these target frames train the DS named by ``ds``; the learned models
+are models/primitives/<ds>.npz (``load_primitives``).
 """
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 from types import MappingProxyType
@@ -41,22 +35,33 @@ import numpy as np
 from sil_common import contract
 
 GRIPPER_EVENTS = (None, "open", "close")
-STYLES = ("top", "side", "auto", "keep", "home")
-#: Tool orientations (columns: tool x, y, z axes in the base frame).
+STYLES = ("top", "keep", "home")
+FRAMES = ("position", "yaw")
+
+
+def tool_rotation(approach, fingers) -> np.ndarray:
+    """Tool rotation whose z axis is ``approach`` and whose y axis (the fingers' travel) is
+    ``fingers`` made orthogonal to it. Columns: tool x, y, z in the base frame."""
+    z = np.asarray(approach, float) / np.linalg.norm(approach)
+    y = np.asarray(fingers, float) - z * (np.asarray(fingers, float) @ z)
+    y /= np.linalg.norm(y)
+    return np.column_stack([np.cross(y, z), y, z])
+
+
+#: Grasp orientations (before the phase's ``yaw``). Every grasp is top-down, as the
+#: demonstrator's: the Panda cannot hold its hand horizontal near table height. At yaw 0 the
+#: fingers travel along the base y axis, as in the ready posture (joint 7 mid-range).
 STYLE_ROTATION = MappingProxyType({
-    "top": np.diag([1.0, -1.0, -1.0]),
-    "side": np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]]),
+    "top": tool_rotation((0, 0, -1), (0, -1, 0)),
 })
 #: How far the pre-grasp pose stands back from the grasp pose, along the tool's approach axis.
-PREGRASP = 0.10
-#: Frames that are not perceived objects; ``place_*``/``handle_*`` come from the scene layout.
+PREGRASP = 0.06
 SPECIAL_TARGETS = ("tool", "home")
 
 
-def pregrasp_offset(style: str, grasp_offset=(0.0, 0.0, 0.0)) -> tuple[float, float, float]:
-    """The pre-grasp point for a grasp at ``grasp_offset``: above it (top) or before it (side)."""
-    back = {"top": (0.0, 0.0, PREGRASP), "side": (-PREGRASP, 0.0, 0.0)}[style]
-    return tuple(float(a + b) for a, b in zip(grasp_offset, back))
+def yaw_rotation(yaw: float) -> np.ndarray:
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
 @dataclass(frozen=True)
@@ -66,9 +71,11 @@ class Phase:
     target: str
     offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
     style: str = "keep"
+    frame: str = "position"           # target-frame axes: base axes, or the object's yaw
+    yaw: float = 0.0                  # finger-axis yaw of the grasp in the target frame (rad)
     pregrasp: bool = False            # stop PREGRASP short of offset along the approach axis
-    latch: bool = False
-    on_start: str | None = None
+    latch: bool = False               # freeze the target frame when the phase starts
+    on_start: str | None = None       # gripper event: "open" | "close" | None
     on_end: str | None = None
     tol: float | None = None          # convergence radius (m); None: the controller's default
     timeout_s: float = 20.0
@@ -80,11 +87,15 @@ class Phase:
         if off.shape != (3,) or not np.all(np.isfinite(off)):
             raise ValueError(f"Phase {self.name!r}: offset must be 3 finite numbers, got "
                              f"{self.offset!r}")
-        if self.pregrasp and self.style not in ("top", "side", "auto"):
-            raise ValueError(f"Phase {self.name!r}: pregrasp needs a grasp style, got "
-                             f"{self.style!r}")
         if self.style not in STYLES:
             raise ValueError(f"Phase {self.name!r}: style {self.style!r} not in {STYLES}")
+        if self.frame not in FRAMES:
+            raise ValueError(f"Phase {self.name!r}: frame {self.frame!r} not in {FRAMES}")
+        if self.pregrasp and self.style not in STYLE_ROTATION:
+            raise ValueError(f"Phase {self.name!r}: pregrasp needs a grasp style, got "
+                             f"{self.style!r}")
+        if not np.isfinite(self.yaw):
+            raise ValueError(f"Phase {self.name!r}: yaw must be finite, got {self.yaw!r}")
         for k in ("on_start", "on_end"):
             if getattr(self, k) not in GRIPPER_EVENTS:
                 raise ValueError(f"Phase {self.name!r}: {k} {getattr(self, k)!r} not in "
@@ -94,6 +105,19 @@ class Phase:
         if not (np.isfinite(self.timeout_s) and self.timeout_s > 0):
             raise ValueError(f"Phase {self.name!r}: timeout_s must be > 0, got {self.timeout_s!r}")
 
+    def goal_rotation(self, frame_R: np.ndarray) -> np.ndarray | None:
+        """Tool orientation at the goal for a grasp style (None for keep/home)."""
+        if self.style not in STYLE_ROTATION:
+            return None
+        return frame_R @ yaw_rotation(self.yaw) @ STYLE_ROTATION[self.style]
+
+    def attractor(self, goal_R: np.ndarray | None, frame_R: np.ndarray) -> np.ndarray:
+        """The attractor in the target frame: ``offset``, backed off for a pre-grasp."""
+        off = np.asarray(self.offset, dtype=float)
+        if self.pregrasp:
+            off = off - PREGRASP * (frame_R.T @ goal_R[:, 2])
+        return off
+
 
 @dataclass(frozen=True)
 class PrimitiveSpec:
@@ -102,82 +126,97 @@ class PrimitiveSpec:
     phases: tuple[Phase, ...]
 
     def ds_names(self) -> set[str]:
-        """Every DS this symbol may need (``{style}`` expanded to the styles it may take)."""
-        return {p.ds.format(style=s) for p in self.phases
-                for s in (("top", "side") if p.style == "auto" else (p.style,))}
+        return {p.ds for p in self.phases}
 
 
 # ----------------------------------------------------------------------------------------------
 # The table
 # ----------------------------------------------------------------------------------------------
-# Grasp points in the target frames (metres). The cup frame sits at its bottom centre, so the
-# fingers close around its walls halfway up; the ball and handle frames at their centres.
-CUP_GRASP = (0.0, 0.0, 0.045)
+# Grasp points in the target frames (metres), as the demonstrator grasps. The cup frame sits at
+# its bottom centre (grasped across two walls, 2 cm below the rim); the ball's at its centre; the
+# handle's at the centre of its bar, which stands 8.5 cm out of the door toward the robot (x) and
+# is grasped 1.75 cm nearer the robot than its centre, fingers across it (along y).
+CUP_GRASP = (0.0, 0.0, 0.06)
 BALL_GRASP = (0.0, 0.0, 0.0)
-HANDLE_GRASP = (0.0, 0.0, 0.0)
-BLOCK_GRASP = (0.0, 0.0, 0.0)
-LIFT = 0.06          # straight up after a grasp, before carrying
-ABOVE_CUP = 0.15     # release height of the ball above the cup's bottom
+HANDLE_GRASP = (-0.0175, 0.0, 0.0)
+LIFT = 0.10          # straight up after a grasp, before carrying
+ABOVE_CUP = 0.15     # ball release height above the cup's bottom
+BLOCK_HEIGHT = 0.035  # sim_bridge.assets.BLOCK_HEIGHT (tests check they agree)
+#: Per block: grasp point in the block frame and finger-axis yaw there (sim_bridge.assets
+#: BLOCK_SHAPES: grasp cell, closing axis y -> 0, x -> pi/2; tests check they agree).
+BLOCK_GRASPS = MappingProxyType({
+    "blue": ((0.0, 0.0, 0.0025), 0.0),
+    "red": ((-0.0075, -0.0075, 0.0025), 0.0),
+    "yellow": ((0.0, 0.0, 0.0025), 0.0),
+    "green": ((0.0, 0.0225, 0.0025), np.pi / 2),
+    "pink": ((0.0, 0.0, 0.0025), 0.0),
+})
 
 
-def _approach(target, grasp, style):
-    return Phase("reach", "approach_{style}", target, grasp, style, pregrasp=True,
-                 on_start="open")
+def _approach(target, grasp, frame="position", yaw=0.0):
+    return Phase("reach", f"approach_{target.split('_')[0]}", target, grasp, "top", frame, yaw,
+                 pregrasp=True, on_start="open")
 
 
-def _pick(target, grasp, style):
-    """Grasp the target (from its pre-grasp pose) and lift it."""
-    return (Phase("grasp", "grasp_{style}", target, grasp, style, on_end="close", tol=0.006),
-            Phase("lift", "lift", "tool", (0.0, 0.0, LIFT), "keep", latch=True, tol=0.015))
+def _pick(target, grasp, frame="position", yaw=0.0, lift=LIFT):
+    """From the pre-grasp pose: down to the grasp, close, lift straight up."""
+    grasp_phase = Phase("grasp", "grasp", target, grasp, "top", frame, yaw, on_end="close",
+                        tol=0.006)
+    if not lift:
+        return (grasp_phase,)
+    return grasp_phase, Phase("lift", "lift", "tool", (0.0, 0.0, lift), latch=True, tol=0.015)
 
 
-def _place(target, offset=(0.0, 0.0, 0.0), retreat=(0.0, 0.0, PREGRASP)):
-    """Carry to the target, release, and back off."""
-    return (Phase("carry", "carry", target, offset, "keep", on_end="open", tol=0.01),
-            Phase("retreat", "retreat", "tool", retreat, "keep", latch=True, tol=0.02))
+def _place(target, offset, retreat=(0.0, 0.0, 0.08), frame="position"):
+    """Carry what is held to ``offset`` in the target frame, release, back off (in base axes)."""
+    return (Phase("carry", "carry", target, offset, frame=frame, on_end="open", tol=0.01),
+            Phase("retreat", "retreat", "tool", retreat, latch=True, tol=0.02))
 
 
-def _slide(handle_goal):
-    return (Phase("grasp", "grasp_side", "handle", HANDLE_GRASP, "side", on_end="close",
-                  tol=0.006),
-            Phase("slide", "slide", handle_goal, HANDLE_GRASP, "keep", on_end="open", tol=0.01),
-            Phase("retreat", "retreat", "tool", (-PREGRASP, 0.0, 0.0), "keep", latch=True,
-                  tol=0.02))
+def _door(handle_goal):
+    """Grasp the handle, drag it (and the door) to where the handle belongs, let go, back off."""
+    return _pick("handle", HANDLE_GRASP, lift=0.0) + (
+        Phase("slide", "slide", handle_goal, HANDLE_GRASP, on_end="open", tol=0.01),
+        Phase("retreat", "retreat", "tool", (0.0, 0.0, 0.08), latch=True, tol=0.02))
 
 
-_HOME = (Phase("home", "home", "home", (0.0, 0.0, 0.0), "home", on_start="open", tol=0.01),)
-_OUT_OF_CABINET = (-PREGRASP, 0.0, 0.0)    # back off a side grasp through the opening
+_HOME = (Phase("home", "home", "home", style="home", on_start="open", tol=0.01),)
 
 _MANIP = (
-    PrimitiveSpec("A", "move cup", _pick("cup", CUP_GRASP, "side")
-                  + _place("place_cup_front", CUP_GRASP, _OUT_OF_CABINET)),
-    PrimitiveSpec("B", "move ball", _pick("ball", BALL_GRASP, "auto")
+    PrimitiveSpec("A", "move cup", _pick("cup", CUP_GRASP)
+                  + _place("place_cup_front", CUP_GRASP)),
+    PrimitiveSpec("B", "move ball", _pick("ball", BALL_GRASP)
                   + _place("place_ball_front", BALL_GRASP)),
-    PrimitiveSpec("C", "move ball into cup", _pick("ball", BALL_GRASP, "auto")
+    PrimitiveSpec("C", "move ball into cup", _pick("ball", BALL_GRASP)
                   + _place("cup", (0.0, 0.0, ABOVE_CUP))),
-    PrimitiveSpec("D", "move ball and cup", _pick("cup", CUP_GRASP, "side")
-                  + _place("place_cup_inside", CUP_GRASP, _OUT_OF_CABINET)),
-    PrimitiveSpec("E", "open door", _slide("handle_open")),
-    PrimitiveSpec("F", "close door", _slide("handle_closed")),
-    PrimitiveSpec("G", "approach cup", (_approach("cup", CUP_GRASP, "side"),)),
-    PrimitiveSpec("H", "approach ball", (_approach("ball", BALL_GRASP, "auto"),)),
-    PrimitiveSpec("I", "approach to open", (_approach("handle", HANDLE_GRASP, "side"),)),
-    PrimitiveSpec("J", "approach to close", (_approach("handle", HANDLE_GRASP, "side"),)),
+    PrimitiveSpec("D", "move ball and cup", _pick("cup", CUP_GRASP)
+                  + _place("place_cup_inside", CUP_GRASP)),
+    PrimitiveSpec("E", "open door", _door("handle_open")),
+    PrimitiveSpec("F", "close door", _door("handle_closed")),
+    PrimitiveSpec("G", "approach cup", (_approach("cup", CUP_GRASP),)),
+    PrimitiveSpec("H", "approach ball", (_approach("ball", BALL_GRASP),)),
+    PrimitiveSpec("I", "approach to open", (_approach("handle", HANDLE_GRASP),)),
+    PrimitiveSpec("J", "approach to close", (_approach("handle", HANDLE_GRASP),)),
     PrimitiveSpec("_", "no action", ()),
     PrimitiveSpec("#", "terminal / done", _HOME),
 )
-# Blocks: top grasps; yellow, red and blue go to their spots, green onto yellow, pink onto red.
-_BLOCK_ON = {"G": ("block_yellow", 1), "P": ("block_red", 1)}
+# Blocks: top grasps in the block's yaw frame; yellow, red and blue go to fixed spots, green onto
+# yellow and pink onto red (targets are the lower block: stacking follows where it landed).
+_BLOCK_ON = {"G": "block_yellow", "P": "block_red"}
 _BLOCK_SPOT = {"Y": "place_stack_yellow", "R": "place_stack_red", "B": "place_blue"}
 
 
 def _block(sym: str) -> PrimitiveSpec:
-    name = f"block_{contract.BLOCK_COLOURS[sym]}"
-    target, levels = _BLOCK_ON.get(sym, (_BLOCK_SPOT.get(sym), 0))
-    on_top = (0.0, 0.0, BLOCK_GRASP[2] + levels * 0.035 + 0.005)
+    colour = contract.BLOCK_COLOURS[sym]
+    name = f"block_{colour}"
+    grasp, yaw = BLOCK_GRASPS[colour]
+    on = _BLOCK_ON.get(sym)
+    lift = BLOCK_HEIGHT if on else 0.0
+    # Carry so the held block's frame lands on its target (the grasp point rides along).
+    place = (grasp[0], grasp[1], grasp[2] + lift + 0.004)
     return PrimitiveSpec(sym, contract.BLOCK_MEANING[sym],
-                         (_approach(name, BLOCK_GRASP, "top"),) + _pick(name, BLOCK_GRASP, "top")
-                         + _place(target, on_top))
+                         (_approach(name, grasp, "yaw", yaw),) + _pick(name, grasp, "yaw", yaw)
+                         + _place(on or _BLOCK_SPOT[sym], place, (0.0, 0.0, 0.08)))
 
 
 _BLOCKS = tuple(_block(s) for s in contract.BLOCK_SYMBOLS if s != contract.NO_ACTION) + (
@@ -210,28 +249,8 @@ def all_ds_names() -> list[str]:
 # ----------------------------------------------------------------------------------------------
 
 
-class LearnedPrimitive:
-    """A learned DS (``velocity``/``step`` in the target frame) with its learned goal.
-
-    ``goal.json`` beside the DS holds ``goal_offset`` (3) and, optionally, ``goal_rotation``
-    (a 3x3 row-major list): the demonstrations' mean end point and end orientation in the target
-    frame. They override the library's defaults for phases that use this DS.
-    """
-
-    def __init__(self, ds, goal_offset=None, goal_rotation=None):
-        self.ds = ds
-        self.goal_offset = None if goal_offset is None else np.asarray(goal_offset, float)
-        self.goal_rotation = None if goal_rotation is None else np.asarray(goal_rotation, float)
-
-    def velocity(self, x):
-        return self.ds.velocity(x)
-
-    def step(self, x, dt):
-        return self.ds.step(x, dt)
-
-
-def load_primitives(directory, names=None) -> dict[str, LearnedPrimitive]:
-    """Load models/primitives/<name>.npz (+ optional <name>.goal.json) for every DS name.
+def load_primitives(directory, names=None) -> dict:
+    """Load models/primitives/<name>.npz (a 3-D ``ds.StableDS``) for every DS name.
 
     Missing or corrupt files raise errors that name the file (nothing is silently replaced).
     """
@@ -243,20 +262,7 @@ def load_primitives(directory, names=None) -> dict[str, LearnedPrimitive]:
         ds = load_ds(directory / f"{name}.npz")
         if ds.dim != 3:
             raise ValueError(f"{directory / (name + '.npz')}: a {ds.dim}-D DS, expected 3-D")
-        goal = {}
-        gpath = directory / f"{name}.goal.json"
-        if gpath.exists():
-            try:
-                goal = json.loads(gpath.read_text())
-                off = np.asarray(goal["goal_offset"], float)
-                rot = goal.get("goal_rotation")
-                rot = None if rot is None else np.asarray(rot, float)
-                if off.shape != (3,) or (rot is not None and rot.shape != (3, 3)):
-                    raise ValueError("goal_offset must be 3 numbers, goal_rotation 3x3")
-            except (KeyError, TypeError, ValueError, json.JSONDecodeError) as e:
-                raise ValueError(f"primitive goal file {gpath} is malformed: {e}") from e
-            goal = {"goal_offset": off, "goal_rotation": rot}
-        out[name] = LearnedPrimitive(ds, **goal)
+        out[name] = ds
     return out
 
 
