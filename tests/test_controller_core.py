@@ -156,7 +156,7 @@ def test_block_grasp_turns_with_the_block(ctrl, kin):
     g = block + yaw_rotation(yaw) @ np.array(grasp)
     assert np.linalg.norm(pos - (g + [0, 0, PREGRASP])) < 0.012
     fingers = R[:, 1]
-    axis = yaw_rotation(yaw + finger_yaw)[:, 0]              # the block's x turned by the grasp
+    axis = yaw_rotation(yaw + finger_yaw)[:, 1]     # yaw 0: along y; green: along its x
     assert abs(abs(fingers @ axis) - 1) < 0.02
 
 
