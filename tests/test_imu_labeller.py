@@ -140,3 +140,54 @@ def test_seeded_and_validated():
         label_from_states({"block_green": np.zeros((100, 12))}, HZ, stamps)
     with pytest.raises(ValueError, match="ImuConfig.beta"):
         ImuConfig(beta=-1.0)
+
+
+def test_pybullet_block_carried_and_stacked():
+    """Real contacts: green is carried by a constraint and set onto yellow, then left to settle
+    (it creeps slowly in the physics; that creep must not read as motion)."""
+    import pybullet as p
+    cid = p.connect(p.DIRECT)
+    try:
+        p.setGravity(0, 0, -9.81, physicsClientId=cid)
+        p.setPhysicsEngineParameter(fixedTimeStep=1 / 240, numSolverIterations=50,
+                                    physicsClientId=cid)
+        plane = p.createCollisionShape(p.GEOM_PLANE, physicsClientId=cid)
+        p.createMultiBody(0, plane, physicsClientId=cid)
+        shape = p.createCollisionShape(p.GEOM_BOX, halfExtents=[0.025, 0.025, 0.02],
+                                       physicsClientId=cid)
+        bodies = {n: p.createMultiBody(0.1, shape, -1, pos, physicsClientId=cid) for n, pos in
+                  (("block_yellow", [0.5, 0, 0.02]), ("block_green", [0.4, 0.2, 0.02]),
+                   ("block_blue", [0.3, -0.2, 0.02]))}
+        for _ in range(100):
+            p.stepSimulation(physicsClientId=cid)
+        start, goal = np.array([0.4, 0.2, 0.02]), np.array([0.5, 0.0, 0.06])
+        t1, t2, cons = 2.0, 5.7, None
+        states = {n: [] for n in bodies}
+        for i in range(int(12 * 240)):
+            t = i / 240
+            if i % 2 == 0:
+                for n, b in bodies.items():
+                    pos, q = p.getBasePositionAndOrientation(b, physicsClientId=cid)
+                    lv, av = p.getBaseVelocity(b, physicsClientId=cid)
+                    states[n].append(np.r_[pos, q, lv, av])
+            if t1 <= t < t2:
+                if cons is None:
+                    cons = p.createConstraint(bodies["block_green"], -1, -1, -1, p.JOINT_FIXED,
+                                              [0, 0, 0], [0, 0, 0], start, physicsClientId=cid)
+                tau = min(1.0, (t - t1) / 3.3)
+                s, _ = _min_jerk(tau)
+                pos = start + (goal - start) * s + [0, 0, 0.08 * np.sin(np.pi * tau)]
+                p.changeConstraint(cons, pos, p.getQuaternionFromEuler([0, 0, 0.5 * s]),
+                                   maxForce=50, physicsClientId=cid)
+            elif cons is not None:
+                p.removeConstraint(cons, physicsClientId=cid)
+                cons = None
+            p.stepSimulation(physicsClientId=cid)
+    finally:
+        p.disconnect(cid)
+    stamps = np.arange(1, 120) / 10.0
+    labels = label_from_states({n: np.array(v) for n, v in states.items()}, 120.0, stamps,
+                               ImuConfig(), np.random.default_rng(0))
+    expected = _expected(stamps, [(t1, t2)], "G")
+    assert sum(a != b for a, b in zip(labels, expected)) <= 3, (labels, expected)
+    assert set(labels[int(t2 * 10) + 3:]) == {"_"}

@@ -16,7 +16,6 @@ from dataclasses import dataclass, fields
 from typing import Mapping
 
 import numpy as np
-from scipy.ndimage import median_filter
 
 from sil_common import contract
 
@@ -35,11 +34,15 @@ class ImuConfig:
     beta: float = 0.003
     calib_s: float = 0.5         # initial rest used to calibrate the gyro bias
     quant_step: float = 0.02     # quaternion component quantisation (~2.3 deg per step)
-    window_s: float = 0.2        # quantised-quaternion change measured over this span
-    rot_min: float = 0.05        # rad of quantised change that counts as motion (> 1 step)
-    accel_min: float = 0.06      # m/s^2 of smoothed linear acceleration that counts as motion
-    smooth_s: float = 0.1        # moving average of the linear acceleration
-    baseline_s: float = 2.0      # running median of |a| taken as gravity (absorbs the bias)
+    window_s: float = 0.3        # quantised-quaternion change measured over this span
+    # rad of quantised change that counts as motion: above the 3-cell diagonal (~0.07), so a
+    # slow creep (a block settling) flickering across cell borders is not motion
+    rot_min: float = 0.1
+    accel_min: float = 0.06      # m/s^2 of smoothed acceleration departure that counts as motion
+    smooth_s: float = 0.1        # moving average of the acceleration departure
+    # running median of the accelerometer, its resting reading: long against a move (a few s)
+    # so that the median stays on the rest around it
+    baseline_s: float = 8.0
     gap_s: float = 0.35          # motion gaps shorter than this are bridged
     min_run_s: float = 0.15      # motion blips shorter than this are dropped
     speed_ref: float = 0.05      # m/s and rad/s that weigh speed and turn rate in the change
@@ -179,16 +182,28 @@ def _moving_average(x: np.ndarray, n: int) -> np.ndarray:
     return np.convolve(np.pad(x, (n // 2, n - 1 - n // 2), mode="edge"), np.ones(n) / n, "valid")
 
 
+def _running_median(x: np.ndarray, window: int, stride: int) -> np.ndarray:
+    """Centred running median of (N,d) x, evaluated every ``stride`` samples and interpolated
+    (a full-rate median over seconds-long windows costs seconds per episode)."""
+    N = len(x)
+    centres = np.unique(np.r_[np.arange(0, N, max(stride, 1)), N - 1])
+    med = np.stack([np.median(x[max(0, c - window // 2):c + window // 2 + 1], axis=0)
+                    for c in centres])
+    return np.stack([np.interp(np.arange(N), centres, med[:, i]) for i in range(x.shape[1])], -1)
+
+
 def motion_signals(q: np.ndarray, accel: np.ndarray, imu_hz: float, config: ImuConfig
                    ) -> tuple[np.ndarray, np.ndarray]:
     """Per IMU sample: the motion flag (N,) and the change (N,) that ranks moving blocks.
 
     Motion evidence: the quantised quaternion turns by more than ``rot_min`` across
-    ``window_s``, or the linear acceleration (accelerometer rotated to the world by the fused
-    quaternion, minus gravity) exceeds ``accel_min``. The change is the block's speed, from the
-    linear acceleration integrated over its motion run with zero velocity at both ends (the
-    block rests before and after), plus its turn rate: a carried block outranks one that is
-    only jolted, even while the carry itself is not accelerating.
+    ``window_s``, or the accelerometer departs from its resting reading (gravity plus bias,
+    a running median) by more than ``accel_min``. The departure is taken in the body frame,
+    where it needs no orientation estimate: a small tilt error of the fusion would otherwise
+    read as a lasting acceleration (0.01 rad ~ 0.1 m/s^2). The change is the block's speed,
+    from that acceleration rotated to the world by the fused quaternion and integrated over
+    its motion run with zero velocity at both ends (the block rests before and after), plus its
+    turn rate: a carried block outranks one that is only jolted, even mid-carry.
     """
     N = len(q)
     qq = np.round(np.asarray(q) / config.quant_step) * config.quant_step
@@ -196,13 +211,11 @@ def motion_signals(q: np.ndarray, accel: np.ndarray, imu_hz: float, config: ImuC
     h = max(1, int(round(config.window_s * imu_hz / 2)))
     idx = np.arange(N)
     rot = quat_angle(qq[np.minimum(idx + h, N - 1)], qq[np.maximum(idx - h, 0)])
-    norm = np.linalg.norm(accel, axis=-1)
-    g_rest = median_filter(norm, size=max(3, int(config.baseline_s * imu_hz)), mode="nearest")
-    lin = np.einsum("nij,nj->ni", quat_to_matrix(q), accel)
-    lin[:, 2] -= g_rest
+    rest = _running_median(accel, max(3, int(config.baseline_s * imu_hz)), int(imu_hz / 4))
     n_smooth = int(round(config.smooth_s * imu_hz))
-    lin_s = np.stack([_moving_average(lin[:, i], n_smooth) for i in range(3)], -1)
-    flag = (rot > config.rot_min) | (np.linalg.norm(lin_s, axis=-1) > config.accel_min)
+    dep = np.stack([_moving_average(accel[:, i] - rest[:, i], n_smooth) for i in range(3)], -1)
+    flag = (rot > config.rot_min) | (np.linalg.norm(dep, axis=-1) > config.accel_min)
+    lin_s = np.einsum("nij,nj->ni", quat_to_matrix(q), dep)
     gap, min_run = config.gap_s * imu_hz, config.min_run_s * imu_hz
     for s, e in _runs(flag, False):
         if s > 0 and e < N and e - s < gap:
