@@ -1,0 +1,621 @@
+"""The ros2launch stand-in: start a graph of nodes, one process each, from a YAML description.
+
+    python -m sil_common.launcher DESCRIPTION.yaml [--task ABC] [--seed 3] [--record]
+        [-p talker.rate_hz:=20.0] [name:=value ...] [--domain-id 42]
+
+See docs/launcher.md for the description format. ROS-free: nodes are separate processes and only
+their environment and ``--ros-args`` command line come from here, so this module never imports
+rclpy. Each node runs in its own process group (its own session), so a signal reaches the node and
+anything it started, and the terminal's Ctrl-C reaches only the launcher, which then shuts the
+nodes down in order: SIGINT to all, wait, SIGTERM, wait, SIGKILL.
+"""
+from __future__ import annotations
+
+import argparse
+import ctypes
+import os
+import re
+import shlex
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import yaml
+
+from sil_common.contract import task_spec
+
+#: Launch arguments the launcher always knows (the description may change the defaults).
+#: run_dir's default is filled in at load time (runs/<UTC time>).
+STANDARD_ARGS = {"task": "ABCDEF", "scenario": "", "seed": 0, "rtf": 1.0, "record": False,
+                 "driver": "sim", "run_dir": ""}
+DRIVERS = ("sim", "external")
+RECORDER_MODULE = "sil_common.recorder_node"
+_SUBST = re.compile(r"\$\((arg|env)\s+([A-Za-z_][A-Za-z0-9_]*)(?:\s+([^)]*))?\)")
+_TRUE, _FALSE = ("true", "1", "yes", "on"), ("false", "0", "no", "off", "")
+
+
+class LaunchError(ValueError):
+    """A bad launch description or launch argument; the launcher starts nothing."""
+
+
+def default_domain_id() -> int:
+    """$ROS_DOMAIN_ID if set, else a per-user id in 102..201 (tests use 1..101), so two users of
+    one machine and the test suite do not see each other's graphs. The topic tool uses the same
+    default, so it finds a graph launched from another shell."""
+    env = os.environ.get("ROS_DOMAIN_ID", "").strip()
+    if env:
+        return parse_domain_id(env)
+    return 102 + os.getuid() % 100
+
+
+def parse_domain_id(value) -> int:
+    try:
+        d = int(value)
+    except (TypeError, ValueError):
+        raise LaunchError(f"domain id must be an integer 0..232, got {value!r}") from None
+    if not 0 <= d <= 232:  # Fast DDS port arithmetic allows 0..232
+        raise LaunchError(f"domain id must be in 0..232, got {d}")
+    return d
+
+
+# ---------------------------------------------------------------------------------------------
+# Values: typed launch arguments, rendering for `-p name:=value`
+# ---------------------------------------------------------------------------------------------
+
+def coerce(value, like, what: str):
+    """Convert ``value`` (usually a command-line string) to the type of ``like``."""
+    if isinstance(like, bool):
+        if isinstance(value, bool):
+            return value
+        s = str(value).strip().lower()
+        if s in _TRUE or s in _FALSE:
+            return s in _TRUE
+        raise LaunchError(f"{what}: expected true/false, got {value!r}")
+    if isinstance(like, (int, float)):
+        try:
+            v = float(value) if isinstance(like, float) else int(str(value).strip())
+        except ValueError:
+            raise LaunchError(f"{what}: expected {type(like).__name__}, got {value!r}") from None
+        return v
+    return value if isinstance(like, (list, tuple)) else str(value)
+
+
+def render_param(value) -> str:
+    """A value as rcl parses it after ``-p name:=`` (YAML): floats keep their point so strictly
+    typed double parameters accept them, strings that look like numbers stay strings."""
+    if isinstance(value, float):
+        return repr(value) if ("." in repr(value) or "e" in repr(value) or "n" in repr(value)) \
+            else repr(value) + ".0"
+    text = yaml.safe_dump(value, default_flow_style=True, width=1 << 20).strip()
+    return text[:-4].strip() if text.endswith("\n...") else text
+
+
+def parse_cli_value(text: str, like=None):
+    """A `-p` value from the command line, made to fit the type the parameter has in the node's
+    YAML / description (so `-p rate:=2` works for a float parameter)."""
+    try:
+        v = yaml.safe_load(text)
+    except yaml.YAMLError:
+        v = text
+    if like is None:
+        return v
+    if isinstance(like, float) and isinstance(v, int) and not isinstance(v, bool):
+        return float(v)
+    if isinstance(like, str) and not isinstance(v, str):
+        return text
+    return v
+
+
+# ---------------------------------------------------------------------------------------------
+# Description
+# ---------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class NodeSpec:
+    name: str
+    command: tuple[str, ...]            # argv before --ros-args
+    param_files: tuple[str, ...] = ()
+    overrides: tuple[tuple[str, object], ...] = ()
+    respawn: bool = False
+    respawn_delay: float = 1.0
+    respawn_max: int = 0                # 0: no limit
+    required: bool = False
+    env: tuple[tuple[str, str], ...] = ()
+    file_params: tuple[tuple[str, object], ...] = ()   # what the YAML files set (for typing)
+
+    def __post_init__(self):
+        if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", self.name):
+            raise LaunchError(f"node name {self.name!r} is not a valid ROS node name")
+        if self.respawn_delay < 0:
+            raise LaunchError(f"node {self.name}: respawn_delay must be >= 0, got "
+                              f"{self.respawn_delay}")
+        if self.respawn_max < 0:
+            raise LaunchError(f"node {self.name}: respawn_max must be >= 0, got {self.respawn_max}")
+
+    def argv(self) -> list[str]:
+        out = list(self.command) + ["--ros-args", "-r", f"__node:={self.name}"]
+        for f in self.param_files:
+            out += ["--params-file", f]
+        for k, v in self.overrides:
+            out += ["-p", f"{k}:={render_param(v)}"]
+        return out
+
+
+@dataclass(frozen=True)
+class LaunchDescription:
+    path: str
+    arguments: tuple[tuple[str, object], ...]
+    nodes: tuple[NodeSpec, ...]
+
+    def arg(self, name: str):
+        return dict(self.arguments)[name]
+
+
+def _substitute(value, args: dict, where: str):
+    """Replace $(arg x) / $(env X [default]) in strings; a string that is exactly one $(arg x)
+    takes the argument's typed value."""
+    if isinstance(value, list):
+        return [_substitute(v, args, where) for v in value]
+    if isinstance(value, dict):
+        return {k: _substitute(v, args, where) for k, v in value.items()}
+    if not isinstance(value, str):
+        return value
+
+    def lookup(m):
+        kind, name, default = m.group(1), m.group(2), m.group(3)
+        if kind == "arg":
+            if name not in args:
+                raise LaunchError(f"{where}: unknown launch argument $(arg {name}); known: "
+                                  f"{', '.join(sorted(args))}")
+            return args[name]
+        if name in os.environ:
+            return os.environ[name]
+        if default is None:
+            raise LaunchError(f"{where}: environment variable {name} is not set and "
+                              f"$(env {name}) has no default")
+        return default.strip()
+
+    def as_text(mm):
+        v = lookup(mm)
+        return v if isinstance(v, str) else render_param(v)
+
+    m = _SUBST.fullmatch(value.strip())
+    if m and m.group(1) == "arg":
+        return lookup(m)
+    return _SUBST.sub(as_text, value)
+
+
+def _condition(text, where: str) -> bool:
+    """`if:` values: a boolean, or "a == b" / "a != b" after substitution."""
+    if isinstance(text, bool):
+        return text
+    s = str(text).strip()
+    for op in ("==", "!="):
+        if op in s:
+            a, b = (x.strip().strip("'\"") for x in s.split(op, 1))
+            return (a == b) if op == "==" else (a != b)
+    if s.lower() in _TRUE or s.lower() in _FALSE:
+        return s.lower() in _TRUE
+    raise LaunchError(f"{where}: condition {text!r} is neither true/false nor 'a == b' / 'a != b'")
+
+
+def _read_yaml(path: Path, what: str):
+    try:
+        with open(path) as fh:
+            return yaml.safe_load(fh)
+    except FileNotFoundError:
+        raise LaunchError(f"{what} {path} does not exist") from None
+    except yaml.YAMLError as e:
+        raise LaunchError(f"{what} {path} is not valid YAML: {e}") from None
+
+
+def _params_in_file(path: Path, node: str) -> dict:
+    """The parameters a `<node>: ros__parameters:` file sets for ``node`` (checks the layout)."""
+    data = _read_yaml(path, f"parameter file for node {node}:")
+    if not isinstance(data, dict):
+        raise LaunchError(f"parameter file {path} must map node names to 'ros__parameters'")
+    found = {}
+    for key in ("/**", node, "/" + node):
+        sect = data.get(key)
+        if sect is None:
+            continue
+        if not isinstance(sect, dict) or not isinstance(sect.get("ros__parameters"), dict):
+            raise LaunchError(f"parameter file {path}: section {key!r} needs a "
+                              f"'ros__parameters:' mapping")
+        found.update(_flatten(sect["ros__parameters"]))
+    if not found:
+        raise LaunchError(f"parameter file {path} has no '{node}:' or '/**:' section, so it "
+                          f"would set nothing for node {node}; sections: {list(data)}")
+    return found
+
+
+def _flatten(d: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flatten(v, f"{prefix}{k}."))
+        else:
+            out[prefix + str(k)] = v
+    return out
+
+
+def load_description(path, launch_args: dict | None = None,
+                     param_overrides: dict | None = None, python: str | None = None
+                     ) -> LaunchDescription:
+    """Read a launch description, apply launch arguments (strings from the command line, coerced
+    to the type of each argument's default) and per-node parameter overrides
+    ({node: {param: text}}), and return it with every substitution done."""
+    path = Path(path).resolve()
+    data = _read_yaml(path, "launch description")
+    if not isinstance(data, dict) or not isinstance(data.get("nodes"), list):
+        raise LaunchError(f"launch description {path} needs a 'nodes:' list")
+    unknown = set(data) - {"arguments", "nodes", "global_parameters"}
+    if unknown:
+        raise LaunchError(f"launch description {path}: unknown keys {sorted(unknown)}")
+    defaults = dict(STANDARD_ARGS)
+    defaults["run_dir"] = "runs/" + time.strftime("%Y%m%d-%H%M%S", time.gmtime())
+    defaults.update(data.get("arguments") or {})
+    args = dict(defaults)
+    for k, v in (launch_args or {}).items():
+        if k not in defaults:
+            raise LaunchError(f"unknown launch argument {k!r}; known: {', '.join(sorted(defaults))}")
+        args[k] = coerce(v, defaults[k], f"launch argument {k}")
+    if args["driver"] not in DRIVERS:
+        raise LaunchError(f"launch argument driver must be one of {DRIVERS}, got {args['driver']!r}")
+    if args["task"]:
+        try:
+            task_spec(args["task"])
+        except ValueError as e:
+            raise LaunchError(f"launch argument task: {e}") from None
+    if float(args["rtf"]) <= 0:
+        raise LaunchError(f"launch argument rtf must be > 0, got {args['rtf']}")
+    if args["scenario"] and not Path(args["scenario"]).is_file():
+        raise LaunchError(f"launch argument scenario: file {args['scenario']!r} does not exist")
+
+    base, python = path.parent, python or sys.executable
+    global_params = _substitute(data.get("global_parameters") or {}, args, "global_parameters")
+    raw_nodes = list(data["nodes"])
+    if args["record"] and not any(isinstance(n, dict) and n.get("module") == RECORDER_MODULE
+                                  for n in raw_nodes):
+        # First in the list, so it is started first and stopped last: it sees the whole run.
+        raw_nodes.insert(0, {"name": "recorder", "module": RECORDER_MODULE,
+                             "overrides": {"output": "$(arg run_dir)/run.mcap"}})
+    nodes, overrides = [], {k: dict(v) for k, v in (param_overrides or {}).items()}
+    for i, raw in enumerate(raw_nodes):
+        where = f"{path.name}: nodes[{i}]"
+        if not isinstance(raw, dict) or "name" not in raw:
+            raise LaunchError(f"{where} must be a mapping with at least 'name'")
+        raw = _substitute(raw, args, where)
+        name = str(raw["name"])
+        where = f"{path.name}: node {name}"
+        bad = set(raw) - {"name", "module", "script", "executable", "args", "parameters",
+                          "overrides", "respawn", "respawn_delay", "respawn_max", "required",
+                          "env", "if"}
+        if bad:
+            raise LaunchError(f"{where}: unknown keys {sorted(bad)}")
+        if "if" in raw and not _condition(raw["if"], where):
+            overrides.pop(name, None)
+            continue
+        kinds = [k for k in ("module", "script", "executable") if k in raw]
+        if len(kinds) != 1:
+            raise LaunchError(f"{where}: give exactly one of module / script / executable")
+        if "module" in raw:
+            cmd = [python, "-m", str(raw["module"])]
+        elif "script" in raw:
+            script = (base / str(raw["script"])).resolve()
+            if not script.is_file():
+                raise LaunchError(f"{where}: script {script} does not exist")
+            cmd = [python, str(script)]
+        else:
+            exe = raw["executable"]
+            cmd = shlex.split(exe) if isinstance(exe, str) else [str(x) for x in exe]
+        cmd += [str(a) for a in raw.get("args") or []]
+        files = [str((base / str(f)).resolve()) for f in raw.get("parameters") or []]
+        file_params = {}
+        for f in files:
+            file_params.update(_params_in_file(Path(f), name))
+        ovr = {**global_params, **(raw.get("overrides") or {})}
+        known = {**file_params, **ovr}
+        for k, text in overrides.pop(name, {}).items():
+            ovr[k] = parse_cli_value(text, known.get(k))
+        nodes.append(NodeSpec(
+            name=name, command=tuple(cmd), param_files=tuple(files),
+            overrides=tuple(ovr.items()), respawn=coerce(raw.get("respawn", False), True,
+                                                         f"{where}: respawn"),
+            respawn_delay=coerce(raw.get("respawn_delay", 1.0), 1.0, f"{where}: respawn_delay"),
+            respawn_max=coerce(raw.get("respawn_max", 0), 0, f"{where}: respawn_max"),
+            required=coerce(raw.get("required", False), True, f"{where}: required"),
+            env=tuple((str(k), str(v)) for k, v in (raw.get("env") or {}).items()),
+            file_params=tuple(file_params.items())))
+    if overrides:
+        raise LaunchError(f"parameter overrides for nodes not in the launch: {sorted(overrides)}; "
+                          f"nodes: {[n.name for n in nodes]}")
+    names = [n.name for n in nodes]
+    if len(set(names)) != len(names):
+        raise LaunchError(f"{path.name}: duplicate node names {names}")
+    return LaunchDescription(str(path), tuple(args.items()), tuple(nodes))
+
+
+# ---------------------------------------------------------------------------------------------
+# Running
+# ---------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class LauncherConfig:
+    domain_id: int = field(default_factory=default_domain_id)
+    discovery_range: str = "LOCALHOST"
+    sigint_timeout_s: float = 5.0
+    sigterm_timeout_s: float = 3.0
+    color: bool = False
+    poll_s: float = 0.05
+
+    def __post_init__(self):
+        parse_domain_id(self.domain_id)
+        if self.discovery_range not in ("LOCALHOST", "SUBNET", "SYSTEM_DEFAULT", "OFF"):
+            raise LaunchError(f"discovery_range must be LOCALHOST, SUBNET, SYSTEM_DEFAULT or OFF, "
+                              f"got {self.discovery_range!r}")
+        for name in ("sigint_timeout_s", "sigterm_timeout_s", "poll_s"):
+            if getattr(self, name) <= 0:
+                raise LaunchError(f"{name} must be > 0, got {getattr(self, name)}")
+
+
+_COLORS = ("36", "32", "33", "35", "34", "31", "96", "92", "93", "95")
+_PR_SET_PDEATHSIG = 1
+
+
+def _die_with_parent():
+    # A launcher killed with SIGKILL cannot clean up; the kernel then sends SIGTERM to its
+    # direct children. Runs in the child between fork and exec.
+    try:
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
+    except OSError:
+        pass
+
+
+class _Proc:
+    def __init__(self, spec: NodeSpec):
+        self.spec = spec
+        self.popen: subprocess.Popen | None = None
+        self.reader: threading.Thread | None = None
+        self.restarts = 0
+        self.restart_at: float | None = None
+        self.exit_code: int | None = None
+        self.done = False      # exited and will not be restarted
+
+
+class Launcher:
+    """Starts the description's nodes and supervises them until a signal or until all exit."""
+
+    def __init__(self, description: LaunchDescription, config: LauncherConfig | None = None,
+                 out=None):
+        self.desc, self.cfg = description, config or LauncherConfig()
+        self.out = out or sys.stdout
+        self._lock = threading.Lock()
+        self._procs = [_Proc(s) for s in description.nodes]
+        self._stop = threading.Event()
+        self._failed_required: str | None = None
+        self._failures: list[str] = []
+
+    # -- output --------------------------------------------------------------------------------
+    def _emit(self, tag: str, line: str, color: str | None = None) -> None:
+        prefix = f"\033[{color}m[{tag}]\033[0m" if (self.cfg.color and color) else f"[{tag}]"
+        with self._lock:
+            self.out.write(f"{prefix} {line}\n")
+            self.out.flush()
+
+    def log(self, line: str) -> None:
+        self._emit("launcher", line, "1")
+
+    def _pump(self, proc: _Proc, stream, color: str) -> None:
+        for raw in iter(stream.readline, b""):
+            self._emit(proc.spec.name, raw.decode(errors="replace").rstrip("\n"), color)
+        stream.close()
+
+    # -- processes -----------------------------------------------------------------------------
+    def env(self, spec: NodeSpec) -> dict:
+        env = dict(os.environ)
+        env.update(ROS_DOMAIN_ID=str(self.cfg.domain_id),
+                   ROS_AUTOMATIC_DISCOVERY_RANGE=self.cfg.discovery_range,
+                   PYTHONUNBUFFERED="1", RCUTILS_COLORIZED_OUTPUT="0")
+        env.update(dict(spec.env))
+        return env
+
+    def _start(self, proc: _Proc) -> None:
+        color = _COLORS[self._procs.index(proc) % len(_COLORS)]
+        proc.popen = subprocess.Popen(
+            proc.spec.argv(), env=self.env(proc.spec), stdin=subprocess.DEVNULL,
+            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True,
+            preexec_fn=_die_with_parent)
+        proc.exit_code, proc.restart_at = None, None
+        proc.reader = threading.Thread(target=self._pump, args=(proc, proc.popen.stdout, color),
+                                       daemon=True)
+        proc.reader.start()
+        again = f" (restart {proc.restarts})" if proc.restarts else ""
+        self.log(f"started {proc.spec.name} pid {proc.popen.pid}{again}")
+
+    def pids(self) -> list[int]:
+        return [p.popen.pid for p in self._procs if p.popen and p.popen.poll() is None]
+
+    def _reap(self, proc: _Proc) -> None:
+        code = proc.popen.returncode
+        proc.exit_code = code
+        if proc.reader:
+            proc.reader.join(timeout=1.0)
+        how = f"signal {signal.Signals(-code).name}" if code < 0 else f"exit code {code}"
+        if self._stop.is_set():
+            proc.done = True
+            return
+        spec = proc.spec
+        if spec.respawn and (spec.respawn_max == 0 or proc.restarts < spec.respawn_max):
+            proc.restarts += 1
+            proc.restart_at = time.monotonic() + spec.respawn_delay
+            self.log(f"{spec.name} (pid {proc.popen.pid}) died with {how}; respawning in "
+                     f"{spec.respawn_delay:g} s (restart {proc.restarts})")
+            return
+        proc.done = True
+        self.log(f"{spec.name} (pid {proc.popen.pid}) exited with {how}")
+        if code != 0:
+            self._failures.append(spec.name)
+        if spec.required:
+            self._failed_required = spec.name
+            self.log(f"{spec.name} is required: shutting down")
+            self._stop.set()
+
+    def _signal_groups(self, sig: int, procs) -> None:
+        for p in procs:
+            try:
+                os.killpg(p.popen.pid, sig)
+            except (ProcessLookupError, PermissionError):
+                pass
+
+    def _wait(self, procs, timeout: float) -> list[_Proc]:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            if all(p.popen.poll() is not None for p in procs):
+                break
+            time.sleep(0.02)
+        return [p for p in procs if p.popen.poll() is None]
+
+    def shutdown(self) -> None:
+        """SIGINT to every node (last started first), then SIGTERM, then SIGKILL, each after
+        its timeout; finally SIGKILL to any process left in the nodes' groups."""
+        self._stop.set()
+        running = [p for p in reversed(self._procs) if p.popen and p.popen.poll() is None]
+        for sig, timeout in ((signal.SIGINT, self.cfg.sigint_timeout_s),
+                             (signal.SIGTERM, self.cfg.sigterm_timeout_s),
+                             (signal.SIGKILL, 5.0)):
+            if not running:
+                break
+            self.log(f"sending {sig.name} to {', '.join(p.spec.name for p in running)}")
+            self._signal_groups(sig, running)
+            running = self._wait(running, timeout)
+        started = [p for p in self._procs if p.popen]
+        self._signal_groups(signal.SIGKILL, started)  # leftovers of a node's own children
+        for p in started:
+            if p.done:
+                continue
+            p.popen.wait()
+            self._reap(p)
+            self.log(f"{p.spec.name} stopped ({p.exit_code})")
+
+    def run(self) -> int:
+        """Start everything, supervise, shut down; return 0 for a signal-initiated or clean end,
+        1 if a required node or any node without respawn failed."""
+        prev = {s: signal.signal(s, lambda *_: self._stop.set())
+                for s in (signal.SIGINT, signal.SIGTERM)}
+        try:
+            self.log(f"ROS_DOMAIN_ID={self.cfg.domain_id} ROS_AUTOMATIC_DISCOVERY_RANGE="
+                     f"{self.cfg.discovery_range}; launch arguments: "
+                     + " ".join(f"{k}={v}" for k, v in self.desc.arguments))
+            for p in self._procs:
+                if self._stop.is_set():
+                    break
+                self._start(p)
+            while not self._stop.is_set():
+                now = time.monotonic()
+                for p in self._procs:
+                    if p.done or p.popen is None:
+                        continue
+                    if p.restart_at is not None:
+                        if now >= p.restart_at:
+                            self._start(p)
+                    elif p.popen.poll() is not None:
+                        self._reap(p)
+                if all(p.done for p in self._procs):
+                    break
+                self._stop.wait(self.cfg.poll_s)
+            self.shutdown()
+        finally:
+            for s, h in prev.items():
+                signal.signal(s, h)
+        return 1 if (self._failed_required or self._failures) else 0
+
+
+# ---------------------------------------------------------------------------------------------
+# Command line
+# ---------------------------------------------------------------------------------------------
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="launch.py", description="Start a graph of ROS 2 nodes from a YAML launch "
+        "description (the ros2launch stand-in; docs/launcher.md).")
+    ap.add_argument("description", help="launch description YAML")
+    ap.add_argument("launch_args", nargs="*", metavar="name:=value",
+                    help="launch arguments, substituted for $(arg name) in the description")
+    ap.add_argument("-p", "--param", action="append", default=[], metavar="NODE.PARAM:=VALUE",
+                    help="parameter override for one node (after its YAML files)")
+    ap.add_argument("--task", help="launch argument task (contract task name)")
+    ap.add_argument("--scenario", help="launch argument scenario (scenario file)")
+    ap.add_argument("--seed", help="launch argument seed")
+    ap.add_argument("--rtf", help="launch argument rtf (real-time factor)")
+    ap.add_argument("--record", action=argparse.BooleanOptionalAction, default=None,
+                    help="record all topics to $(arg run_dir)/run.mcap")
+    ap.add_argument("--driver", choices=DRIVERS, help="sim: start the simulator bridge; "
+                    "external: a real arm driver provides its topics")
+    ap.add_argument("--run-dir", help="launch argument run_dir (default runs/<UTC time>)")
+    ap.add_argument("--domain-id", type=int, default=None,
+                    help="ROS_DOMAIN_ID for every node (default: $ROS_DOMAIN_ID, else a "
+                    "per-user id 102..201)")
+    ap.add_argument("--discovery-range", default=None,
+                    help="ROS_AUTOMATIC_DISCOVERY_RANGE (default LOCALHOST; SUBNET to spread "
+                    "nodes over hosts)")
+    ap.add_argument("--sigint-timeout", type=float, default=5.0)
+    ap.add_argument("--sigterm-timeout", type=float, default=3.0)
+    ap.add_argument("--color", action=argparse.BooleanOptionalAction, default=None,
+                    help="colour the [name] prefixes (default: when stdout is a terminal)")
+    ap.add_argument("--dry-run", action="store_true",
+                    help="print each node's command line and environment, start nothing")
+    return ap
+
+
+def parse_assignments(items, what: str) -> dict:
+    out = {}
+    for item in items:
+        if ":=" not in item:
+            raise LaunchError(f"{what} {item!r} must look like name:=value")
+        k, v = item.split(":=", 1)
+        out[k.strip()] = v
+    return out
+
+
+def main(argv=None) -> int:
+    a = build_parser().parse_intermixed_args(argv)
+    try:
+        largs = parse_assignments(a.launch_args, "launch argument")
+        for k in ("task", "scenario", "seed", "rtf", "driver", "record"):
+            if getattr(a, k) is not None:
+                largs[k] = getattr(a, k)
+        if a.run_dir is not None:
+            largs["run_dir"] = a.run_dir
+        povr: dict[str, dict] = {}
+        for k, v in parse_assignments(a.param, "parameter override").items():
+            if "." not in k:
+                raise LaunchError(f"parameter override {k!r} must name its node: NODE.PARAM:=VALUE")
+            node, param = k.split(".", 1)
+            povr.setdefault(node, {})[param] = v
+        desc = load_description(a.description, largs, povr)
+        cfg = LauncherConfig(
+            domain_id=a.domain_id if a.domain_id is not None else default_domain_id(),
+            discovery_range=a.discovery_range or os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE")
+            or "LOCALHOST",
+            sigint_timeout_s=a.sigint_timeout, sigterm_timeout_s=a.sigterm_timeout,
+            color=sys.stdout.isatty() if a.color is None else a.color)
+    except LaunchError as e:
+        print(f"[launcher] error: {e}", file=sys.stderr)
+        return 2
+    launcher = Launcher(desc, cfg)
+    if a.dry_run:
+        for spec in desc.nodes:
+            print(f"[{spec.name}] ROS_DOMAIN_ID={cfg.domain_id} "
+                  f"ROS_AUTOMATIC_DISCOVERY_RANGE={cfg.discovery_range} "
+                  + shlex.join(spec.argv()))
+        return 0
+    return launcher.run()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

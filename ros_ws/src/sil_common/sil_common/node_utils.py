@@ -1,0 +1,270 @@
+"""ROS helpers every node shell uses: parameters from a config dataclass, /diagnostics, and the
+standard main (init, spin, clean shutdown).
+
+A node shell is then::
+
+    class MyNode(Node):
+        def __init__(self):
+            super().__init__("my_node")
+            self.cfg = declare_params_from_dataclass(self, MyConfig)   # exits 2 on bad config
+            self.diag = Diagnostics(self, expected_rate_hz=20.0, max_input_age_s=0.5)
+
+    def main(args=None):
+        sys.exit(run_node(MyNode, args))
+
+Message <-> numpy converters are ROS-free and live in ``sil_common.msg_convert``.
+"""
+from __future__ import annotations
+
+import dataclasses
+import os
+import sys
+import typing
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.exceptions import ParameterException, ParameterUninitializedException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.parameter import Parameter
+
+from sil_common.contract import TOPICS
+from sil_common.msg_convert import stamp_to_ns
+from sil_common.rate_stats import RateMeter
+from sil_common.ros_qos import topic_qos
+
+
+class NodeConfigError(Exception):
+    """The node's parameters do not make a valid config; already logged, the node exits 2."""
+
+
+# ---------------------------------------------------------------------------------------------
+# Parameters from a frozen config dataclass
+# ---------------------------------------------------------------------------------------------
+
+_SCALAR = {bool: Parameter.Type.BOOL, int: Parameter.Type.INTEGER,
+           float: Parameter.Type.DOUBLE, str: Parameter.Type.STRING}
+_ARRAY = {bool: Parameter.Type.BOOL_ARRAY, int: Parameter.Type.INTEGER_ARRAY,
+          float: Parameter.Type.DOUBLE_ARRAY, str: Parameter.Type.STRING_ARRAY}
+
+
+def _param_type(cls, name: str, hint):
+    """(Parameter.Type, element type, is_array) for a field's type hint."""
+    if hint in _SCALAR:
+        return _SCALAR[hint], hint, False
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if origin in (tuple, list) and args and args[0] in _ARRAY and (
+            origin is list or len(args) == 1 or (len(args) == 2 and args[1] is Ellipsis)
+            or all(a is args[0] for a in args)):
+        return _ARRAY[args[0]], args[0], True
+    raise TypeError(f"{cls.__name__}.{name}: type {hint!r} cannot be a ROS parameter "
+                    f"(use bool, int, float, str or tuple[X, ...] of those, or a nested dataclass)")
+
+
+def _fail(node, msg: str):
+    node.get_logger().error(msg)
+    raise NodeConfigError(msg)
+
+
+def declare_params_from_dataclass(node, config_cls, prefix: str = ""):
+    """Declare one ROS parameter per field of ``config_cls`` (defaults from the dataclass;
+    nested dataclasses become ``outer.inner`` names) and return the built frozen config.
+
+    Parameter values of the wrong type (rclpy is strict: ``-p rate:=2`` for a float fails) and
+    the config's own ``__post_init__`` validation errors are logged and raise NodeConfigError,
+    which ``run_node`` turns into exit code 2.
+    """
+    if not dataclasses.is_dataclass(config_cls):
+        raise TypeError(f"{config_cls!r} is not a dataclass")
+    hints = typing.get_type_hints(config_cls)
+    values = {}
+    for f in dataclasses.fields(config_cls):
+        if not f.init:
+            continue
+        name, hint = prefix + f.name, hints[f.name]
+        if dataclasses.is_dataclass(hint):
+            values[f.name] = declare_params_from_dataclass(node, hint, name + ".")
+            continue
+        if f.default is not dataclasses.MISSING:
+            default = f.default
+        elif f.default_factory is not dataclasses.MISSING:
+            default = f.default_factory()
+        else:
+            raise TypeError(f"{config_cls.__name__}.{f.name} has no default; every config "
+                            f"field needs one to be a ROS parameter")
+        ptype, elem, is_array = _param_type(config_cls, f.name, hint)
+        if is_array:
+            default = [elem(v) for v in default]
+        else:
+            default = elem(default)  # a float field with default 2 must still declare a double
+        try:
+            # An empty list cannot carry its element type, so declare it typed-but-unset.
+            node.declare_parameter(name, ptype if is_array and not default else default)
+            try:
+                value = node.get_parameter(name).value
+            except ParameterUninitializedException:
+                value = default
+        except ParameterException as e:
+            hint_txt = " (a float parameter needs a decimal point: 2.0, not 2)" \
+                if ptype in (Parameter.Type.DOUBLE, Parameter.Type.DOUBLE_ARRAY) else ""
+            _fail(node, f"parameter {name!r}: {e}{hint_txt}")
+        values[f.name] = tuple(value) if is_array else value
+    try:
+        return config_cls(**values)
+    except (ValueError, TypeError) as e:
+        _fail(node, f"invalid {config_cls.__name__} from parameters: {e}")
+
+
+# ---------------------------------------------------------------------------------------------
+# Diagnostics
+# ---------------------------------------------------------------------------------------------
+
+OK, WARN, ERROR, STALE = (DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR,
+                          DiagnosticStatus.STALE)
+_LEVEL_NAME = {OK: "OK", WARN: "WARN", ERROR: "ERROR", STALE: "STALE"}
+
+
+class Diagnostics:
+    """Publishes one DiagnosticStatus for the node on /diagnostics every ``period_s``.
+
+    The node calls ``tick()`` once per cycle it completes (its rate), ``input(stamp)`` when an
+    input arrives (its age), and ``latency_from(stamp)`` when it publishes a result derived from a
+    stamped input. Times are on the node clock, so they follow /clock under use_sim_time.
+    The level is WARN when the rate is below 80% of ``expected_rate_hz`` or the input is older
+    than ``max_input_age_s``, raised further by ``set_status``.
+    """
+
+    def __init__(self, node, expected_rate_hz: float | None = None,
+                 max_input_age_s: float | None = None, period_s: float = 1.0,
+                 window: int = 50):
+        if period_s <= 0:
+            raise ValueError(f"period_s must be > 0, got {period_s}")
+        self._node = node
+        self.expected_rate_hz = expected_rate_hz
+        self.max_input_age_s = max_input_age_s
+        self._rate = RateMeter(window)
+        self._latencies: list[float] = []
+        self._window = window
+        self._last_input_ns: int | None = None
+        self._level, self._message = OK, ""
+        self._values: dict[str, str] = {}
+        self._pub = node.create_publisher(DiagnosticArray, TOPICS["diagnostics"].name,
+                                          topic_qos("diagnostics"))
+        self._timer = node.create_timer(period_s, self.publish)
+
+    def _now_ns(self) -> int:
+        return self._node.get_clock().now().nanoseconds
+
+    def tick(self) -> None:
+        self._rate.tick(self._now_ns() * 1e-9)
+
+    def input(self, stamp=None) -> None:
+        """Note an input; ``stamp`` (builtin_interfaces/Time or ns) defaults to now."""
+        self._last_input_ns = self._now_ns() if stamp is None else (
+            stamp if isinstance(stamp, int) else stamp_to_ns(stamp))
+
+    def latency_from(self, stamp) -> float:
+        lat = (self._now_ns() - (stamp if isinstance(stamp, int) else stamp_to_ns(stamp))) * 1e-9
+        self._latencies = (self._latencies + [lat])[-self._window:]
+        return lat
+
+    def input_age_s(self) -> float | None:
+        return None if self._last_input_ns is None else (self._now_ns() - self._last_input_ns) * 1e-9
+
+    def set_status(self, level: int, message: str = "") -> None:
+        if level not in _LEVEL_NAME:
+            raise ValueError(f"diagnostic level must be one of {list(_LEVEL_NAME)}, got {level!r}")
+        self._level, self._message = level, message
+
+    def set_value(self, key: str, value) -> None:
+        self._values[key] = str(value)
+
+    def status(self) -> DiagnosticStatus:
+        now_s = self._now_ns() * 1e-9
+        rs = self._rate.stats(now_s, stale_after_s=max(2.0, 5.0 / (self.expected_rate_hz or 1)))
+        rate = rs.rate_hz if rs else 0.0
+        age = self.input_age_s()
+        level, problems = OK, []
+        if self.expected_rate_hz and rate < 0.8 * self.expected_rate_hz:
+            level = WARN
+            problems.append(f"rate {rate:.2f} Hz < expected {self.expected_rate_hz:.2f} Hz")
+        if self.max_input_age_s is not None and (age is None or age > self.max_input_age_s):
+            level = WARN
+            problems.append("no input yet" if age is None else
+                            f"input {age:.2f} s old > {self.max_input_age_s:.2f} s")
+        if self._level > level:
+            level = self._level
+        if self._message:
+            problems.insert(0, self._message)
+        lat = sorted(self._latencies)
+        values = {"rate_hz": f"{rate:.3f}",
+                  "period_std_ms": f"{rs.period_std_s * 1e3:.3f}" if rs else "nan",
+                  "input_age_s": "nan" if age is None else f"{age:.3f}",
+                  "latency_median_ms": f"{lat[len(lat) // 2] * 1e3:.3f}" if lat else "nan",
+                  "latency_max_ms": f"{lat[-1] * 1e3:.3f}" if lat else "nan",
+                  "level": _LEVEL_NAME[level], **self._values}
+        name = self._node.get_fully_qualified_name()
+        return DiagnosticStatus(level=level, name=name.lstrip("/"), hardware_id=name,
+                                message="; ".join(problems) or "ok",
+                                values=[KeyValue(key=k, value=v) for k, v in values.items()])
+
+    def publish(self) -> None:
+        arr = DiagnosticArray()
+        arr.header.stamp = self._node.get_clock().now().to_msg()
+        arr.status = [self.status()]
+        self._pub.publish(arr)
+
+
+# ---------------------------------------------------------------------------------------------
+# Standard main
+# ---------------------------------------------------------------------------------------------
+
+def make_executor(kind: str | None = None):
+    """'single' (SingleThreadedExecutor) or 'events' (rclpy.experimental.EventsExecutor);
+    default from $SIL_EXECUTOR, else 'single'. Measured with these wheels: EventsExecutor runs
+    timers at about half the CPU, but its subscriptions delivered nothing, so it is opt-in only
+    for timer-only nodes."""
+    kind = kind or os.environ.get("SIL_EXECUTOR", "single")
+    if kind == "events":
+        from rclpy.experimental import EventsExecutor
+        return EventsExecutor()
+    if kind == "single":
+        return SingleThreadedExecutor()
+    raise ValueError(f"executor must be 'events' or 'single', got {kind!r}")
+
+
+def run_node(node_cls, args=None, executor: str | None = None, **node_kwargs) -> int:
+    """Init rclpy, build ``node_cls(**node_kwargs)``, spin until SIGINT / SIGTERM / shutdown,
+    clean up, and return the process exit code: 0 on a signal or a clean stop, 2 for a bad
+    config (NodeConfigError), 1 for any other error (logged with its traceback)."""
+    rclpy.init(args=sys.argv if args is None else args)
+    node, code = None, 0
+    try:
+        node = node_cls(**node_kwargs)
+        exe = make_executor(executor)
+        exe.add_node(node)
+        # EventsExecutor.spin() of these wheels never returns, not even on SIGINT (measured);
+        # spin_once in a loop behaves.
+        while rclpy.ok():
+            exe.spin_once(timeout_sec=0.1)
+    except NodeConfigError:
+        code = 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        code = 0
+    except SystemExit as e:
+        code = e.code if isinstance(e.code, int) else (0 if e.code is None else 1)
+    except Exception:  # noqa: BLE001 -- the one place a node's crash is reported
+        import traceback
+        text = traceback.format_exc()
+        if node is not None:
+            node.get_logger().fatal(f"node crashed:\n{text}")
+        else:
+            print(text, file=sys.stderr)
+        code = 1
+    finally:
+        if node is not None:
+            try:
+                node.destroy_node()
+            except Exception:  # noqa: BLE001 -- shutting down anyway
+                pass
+        rclpy.try_shutdown()
+    return code
