@@ -28,14 +28,25 @@ def domain_of(task: str) -> str:
 
 def episode_key(ref) -> str:
     """A stable id for an episode ref (its id, else its directory)."""
-    for attr in ("episode_id", "id", "name"):
+    for attr in ("id", "episode_id", "name"):
         v = getattr(ref, attr, None)
         if v:
             return str(v)
-    path = getattr(ref, "path", None) or getattr(ref, "root", None)
+    path = getattr(ref, "path", None)
     if path is None:
         raise ValueError(f"episode ref {ref!r} has no id, name or path to key the cache by")
     return str(path)
+
+
+def content_key(ref) -> str:
+    """What the cached embeddings of an episode depend on: its frames. The format stores the
+    sha256 of rgb.npz; without it, fall back to where it lives plus its labels."""
+    files = getattr(ref, "info", {}).get("files", {}) if hasattr(ref, "info") else {}
+    sha = files.get("rgb.npz", {}).get("sha256")
+    if sha:
+        return sha
+    where = str(getattr(ref, "path", "")) or episode_key(ref)
+    return hashlib.sha1(f"{where}|{ref.labels}|{getattr(ref, 'seed', '')}".encode()).hexdigest()
 
 
 @dataclass
@@ -86,9 +97,8 @@ def embed_episodes(cnn, refs, table: SymbolTable, cache: Path | None, desc: str 
     fp = cnn_fingerprint(cnn)
     out = []
     for r in tqdm(refs, desc=desc, unit="ep", leave=False):
-        key = episode_key(r)
-        f = None if cache is None else \
-            cache / fp / (hashlib.sha1(key.encode()).hexdigest()[:20] + ".npz")
+        key = content_key(r)
+        f = None if cache is None else cache / fp / (key[:24] + ".npz")
         emb = None
         if f is not None and f.is_file():
             try:
@@ -104,7 +114,8 @@ def embed_episodes(cnn, refs, table: SymbolTable, cache: Path | None, desc: str 
                 tmp = f.with_suffix(".tmp.npz")
                 np.savez(tmp, emb=emb, key=np.array(key))
                 tmp.replace(f)
-        out.append(Episode(key, r.task, emb, np.array(table.encode(r.labels), dtype=np.int64)))
+        labels = np.array(table.encode(r.labels), dtype=np.int64)
+        out.append(Episode(episode_key(r), r.task, emb, labels))
     return out
 
 
@@ -160,8 +171,30 @@ class Windows:
         return x, sym, target, self.task[rows]
 
 
+def frame_accuracy(cnn, episodes: list[Episode]) -> float:
+    """Per-frame accuracy of the CNN's classifier head, read off the cached embeddings (the head
+    sits on the 16-d layer, so no second pass over the frames is needed)."""
+    with torch.no_grad():
+        right = sum(int((cnn.head(torch.from_numpy(e.emb)).argmax(1).numpy() == e.labels).sum())
+                    for e in episodes)
+    return right / max(1, sum(len(e.labels) for e in episodes))
+
+
+def _json_clean(obj):
+    """NaN -> null (strict JSON), numpy scalars -> Python, keys -> str."""
+    if isinstance(obj, dict):
+        return {str(k): _json_clean(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_json_clean(v) for v in obj]
+    if isinstance(obj, (np.floating, float)):
+        return None if np.isnan(obj) else float(obj)
+    if isinstance(obj, np.integer):
+        return int(obj)
+    return obj
+
+
 def save_json(path: Path, obj) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(obj, indent=2, sort_keys=True, default=float) + "\n")
+    tmp.write_text(json.dumps(_json_clean(obj), indent=2, sort_keys=True) + "\n")
     tmp.replace(path)

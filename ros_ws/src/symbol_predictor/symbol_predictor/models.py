@@ -52,7 +52,7 @@ class EmbeddingConfig:
     embed_dim: int = 16                 # the paper's 16-unit layer
     backbone: str = "cnn"               # "cnn" (trained from scratch) | "resnet50"
     input_size: int = 64                # frames are resized to input_size^2 first
-    channels: tuple[int, ...] = (24, 48, 96, 128)
+    channels: tuple[int, ...] = (16, 32, 64, 128)
     dropout: float = 0.1
     resnet_weights: str = ""            # local torchvision-layout state dict (backbone=resnet50)
 
@@ -156,7 +156,11 @@ def load_resnet50_weights(trunk: ResNet50, path: str | Path) -> None:
         raise ValueError(f"ResNet50 weights file {path} holds a {type(state).__name__}, expected "
                          f"a state dict")
     state = {k: v for k, v in state.items() if not k.startswith("fc.")}
-    missing, unexpected = trunk.load_state_dict(state, strict=False)
+    try:
+        missing, unexpected = trunk.load_state_dict(state, strict=False)
+    except RuntimeError as e:       # shape mismatches
+        raise ValueError(f"ResNet50 weights file {path} does not match a resnet50: "
+                         f"{str(e).splitlines()[-1].strip()[:200]}") from None
     if missing or unexpected:
         raise ValueError(f"ResNet50 weights file {path} does not match a resnet50: missing "
                          f"{missing[:3]}..., unexpected {unexpected[:3]}...")

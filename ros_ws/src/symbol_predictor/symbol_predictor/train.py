@@ -26,7 +26,7 @@ from sil_common.contract import ALL_TASKS, MANIP_TASKS, symbol_table_for
 from . import metrics
 from .checkpoint import save_checkpoint
 from .data import DOMAINS, Episode, Windows, domain_of, embed_episodes, episodes_of, \
-    frame_samples, save_json
+    frame_accuracy, frame_samples, save_json
 from .models import SEQ_KINDS, EmbeddingConfig, EmbeddingNet, build, resize_frames
 from .streaming import predict_episodes
 
@@ -142,7 +142,7 @@ def train_loop(model, n: int, loss_fn, val_fn, cfg: FitConfig, desc: str) -> dic
             torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
             opt.step()
             sched.step()
-            total += float(loss)
+            total += float(loss.detach())
         model.eval()
         score = float(val_fn())
         hist["loss"].append(total / steps)
@@ -239,19 +239,21 @@ def train_all(dataset, out: Path, cfg: TrainConfig = TrainConfig(), cache: Path 
         hist = fit_cnn(cnn, tr, va, cfg.cnn, f"cnn {dom}")
         n_train = len(tr[0])
         del tr, va
+        train_s = round(time.time() - t0, 1)
+        embedded = {sp: embed_episodes(cnn, rs, table, cache, f"embed {dom}/{sp}")
+                    for sp, rs in refs.items()}
         meta = {"data": dmeta, "domain": dom, "symbols": "".join(table.symbols),
                 "fit": asdict(cfg.cnn), "history": hist, "train_frames": n_train,
-                "train_s": round(time.time() - t0, 1),
+                "train_s": train_s,
                 "metrics": {"val_frame_accuracy": 1 - min(hist["val_score"]),
-                            "test_frame_accuracy": cnn_accuracy(cnn, refs["test"], table)}}
+                            "test_frame_accuracy": frame_accuracy(cnn, embedded["test"])}}
         save_checkpoint(out / f"embedding_{dom}.pt", cnn, meta)
         plot_curves(out / "curves" / f"embedding_{dom}.png", f"embedding CNN ({dom})", hist)
         summary["models"][f"embedding_{dom}"] = meta["metrics"]
         tqdm.write(f"embedding {dom}: val acc {meta['metrics']['val_frame_accuracy']:.4f} "
                    f"test acc {meta['metrics']['test_frame_accuracy']:.4f} "
                    f"({meta['train_s']} s, {n_train} frames)")
-        for sp, rs in refs.items():
-            eps = embed_episodes(cnn, rs, table, cache, f"embed {dom}/{sp}")
+        for sp, eps in embedded.items():
             for e in eps:
                 split_eps.setdefault(e.task, {}).setdefault(sp, []).append(e)
 
@@ -296,20 +298,6 @@ def train_all(dataset, out: Path, cfg: TrainConfig = TrainConfig(), cache: Path 
     summary["train_s"] = round(time.time() - t_start, 1)
     save_json(out / "train_summary.json", summary)
     return summary
-
-
-def cnn_accuracy(cnn: EmbeddingNet, refs, table, stride: int = 1) -> float:
-    """Per-frame accuracy of the CNN's own classifier head over every frame of ``refs``."""
-    right = total = 0
-    with torch.no_grad():
-        for r in refs:
-            rgb = r.load_rgb()[::stride]
-            y = torch.tensor(table.encode(r.labels[::stride]))
-            x = cnn.preprocess(rgb)
-            pred = torch.cat([cnn(x[i:i + 512]).argmax(1) for i in range(0, len(x), 512)])
-            right += int((pred == y).sum())
-            total += len(y)
-    return right / max(total, 1)
 
 
 def main(argv=None) -> int:

@@ -1,0 +1,281 @@
+"""Offline evaluation of the trained models in the paper's Table 1 layout.
+
+    python -m symbol_predictor.eval_offline --data DIR --models models/ [--out results/offline]
+
+Every frame of each test episode is predicted by streaming (symbol_predictor.streaming), as the
+closed loop does; metrics are those of symbol_predictor.metrics. Writes
+OUT/<data set name>/table1.md and table1.json with the paper's numbers beside ours, prints the
+tables, and ends with ONE JSON line of headline figures (fractions).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from sil_common.contract import ALL_TASKS, symbol_table_for
+
+from .checkpoint import load_checkpoint
+from .data import DOMAINS, domain_of, embed_episodes, episodes_of, frame_accuracy, save_json
+from .models import SEQ_KINDS
+from .postprocess import FlickerConfig
+from .streaming import StreamingPredictor
+from .train import HEADLINE, MULTI, stream_metrics
+
+PAPER_METRICS = ("symbol_error", "structure_error", "edit_distance")
+EXTRA_METRICS = ("edit_distance_raw", "edit_score", "f1@10", "f1@25", "f1@50",
+                 "over_segmentation", "switch_delay")
+ROW_NAME = {"ABCDEF": "Manipulation - ABCDEF", "ABCD": "Manipulation - ABCD",
+            "ABC": "Manipulation - ABC", "C": "Manipulation - C", "BLOCKS": "Blocks"}
+TABLE_TASKS = ("ABCDEF", "ABCD", "ABC", "C", "BLOCKS")
+
+
+def _paper(rows: dict[str, str]) -> dict:
+    """'7.84 6.62 6.23 | 21.42 ... | ...' per task -> {task: {metric: {sl: fraction}}}."""
+    out = {}
+    for task, text in rows.items():
+        groups = [[float(v) / 100 for v in g.split()] for g in text.split("|")]
+        out[task] = {m: dict(zip((10, 20, 30), g)) for m, g in zip(PAPER_METRICS, groups)}
+    return out
+
+
+#: The paper's Table 1 (Pirk et al. 2020): symbol | structure | edit distance, SL 10/20/30.
+PAPER = {
+    "seq2seq": _paper({
+        "ABCDEF": "7.84 6.62 6.23 | 21.42 18.02 28.14 | 6.52 5.82 6.62",
+        "ABCD": "7.33 5.98 6.71 | 20.02 14.26 15.38 | 5.85 5.21 5.26",
+        "ABC": "5.46 5.38 5.23 | 16.01 11.53 10.14 | 5.46 4.86 5.74",
+        "C": "3.23 4.01 4.57 | 15.38 5.03 5.08 | 4.79 4.02 5.12",
+        "BLOCKS": "8.82 7.65 8.15 | 29.28 13.03 26.54 | 7.15 8.46 9.03"}),
+    "attn_lstm": _paper({
+        "ABCDEF": "11.06 9.41 7.90 | 57.69 45.23 34.61 | 10.48 8.29 7.37",
+        "ABCD": "10.56 8.70 7.85 | 47.26 44.76 28.98 | 9.38 7.81 6.99",
+        "ABC": "10.03 7.82 7.69 | 35.01 40.58 27.19 | 9.05 6.90 6.27",
+        "C": "8.80 7.39 6.92 | 25.92 29.62 25.93 | 7.27 6.81 5.92",
+        "BLOCKS": "12.44 10.31 10.85 | 38.57 51.14 44.28 | 10.48 9.03 9.37"}),
+}
+MODEL_LABEL = {"seq2seq": "Seq2seq (paper's model)", "attn_lstm": "LSTM + attention (paper's "
+               "baseline)", "tcn": "Causal TCN (ours)", "multitask": "Multi-task seq2seq (ours)"}
+
+
+def _model_files(models: Path) -> list[tuple[str, str, int, int, Path]]:
+    """-> (group, family, window, seed, path) for every sequence checkpoint under models/."""
+    out = []
+    for group in TABLE_TASKS + (MULTI,):
+        for p in sorted((models / group).glob("*.pt")):
+            stem = p.stem.split("_sl")
+            kind, rest = stem[0], stem[1].split("_seed")
+            if kind not in SEQ_KINDS:
+                continue
+            family = "multitask" if group == MULTI else kind
+            out.append((group, family, int(rest[0]), int(rest[1]) if len(rest) > 1 else 0, p))
+    return out
+
+
+def _timing(cnn, seq_model, frames: np.ndarray) -> dict:
+    """Per-frame embedding and per-prediction-step latency at batch 1 (what the nodes run)."""
+    with torch.no_grad():
+        x = cnn.preprocess(frames[:1])
+        for _ in range(3):
+            cnn.embedding(x)
+        n, t = 30, time.perf_counter()
+        for i in range(n):
+            cnn.embedding(cnn.preprocess(frames[i % len(frames):i % len(frames) + 1]))
+        emb_ms = (time.perf_counter() - t) / n * 1000
+        sp = StreamingPredictor(seq_model)
+        e = np.zeros((1, seq_model.cfg.embed_dim), np.float32)
+        for _ in range(3):
+            sp.step(e)
+        t = time.perf_counter()
+        for _ in range(n):
+            sp.step(e)
+        step_ms = (time.perf_counter() - t) / n * 1000
+    return {"embedding_ms_per_frame": emb_ms, "predict_ms_per_step": step_ms}
+
+
+def evaluate_all(dataset, models: Path, flicker: FlickerConfig, cache: Path | None) -> dict:
+    models = Path(models)
+    files = _model_files(models)
+    if not files:
+        raise FileNotFoundError(f"no sequence model files under {models}/<TASK>/*.pt (run "
+                                f"`make train` first)")
+    res: dict = {"cells": {}, "embedding": {}, "seeds": {}}
+    test_eps: dict[str, list] = {}
+    cnns, timing_ref = {}, None
+    for dom in sorted({domain_of(g if g != MULTI else "C") for g, *_ in files}):
+        cnn, meta = load_checkpoint(models / f"embedding_{dom}.pt", "embedding")
+        cnns[dom] = cnn
+        table = DOMAINS[dom]
+        tasks = [t for t in ALL_TASKS if domain_of(t) == dom]
+        refs = episodes_of(dataset, "test", tasks)
+        eps = embed_episodes(cnn, refs, table, cache, f"embed {dom}/test")
+        res["embedding"][dom] = {"test_frame_accuracy": frame_accuracy(cnn, eps),
+                                 "test_frames": int(sum(len(e.labels) for e in eps)),
+                                 "at_training": meta.get("metrics", {})}
+        for e in eps:
+            test_eps.setdefault(e.task, []).append(e)
+        timing_ref = timing_ref or (refs[0] if refs else None)
+    for group, family, w, seed, path in files:
+        model, meta = load_checkpoint(path, SEQ_KINDS)
+        tasks = meta.get("tasks") or [group]
+        task_index = meta.get("task_index") or None
+        for task in tasks:
+            eps = test_eps.get(task, [])
+            if not eps:
+                continue
+            table = symbol_table_for(task)
+            for filt, fc in (("raw", None), ("filtered", flicker)):
+                m = stream_metrics(model, eps, table, task_index, fc)
+                if seed == 0:
+                    res["cells"].setdefault(task, {}).setdefault(family, {}).setdefault(
+                        filt, {})[w] = m
+                if (task, w) == HEADLINE and family == "seq2seq" and filt == "raw":
+                    res["seeds"][seed] = m
+    # Latency at batch 1 on real test frames (headline model, or whichever exists).
+    head = next((p for g, f, w, s, p in files if (g, w) == HEADLINE and f == "seq2seq" and s == 0),
+                files[0][4])
+    if timing_ref is not None:
+        res["timing"] = _timing(cnns[domain_of(timing_ref.task)], load_checkpoint(head)[0],
+                                timing_ref.load_rgb()[:30])
+    res["flicker"] = {"threshold": flicker.threshold, "min_len": flicker.min_len}
+    return res
+
+
+def _fmt(v) -> str:
+    return "-" if v is None or (isinstance(v, float) and np.isnan(v)) else f"{100 * v:.2f}"
+
+
+def compare(res: dict) -> dict:
+    """Cells (task, SL, metric) where our model is strictly better than the paper's."""
+    out = {}
+    for family in PAPER:
+        n = beat = 0
+        for task, per in PAPER[family].items():
+            ours = res["cells"].get(task, {}).get(family, {}).get("raw", {})
+            for metric, by_sl in per.items():
+                for sl, p in by_sl.items():
+                    if sl in ours:
+                        n += 1
+                        beat += ours[sl][metric] < p
+        out[family] = (beat, n)
+    return out
+
+
+def render_markdown(res: dict, title: str) -> str:
+    L = [f"# Table 1 on {title}", "",
+         "Errors in % (lower is better), every frame of every test episode predicted by "
+         "streaming; `ours (paper)`. Metric definitions: docs/metrics.md.", ""]
+    for dom, e in res["embedding"].items():
+        L.append(f"- Embedding CNN ({dom}): per-frame test accuracy "
+                 f"{100 * e['test_frame_accuracy']:.2f}% over {e['test_frames']} frames")
+    if "timing" in res:
+        t = res["timing"]
+        L.append(f"- Latency at batch 1: embedding {t['embedding_ms_per_frame']:.2f} ms/frame, "
+                 f"seq2seq SL20 prediction {t['predict_ms_per_step']:.2f} ms/step")
+    f = res["flicker"]
+    L += [f"- `+filter`: flicker filter, threshold {f['threshold']}, min segment "
+          f"{f['min_len']} frames (causal)", ""]
+    head = ("| Method | Task | " + " | ".join(f"{m} SL{sl}" for m in ("Symbol", "Structure", "Edit")
+                                            for sl in (10, 20, 30)) + " |")
+    L += [head, "|" + "---|" * 11]
+    for family in ("seq2seq", "attn_lstm", "tcn", "multitask"):
+        for filt in ("raw", "filtered"):
+            for task in TABLE_TASKS:
+                ours = res["cells"].get(task, {}).get(family, {}).get(filt)
+                if not ours:
+                    continue
+                paper = PAPER.get(family, {}).get(task) if filt == "raw" else None
+                cells = []
+                for metric in PAPER_METRICS:
+                    for sl in (10, 20, 30):
+                        v = _fmt(ours[sl][metric]) if sl in ours else "-"
+                        if paper:
+                            v += f" ({_fmt(paper[metric][sl])})"
+                        cells.append(v)
+                name = MODEL_LABEL[family] + (" +filter" if filt == "filtered" else "")
+                L.append(f"| {name} | {ROW_NAME[task]} | " + " | ".join(cells) + " |")
+    L += ["", "## Segmentation metrics (MS-TCN style), SL20", "",
+          "| Method | Task | Edit dist raw % | Edit score % | F1@10 % | F1@25 % | F1@50 % | "
+          "Over-seg (x) | Switch delay (frames) |", "|" + "---|" * 9]
+    for family in ("seq2seq", "attn_lstm", "tcn", "multitask"):
+        for filt in ("raw", "filtered"):
+            for task in TABLE_TASKS:
+                m = res["cells"].get(task, {}).get(family, {}).get(filt, {}).get(20)
+                if not m:
+                    continue
+                name = MODEL_LABEL[family] + (" +filter" if filt == "filtered" else "")
+                vals = [_fmt(m[k]) for k in EXTRA_METRICS[:5]]
+                vals += [f"{m['over_segmentation']:.2f}", f"{m['switch_delay']:.1f}"]
+                L.append(f"| {name} | {ROW_NAME[task]} | " + " | ".join(vals) + " |")
+    if res["seeds"]:
+        L += ["", "## Headline model over training seeds (seq2seq, ABCDEF, SL20)", "",
+              "| metric | " + " | ".join(f"seed {s}" for s in sorted(res["seeds"])) +
+              " | mean | std |", "|" + "---|" * (len(res["seeds"]) + 3)]
+        for metric in PAPER_METRICS:
+            v = [res["seeds"][s][metric] for s in sorted(res["seeds"])]
+            L.append(f"| {metric} | " + " | ".join(_fmt(x) for x in v) +
+                     f" | {_fmt(float(np.mean(v)))} | {_fmt(float(np.std(v)))} |")
+    beat = compare(res)
+    L += ["", "Cells better than the paper: " + ", ".join(
+        f"{MODEL_LABEL[f]} {b}/{n}" for f, (b, n) in beat.items()), ""]
+    return "\n".join(L)
+
+
+def headline(res: dict) -> dict:
+    cell = res["cells"].get("ABCDEF", {}).get("seq2seq", {}).get("raw", {}).get(20, {})
+    beat = compare(res)
+    line = {f"abcdef_sl20_{m}": cell.get(m) for m in PAPER_METRICS}
+    line["cells_beating_paper"], line["cells_total"] = beat["seq2seq"]
+    line["lstm_cells_beating_paper"], line["lstm_cells_total"] = beat["attn_lstm"]
+    if len(res["seeds"]) > 1:
+        for m in PAPER_METRICS:
+            v = [s[m] for s in res["seeds"].values()]
+            line[f"abcdef_sl20_{m}_seed_mean"] = float(np.mean(v))
+            line[f"abcdef_sl20_{m}_seed_std"] = float(np.std(v))
+        line["seeds"] = len(res["seeds"])
+    for dom, e in res["embedding"].items():
+        line[f"embedding_{dom}_accuracy"] = e["test_frame_accuracy"]
+    line.update(res.get("timing", {}))
+    return line
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--data", required=True)
+    ap.add_argument("--models", default="models")
+    ap.add_argument("--out", default="results/offline")
+    ap.add_argument("--cache", default="runs/cache/embeddings")
+    ap.add_argument("--flicker-threshold", type=float, default=FlickerConfig.threshold)
+    ap.add_argument("--flicker-min-len", type=int, default=FlickerConfig.min_len)
+    ap.add_argument("--threads", type=int, default=2)
+    a = ap.parse_args(argv)
+    torch.set_num_threads(a.threads)
+    from sil_common.dataset import Dataset
+    try:
+        ds = Dataset(a.data)
+        res = evaluate_all(ds, Path(a.models), FlickerConfig(a.flicker_threshold,
+                                                             a.flicker_min_len),
+                           Path(a.cache) if a.cache else None)
+    except (ValueError, FileNotFoundError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    name = Path(a.data).resolve().name
+    res["data"] = {"root": str(a.data), **{k: ds.meta.get(k) for k in ("seed", "scale", "version")}}
+    md = render_markdown(res, f"`{name}` (seed {ds.meta.get('seed')})")
+    out = Path(a.out) / name
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "table1.md").write_text(md)
+    res["headline"] = headline(res)
+    save_json(out / "table1.json", res)
+    print(md)
+    print(json.dumps(res["headline"]))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

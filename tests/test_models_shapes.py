@@ -1,0 +1,164 @@
+"""Shapes, causality and configuration of every model (symbol_predictor.models)."""
+import numpy as np
+import pytest
+import torch
+
+from symbol_predictor.models import (SEQ_KINDS, EmbeddingConfig, EmbeddingNet, ResNet50,
+                                     Seq2SeqConfig, TCNConfig, build, resize_frames)
+from symbol_predictor.postprocess import FlickerConfig, FlickerFilter
+from symbol_predictor.streaming import StreamingPredictor, predict_episodes
+
+SMALL = dict(hidden=24, window=6)
+
+
+def test_embedding_cnn_shapes_and_resize():
+    net = EmbeddingNet(EmbeddingConfig(n_classes=12, input_size=32, channels=(8, 16)))
+    frames = np.random.default_rng(0).integers(0, 256, (5, 128, 128, 3), dtype=np.uint8)
+    x = net.preprocess(frames)
+    assert x.shape == (5, 32, 32, 3) and x.dtype == torch.uint8
+    assert net(x).shape == (5, 12)
+    emb = net.embed_frames(frames, batch=2)
+    assert emb.shape == (5, 16) and emb.dtype == np.float32 and np.abs(emb).max() <= 1
+    # The resize is area averaging: a constant image stays constant.
+    flat = np.full((1, 128, 128, 3), 77, np.uint8)
+    assert (resize_frames(flat, 64) == 77).all()
+    with pytest.raises(ValueError, match="uint8"):
+        resize_frames(frames.astype(np.float32), 64)
+
+
+def test_embedding_config_validation():
+    with pytest.raises(ValueError, match="backbone"):
+        EmbeddingConfig(backbone="vgg")
+    with pytest.raises(ValueError, match="embed_dim"):
+        EmbeddingConfig(embed_dim=0)
+    with pytest.raises(ValueError, match="too small"):
+        EmbeddingConfig(input_size=8, channels=(4, 4, 4, 4))
+
+
+def test_resnet50_loads_a_local_torchvision_layout_file(tmp_path):
+    torch.manual_seed(0)
+    src = ResNet50()
+    state = {**src.state_dict(), "fc.weight": torch.zeros(1000, 2048), "fc.bias": torch.zeros(1000)}
+    path = tmp_path / "resnet50.pth"
+    torch.save(state, path)
+    net = EmbeddingNet(EmbeddingConfig(backbone="resnet50", input_size=32,
+                                       resnet_weights=str(path)))
+    for k, v in src.state_dict().items():
+        assert torch.equal(net.trunk.state_dict()[k], v), k
+    net.eval()
+    assert net.embedding(torch.zeros(2, 32, 32, 3, dtype=torch.uint8)).shape == (2, 16)
+    with pytest.raises(FileNotFoundError, match="nope.pth"):
+        EmbeddingNet(EmbeddingConfig(backbone="resnet50", resnet_weights=str(tmp_path / "nope.pth")))
+    bad = tmp_path / "bad.pth"
+    torch.save({"conv1.weight": torch.zeros(3)}, bad)
+    with pytest.raises(ValueError, match="does not match a resnet50"):
+        EmbeddingNet(EmbeddingConfig(backbone="resnet50", resnet_weights=str(bad)))
+
+
+@pytest.mark.parametrize("kind", SEQ_KINDS)
+def test_sequence_model_shapes(kind):
+    m = build(kind, n_symbols=12, **SMALL).eval()
+    x, sym = torch.randn(3, 6, 16), torch.randint(0, 13, (3, 6))
+    assert m(x, sym).shape == (3, 6, 12)
+
+
+@pytest.mark.parametrize("kind", ["attn_lstm", "tcn"])
+def test_many_to_many_models_are_causal_inside_the_window(kind):
+    torch.manual_seed(0)
+    m = build(kind, n_symbols=12, **SMALL).eval()
+    x = torch.randn(1, 6, 16)
+    y = x.clone()
+    y[0, 4] += 3.0                                   # perturb position 4 only
+    with torch.no_grad():
+        a, b = m(x), m(y)
+    assert torch.allclose(a[0, :4], b[0, :4], atol=1e-6)
+    assert not torch.allclose(a[0, 4:], b[0, 4:])
+
+
+@pytest.mark.parametrize("kind", SEQ_KINDS)
+def test_streaming_prediction_never_sees_a_future_frame(kind):
+    torch.manual_seed(1)
+    m = build(kind, n_symbols=12, **SMALL).eval()
+    embs = np.random.default_rng(1).normal(size=(25, 16)).astype(np.float32)
+    other = embs.copy()
+    other[15:] += 2.0                                # change frames 15.. only
+    p, q = predict_episodes(m, [embs, other])
+    assert p.shape == (24,)                          # frames 1..24 predicted
+    # The prediction for frame t+1 is made at frame t: frames 1..15 are unaffected.
+    assert np.array_equal(p[:15], q[:15])
+    probs, probs2 = _stream_probs(m, embs[:16]), _stream_probs(m, other[:16])
+    assert np.allclose(probs[:15], probs2[:15], atol=1e-6)
+    assert not np.allclose(probs[15], probs2[15])
+
+
+def _stream_probs(model, embs):
+    sp, out = StreamingPredictor(model), []
+    for e in embs:
+        sp.step(e[None])
+        out.append(sp.probs[0].copy())
+    return np.array(out)
+
+
+def test_seq2seq_decoder_reads_its_own_previous_predictions():
+    torch.manual_seed(2)
+    m = build("seq2seq", n_symbols=5, hidden=16, window=4).eval()
+    sp = StreamingPredictor(m)
+    outs = [int(sp.step(np.random.default_rng(i).normal(size=(1, 16)))[0]) for i in range(6)]
+    # After 6 frames the decoder input holds the predictions for frames 2..5 (made at 1..4);
+    # frame 5's own is the latest, BOS only before the first prediction.
+    assert sp.sym[0].tolist() == outs[1:5]
+    assert sp.sym.max() < m.cfg.bos
+    fresh = StreamingPredictor(m)
+    fresh.step(np.zeros((1, 16)))
+    assert (fresh.sym == m.cfg.bos).all()
+
+
+def test_multitask_model_needs_and_uses_the_task():
+    torch.manual_seed(3)
+    m = build("seq2seq", n_symbols=12, n_tasks=4, **SMALL).eval()
+    x, sym = torch.randn(2, 6, 16), torch.randint(0, 12, (2, 6))
+    with torch.no_grad():
+        a = m(x, sym, torch.tensor([0, 0]))
+        b = m(x, sym, torch.tensor([0, 3]))
+    assert torch.allclose(a[0], b[0]) and not torch.allclose(a[1], b[1])
+    with pytest.raises(ValueError, match="task"):
+        m(x, sym)
+    with pytest.raises(ValueError, match="needs task"):
+        StreamingPredictor(m)
+    with pytest.raises(ValueError, match="out of range"):
+        StreamingPredictor(m, task=7)
+
+
+def test_sequence_config_validation():
+    with pytest.raises(ValueError, match="window"):
+        Seq2SeqConfig(window=0)
+    with pytest.raises(ValueError, match="dropout"):
+        Seq2SeqConfig(dropout=1.5)
+    with pytest.raises(ValueError, match="n_tasks"):
+        Seq2SeqConfig(n_tasks=-1)
+    with pytest.raises(ValueError, match="kernel"):
+        TCNConfig(kernel=1)
+    with pytest.raises(ValueError, match="unknown model kind"):
+        build("gru")
+
+
+def test_flicker_filter_suppresses_short_runs_causally():
+    K = 3
+    seq = [0, 0, 0, 1, 0, 0, 2, 2, 2, 2, 1, 1]
+    probs = np.eye(K)[seq] * 0.8 + 0.2 / K
+    f = FlickerFilter(FlickerConfig(threshold=0.5, min_len=3))
+    out = f.apply(probs).tolist()
+    # The lone 1 is dropped; the run of 2s is taken on its third frame; the trailing two 1s
+    # are too short.
+    assert out == [0, 0, 0, 0, 0, 0, 0, 0, 2, 2, 2, 2]
+    # Causal: the output up to t depends only on inputs up to t.
+    assert f.apply(probs[:7]).tolist() == out[:7]
+    # Low confidence never switches.
+    unsure = np.full((5, K), 1 / K)
+    unsure[0] = [0.9, 0.05, 0.05]
+    unsure[1:, 1] += 0.01
+    assert FlickerFilter(FlickerConfig(0.5, 1)).apply(unsure).tolist() == [0] * 5
+    with pytest.raises(ValueError, match="min_len"):
+        FlickerConfig(min_len=0)
+    with pytest.raises(ValueError, match="threshold"):
+        FlickerConfig(threshold=2.0)

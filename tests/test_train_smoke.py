@@ -1,0 +1,112 @@
+"""Training windows, a tiny training that really learns, and train -> eval end to end on the
+synthetic stand-in data set (symbol_predictor.synthetic)."""
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from sil_common.contract import MANIP_TABLE
+from symbol_predictor import eval_offline, train
+from symbol_predictor.checkpoint import load_checkpoint
+from symbol_predictor.data import Episode, Windows
+from symbol_predictor.models import build
+from symbol_predictor.postprocess import FlickerConfig
+from symbol_predictor.synthetic import SyntheticDataset
+
+IGN, BOS = Windows.IGNORE, 9
+
+
+def test_windows_alignment_padding_and_bos():
+    eps = [Episode("a", "C", np.arange(4, dtype=np.float32)[:, None] * np.ones((1, 2), np.float32),
+                   np.array([0, 1, 1, 2])),
+           Episode("b", "C", np.full((3, 2), 10, np.float32), np.array([3, 3, 4]))]
+    w = Windows(eps, window=3)
+    assert len(w) == 3 + 2                          # windows end at frames 0..T-2
+    x, sym, tgt, _ = w.batch(torch.arange(5), BOS)
+    # Episode a, window ending at frame 0: edge-padded with frame 0, only the last position
+    # scored (target = label of frame 1), decoder input BOS throughout.
+    assert x[0, :, 0].tolist() == [0, 0, 0]
+    assert tgt[0].tolist() == [IGN, IGN, 1] and sym[0].tolist() == [BOS] * 3
+    # Window ending at frame 2: targets are the labels of frames 1..3, decoder inputs the
+    # labels of frames 0..2 with frame 0 as BOS (no prediction exists for it at run time).
+    assert x[2, :, 0].tolist() == [0, 1, 2]
+    assert tgt[2].tolist() == [1, 1, 2] and sym[2].tolist() == [BOS, 1, 1]
+    # Episode b never borrows frames of a.
+    assert x[4, :, 0].tolist() == [10, 10, 10]
+    assert tgt[4].tolist() == [IGN, 3, 4] and sym[4].tolist() == [BOS, BOS, 3]
+    # A lag of 1 delays the decoder inputs by one frame.
+    _, sym, _, _ = w.batch(torch.tensor([2]), BOS, max_lag=1, gen=torch.Generator().manual_seed(5))
+    assert sym[0].tolist() in ([BOS, 1, 1], [BOS, BOS, 1])
+
+
+def _oracle_episodes(n, rng):
+    """Embeddings that encode the label (plus noise): the sequence model must learn the timing."""
+    from symbol_predictor.synthetic import labels_for
+    eps = []
+    for i in range(n):
+        y = np.array(MANIP_TABLE.encode(labels_for("ABC", rng, (3, 6))))
+        emb = np.eye(16, dtype=np.float32)[y] + rng.normal(0, 0.3, (len(y), 16)).astype(np.float32)
+        eps.append(Episode(f"e{i}", "ABC", emb, y))
+    return eps
+
+
+def test_tiny_training_really_lowers_the_loss():
+    rng = np.random.default_rng(0)
+    tr, va = _oracle_episodes(12, rng), _oracle_episodes(3, rng)
+    torch.manual_seed(0)
+    model = build("seq2seq", n_symbols=12, hidden=32, window=5)
+    cfg = train.FitConfig(epochs=4, batch=32, lr=1e-2, window_stride=1)
+    before = train.stream_metrics(model.eval(), va, MANIP_TABLE)["symbol_error"]
+    hist = train.fit_sequence(model, tr, va, cfg, MANIP_TABLE)
+    after = train.stream_metrics(model, va, MANIP_TABLE)["symbol_error"]
+    assert hist["loss"][-1] < 0.5 * hist["loss"][0]
+    assert after < 0.5 and after < before - 0.3
+
+
+def test_fit_config_validation():
+    with pytest.raises(ValueError, match="epochs"):
+        train.FitConfig(epochs=0)
+    with pytest.raises(ValueError, match="sym_noise"):
+        train.FitConfig(sym_noise=1.0)
+    with pytest.raises(ValueError, match="tasks"):
+        train.TrainConfig(tasks=("XYZ",))
+    with pytest.raises(ValueError, match="kinds"):
+        train.TrainConfig(kinds=("gru",))
+
+
+def test_train_all_then_offline_eval_end_to_end(tmp_path):
+    ds = SyntheticDataset(tasks=("C", "ABC"), per_task=4, run=(2, 4))
+    cfg = train.TrainConfig(
+        tasks=("C", "ABC"), windows=(4,), kinds=("seq2seq",), headline_seeds=(0,),
+        cnn=train.FitConfig(epochs=2, batch=32, frame_stride=2),
+        seq=train.FitConfig(epochs=2, batch=32, window_stride=2),
+        embedding=dict(channels=(8, 16), input_size=32), seq_model=dict(hidden=16))
+    summary = train.train_all(ds, tmp_path / "models", cfg, tmp_path / "cache")
+    names = {p.relative_to(tmp_path / "models").as_posix()
+             for p in (tmp_path / "models").rglob("*.pt")}
+    assert names == {"embedding_manip.pt", "C/seq2seq_sl4.pt", "ABC/seq2seq_sl4.pt",
+                     "MULTI/seq2seq_sl4.pt"}
+    assert (tmp_path / "models/curves/C_seq2seq_sl4.png").stat().st_size > 1000
+    _, meta = load_checkpoint(tmp_path / "models/MULTI/seq2seq_sl4.pt")
+    assert set(meta["metrics"]) == {"C", "ABC"} and meta["data"]["seed"] == 0
+    assert 0 <= summary["models"]["embedding_manip"]["test_frame_accuracy"] <= 1
+    assert list((tmp_path / "cache").rglob("*.npz"))          # embeddings cached once
+
+    res = eval_offline.evaluate_all(ds, tmp_path / "models", FlickerConfig(), tmp_path / "cache")
+    c = res["cells"]["C"]
+    assert set(c) == {"seq2seq", "multitask"} and set(c["seq2seq"]) == {"raw", "filtered"}
+    # The same model on the same data gives the same numbers as at training time.
+    _, meta = load_checkpoint(tmp_path / "models/C/seq2seq_sl4.pt")
+    assert c["seq2seq"]["raw"][4]["symbol_error"] == pytest.approx(meta["metrics"]["C"]
+                                                                   ["symbol_error"])
+    md = eval_offline.render_markdown(res, "synthetic")
+    assert "Manipulation - C" in md and "Multi-task" in md
+    line = eval_offline.headline(res)
+    assert line["cells_total"] == 0 and line["abcdef_sl20_symbol_error"] is None
+    json.dumps(line)
+
+
+def test_eval_without_models_is_a_clear_error(tmp_path):
+    with pytest.raises(FileNotFoundError, match="no sequence model files"):
+        eval_offline.evaluate_all(SyntheticDataset(per_task=1), tmp_path, FlickerConfig(), None)
