@@ -220,6 +220,12 @@ def generate(out: str | Path, cfg: GenConfig, backend: Backend | None = None,
         frames_new += r["frames"]
         for e in r["errors"]:
             tqdm.write(f"demonstration error: {e}", file=sys.stderr)
+        n_err = sum(len(x["errors"]) for x in results)
+        n_try = sum(x["discarded"] + x["ok"] for x in results)
+        if n_err >= 10 and n_err > 0.2 * n_try:
+            # exceptions (not failed goals) on this scale mean a broken demonstrator, not bad luck
+            raise RuntimeError(f"{n_err} of {n_try} demonstrations raised; stopping. First: "
+                               f"{next(e for x in results for e in x['errors'])}")
         if not r["ok"]:
             tqdm.write(f"{r['id']}: all {cfg.max_attempts} attempts failed; left out",
                        file=sys.stderr)
@@ -274,7 +280,7 @@ def main(argv: list[str] | None = None) -> int:
         cfg = GenConfig(scale=args.scale, seed=args.seed, jobs=args.jobs,
                         tasks=tuple(t for t in args.tasks.split(",") if t))
         headline = generate(args.out, cfg, figures=not args.no_figures)
-    except ValueError as e:
+    except (ValueError, RuntimeError) as e:
         print(f"datagen: {e}", file=sys.stderr)
         return 2
     stats_md = Path(args.out) / "stats.md"

@@ -105,20 +105,21 @@ def symbol_colours(task: str) -> dict[str, str]:
 
 
 def sample_frames(labels: str, n: int = 6) -> list[int]:
-    """Frame indices to show: the middle of the longest action runs, in time order."""
+    """Frame indices to show, in time order: at least one per symbol run (the longest runs
+    when there are more than n), the rest spread over the runs by their length."""
     runs, start = [], 0
     for i in range(1, len(labels) + 1):
         if i == len(labels) or labels[i] != labels[start]:
-            runs.append((start, i, labels[start]))
+            runs.append((start, i))
             start = i
-    active = [r for r in runs if r[2] not in (contract.NO_ACTION, contract.TERMINAL)]
-    picked = sorted(sorted(active, key=lambda r: r[0] - r[1])[:n])
-    idx = [(s + e) // 2 for s, e, _ in picked]
-    if len(idx) < n:  # pad evenly with frames not already shown
-        extra = [i for i in np.linspace(0, len(labels) - 1, n + 2, dtype=int)[1:-1]
-                 if i not in idx]
-        idx = sorted(idx + extra[: n - len(idx)])
-    return idx
+    if len(runs) > 1 and labels[0] == contract.NO_ACTION:
+        runs = runs[1:]            # the idle start says nothing about the task
+    runs = sorted(sorted(runs, key=lambda r: r[0] - r[1])[:n])
+    count = [1] * len(runs)
+    for _ in range(n - len(runs)):   # give the next frame to the run with the most per frame
+        k = max(range(len(runs)), key=lambda j: (runs[j][1] - runs[j][0]) / count[j])
+        count[k] += 1
+    return [s + int((e - s) * (j + 0.5) / c) for (s, e), c in zip(runs, count) for j in range(c)]
 
 
 def label_bar(ax, labels: str, colours: dict[str, str], ticks=()) -> None:
@@ -154,7 +155,8 @@ def task_figure(refs: list[EpisodeRef], path: Path, n_frames: int = 6) -> None:
             ax.axis("off")
         bar = fig.add_subplot(grid[2 * row + 1, :])
         label_bar(bar, ref.labels, colours, idx)
-        bar.set_xlabel(f"{ref.id}: frame (10 Hz); plan {''.join(ref.plan)}", fontsize=8)
+        bar.set_title(f"{ref.id} ({ref.split}), plan {''.join(ref.plan)}; frames at 10 Hz",
+                      fontsize=8, loc="left")
         bar.tick_params(labelsize=7)
     used = sorted(set("".join(r.labels for r in refs)), key=list(colours).index)
     fig.legend(handles=[Patch(color=colours[s], label=f"{s} {meaning[s]}") for s in used],
