@@ -246,3 +246,47 @@ def pos_quat_to_pose(pos, quat, frame_id: str, stamp=None) -> PoseStamped:
     o = msg.pose.orientation
     o.x, o.y, o.z, o.w = (float(v) for v in quat)
     return msg
+
+
+# ---------------------------------------------------------------------------------------------
+# Readable form (topic echo): fields as nested dicts, large arrays and images summarised
+# ---------------------------------------------------------------------------------------------
+
+def _array_summary(values) -> str:
+    a = np.asarray(values)
+    if a.size and a.dtype.kind in "biuf":
+        return (f"<{a.dtype}[{a.size}] min {a.min():.4g} max {a.max():.4g} "
+                f"mean {a.astype(np.float64).mean():.4g}>")
+    return f"<{len(values)} items>"
+
+
+def readable(msg, max_array: int = 16):
+    """A message as plain dicts/lists/scalars for printing. Sequences longer than ``max_array``
+    become one summary string; an Image's pixels are summarised per encoding (or the reason they
+    cannot be read)."""
+    if hasattr(msg, "get_fields_and_field_types"):
+        out = {}
+        for name in msg.get_fields_and_field_types():
+            value = getattr(msg, name)
+            if isinstance(msg, Image) and name == "data":
+                try:
+                    px = image_to_array(msg)
+                    out[name] = f"{_array_summary(px)} ({px.shape})"
+                except MessageError as e:
+                    out[name] = f"<{len(value)} bytes, unreadable: {e}>"
+                continue
+            out[name] = readable(value, max_array)
+        return out
+    if isinstance(msg, (bytes, bytearray)):
+        if len(msg) == 1:  # a `byte` field, e.g. DiagnosticStatus.level
+            return msg[0]
+        return msg.hex() if len(msg) <= max_array else f"<{len(msg)} bytes>"
+    if isinstance(msg, (list, tuple, np.ndarray)) or hasattr(msg, "typecode"):
+        if len(msg) <= max_array:
+            return [readable(v, max_array) for v in msg]
+        if hasattr(msg[0], "get_fields_and_field_types"):
+            return [readable(m, max_array) for m in msg[:max_array]] + [f"... {len(msg)} items"]
+        return _array_summary(msg)
+    if isinstance(msg, (np.floating, np.integer)):
+        return msg.item()
+    return msg

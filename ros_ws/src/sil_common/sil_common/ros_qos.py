@@ -29,9 +29,13 @@ def topic_qos(key: str) -> QoSProfile:
 
 def describe_qos(profile: QoSProfile) -> str:
     """One-line readable form, e.g. 'reliable, volatile, keep_last(10)'."""
-    hist = profile.history.name.lower()
-    depth = f"({profile.depth})" if profile.history == HistoryPolicy.KEEP_LAST else ""
-    return f"{profile.reliability.name.lower()}, {profile.durability.name.lower()}, {hist}{depth}"
+    text = f"{profile.reliability.name.lower()}, {profile.durability.name.lower()}"
+    # DDS discovery does not carry history/depth, so remote endpoints report UNKNOWN.
+    if profile.history == HistoryPolicy.KEEP_LAST:
+        text += f", keep_last({profile.depth})"
+    elif profile.history == HistoryPolicy.KEEP_ALL:
+        text += ", keep_all"
+    return text
 
 
 def compatible_subscription_qos(publisher_profiles, depth: int = 10) -> QoSProfile:
