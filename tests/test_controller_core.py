@@ -311,3 +311,16 @@ def test_library_geometry_matches_the_world_layout():
         grasp, yaw = BLOCK_GRASPS[colour]
         assert np.allclose(grasp[:2], shape.grasp_offset(), atol=1e-9), colour
         assert yaw == pytest.approx(0.0 if shape.grasp_axis == "y" else np.pi / 2), colour
+
+
+def test_clock_reset_forgets_sightings_from_the_future(ctrl, kin):
+    arm = KinematicArm()
+    old, new = np.array([0.40, -0.2, 0.021]), np.array([0.45, 0.1, 0.021])
+    ctrl.start("H")
+    ctrl.step(50.0, arm.q, {"ball": obs(old, 50.0)})        # an episode that ended at t = 50 s
+    ctrl.start("H")                                          # the world was reset: t = 0 again
+    out = ctrl.step(0.0, arm.q, {"ball": obs(new, 0.0)})
+    assert np.allclose(out.goal_pos[:2], new[:2])
+    ctrl.reset()
+    ctrl.start("H")
+    assert ctrl.step(0.05, arm.q, {}).status is Status.HOLD  # reset() forgot the ball

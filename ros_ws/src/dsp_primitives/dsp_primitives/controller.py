@@ -152,6 +152,9 @@ class _PhaseState:
 TARGETS = contract.MANIP_OBJECTS + contract.BLOCK_OBJECTS + SPECIAL_TARGETS
 
 
+_CLOCK_SKEW = 0.1   # s an observation's stamp may lead the controller's clock
+
+
 def _yaw(quat_xyzw) -> float:
     x, y, z, w = np.asarray(quat_xyzw, dtype=float)
     return float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
@@ -227,17 +230,26 @@ class Controller:
         return self._phases[0].spec.name if self._phases else None
 
     # -- inputs -------------------------------------------------------------------------------
-    def _observe(self, objects: Mapping[str, ObjectObs]) -> None:
+    def reset(self) -> None:
+        """Forget everything (a new episode): the primitive, the object memory, the grasp."""
+        self.cancel()
+        self._seen.clear()
+        self.holding, self._last_cmd = None, None
+
+    def _observe(self, objects: Mapping[str, ObjectObs], now: float) -> None:
         for name, ob in objects.items():
             if ob.visible and _finite(ob.pos, (3,)) and _finite(ob.quat, (4,)) \
                     and np.isfinite(ob.stamp):
                 prev = self._seen.get(name)
-                if prev is None or ob.stamp >= prev.stamp:
+                # A remembered sighting from the future means the clock was reset: drop it.
+                if prev is None or ob.stamp >= prev.stamp or prev.stamp > now + _CLOCK_SKEW:
                     self._seen[name] = ob
 
     def _object(self, name: str, now: float) -> ObjectObs | None:
         ob = self._seen.get(name)
-        return None if ob is None or now - ob.stamp > self.config.max_pose_age_s else ob
+        if ob is None or not -_CLOCK_SKEW <= now - ob.stamp <= self.config.max_pose_age_s:
+            return None
+        return ob
 
     def _target_frame(self, ps: _PhaseState, now: float, tool_pos):
         """(position, rotation R_f) of the phase's target frame, or None when not known."""
@@ -267,7 +279,7 @@ class Controller:
              joint_stamp: float | None = None) -> ControlOutput:
         """One control tick at time ``now`` (s); see the module docstring for the outcomes."""
         sym = self.spec.symbol if self.spec else None
-        self._observe(objects or {})
+        self._observe(objects or {}, now)
         if self.status is not Status.RUNNING and self.status is not Status.HOLD:
             return ControlOutput(self.status, symbol=sym)
         q = np.asarray(joint_positions, dtype=float).ravel()
@@ -356,8 +368,8 @@ class Controller:
             return None
         if width < self.config.min_grasp_width:
             return f"the fingers closed ({width * 1000:.1f} mm): {self.holding!r} slipped out"
-        ob = self._seen.get(self.holding)
-        if ob is not None and now - ob.stamp <= self.config.max_pose_age_s:
+        ob = self._object(self.holding, now)
+        if ob is not None:
             d = float(np.linalg.norm(np.asarray(ob.pos) - tool_pos))
             if d > self.config.lost_distance:
                 return f"{self.holding!r} seen {d:.3f} m from the hand"

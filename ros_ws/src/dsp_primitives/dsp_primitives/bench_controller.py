@@ -1,0 +1,202 @@
+"""Benchmark of the 20 Hz controller core in the PyBullet world (no ROS).
+
+Random scenes per task; the task planner's action order, each action preceded by its approach
+symbol, then ``#``; every symbol run by ``Controller`` until it ends. Reports per-symbol success
+and final error, the task goal rate, and the compute time of one control step (p50/p99; target
+p99 <= 5 ms). Object poses are the world's ground truth here: the benchmark measures the
+controller and its primitives, not perception.
+
+    python -m dsp_primitives.bench_controller [--episodes 4] [--tasks C,ABC,ABCDEF]
+        [--models models/primitives] [--out results/controller]
+
+Without learned primitives in ``--models`` it runs the linear stable DS baseline (and says so).
+The last line printed is one JSON object of headline figures.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from sil_common import contract
+
+from .controller import Controller, ControllerConfig, ObjectObs, Status
+from .library import all_ds_names, load_primitives, places_from_layout
+
+
+class LinearDS:
+    """x_dot = -k x with a speed cap: the baseline primitive (globally stable, exact
+    exponential decay per step, so the Lyapunov function |x|^2 decreases every tick)."""
+
+    def __init__(self, k: float = 2.5, vmax: float = 0.3):
+        if not (k > 0 and vmax > 0):
+            raise ValueError(f"LinearDS needs k > 0 and vmax > 0, got {k!r}, {vmax!r}")
+        self.k, self.vmax = float(k), float(vmax)
+
+    def velocity(self, x):
+        v = -self.k * np.asarray(x, dtype=float)
+        n = np.linalg.norm(v)
+        return v if n <= self.vmax else v * (self.vmax / n)
+
+    def step(self, x, dt):
+        x = np.asarray(x, dtype=float)
+        dx = x * (np.exp(-self.k * dt) - 1.0)
+        n = np.linalg.norm(dx)
+        return x + (dx if n <= self.vmax * dt else dx * (self.vmax * dt / n))
+
+
+def run_symbol(world, ctrl: Controller, symbol: str, max_s: float = 30.0,
+               step_times: list | None = None, step_cpu: list | None = None):
+    """Run one symbol's primitive in ``world`` at the control rate until it ends.
+
+    Returns (final ControlOutput, log of (phase, world.grasped_object()) per tick). Ground-truth
+    object poses stand in for perception. ``step_times`` / ``step_cpu`` collect each step's
+    wall-clock and thread-CPU compute time (the CPU time excludes preemption by other work).
+    """
+    steps = int(round(contract.PHYSICS_HZ / ctrl.config.rate_hz))
+    ctrl.start(symbol)
+    t0, log, out = world.sim_time, [], None
+    while world.sim_time - t0 < max_s:
+        now = world.sim_time
+        objs = {n: ObjectObs(*world.object_pose(n), now, True) for n in world.object_names()}
+        q = world.joint_positions()
+        tic, cpu = time.perf_counter(), time.thread_time()
+        out = ctrl.step(now, q, objs, joint_stamp=now)
+        if step_times is not None:
+            step_times.append(time.perf_counter() - tic)
+            step_cpu.append(time.thread_time() - cpu)
+        if out.q_target is not None:
+            world.set_arm_joint_targets(out.q_target)
+        if out.gripper is not None:
+            world.set_gripper(out.gripper)
+        log.append((out.phase, world.grasped_object()))
+        if out.status not in (Status.RUNNING, Status.HOLD):
+            return out, log
+        world.step(steps)
+    ctrl.cancel()
+    return out, log
+
+
+def symbols_for(plan) -> list[str]:
+    return [s for a in plan for s in (contract.APPROACH_OF[a], a)] + [contract.TERMINAL]
+
+
+def main(argv=None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--episodes", type=int, default=4, help="scenes per task")
+    ap.add_argument("--tasks", default="C,ABC,ABCDEF")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--models", default="models/primitives")
+    ap.add_argument("--out", default="results/controller")
+    args = ap.parse_args(argv)
+    tasks = [t for t in args.tasks.split(",") if t]
+    for t in tasks:
+        if t not in contract.MANIP_TASKS:
+            raise SystemExit(f"--tasks: {t!r} is not a manipulation task ({contract.MANIP_TASKS})")
+    if args.episodes < 1:
+        raise SystemExit(f"--episodes must be >= 1, got {args.episodes}")
+
+    from tqdm import tqdm
+    from sil_common import task_model
+    from sim_bridge import goals
+    from sim_bridge.scenario import sample_scenario
+    from sim_bridge.world import World
+
+    models = Path(args.models)
+    if models.is_dir() and all((models / f"{n}.npz").exists() for n in all_ds_names()):
+        prims, kind = load_primitives(models), "learned"
+    else:
+        print(f"no learned primitives in {models}: running the linear DS baseline")
+        prims, kind = {n: LinearDS() for n in all_ds_names()}, "linear-baseline"
+    rng = np.random.default_rng(args.seed)
+    world = World()
+    ctrl = Controller(prims, places_from_layout(), ControllerConfig())
+    per_sym = defaultdict(lambda: {"n": 0, "ok": 0, "err": [], "fail": defaultdict(int)})
+    goal_ok, step_times, step_cpu = defaultdict(list), [], []
+    jobs = [t for t in tasks for _ in range(args.episodes)]
+    for task in tqdm(jobs, desc="episodes"):
+        sc = sample_scenario(task, rng)
+        world.reset(sc)
+        ctrl.reset()
+        plan = task_model.plan(task, task_model.state_from_scenario(sc.to_dict()), rng)
+        ok = True
+        for sym in symbols_for(plan):
+            out, _ = run_symbol(world, ctrl, sym, step_times=step_times, step_cpu=step_cpu)
+            rec = per_sym[sym]
+            rec["n"] += 1
+            if out is not None and out.status is Status.DONE:
+                rec["ok"] += 1
+                rec["err"].append(out.error)
+            else:
+                rec["fail"][out.status.value if out else "timeout"] += 1
+                ok = False
+                break
+        world.step(60)
+        goal_ok[task].append(ok and goals.goal_reached(task, world))
+    world.close()
+
+    ms, cpu_ms = np.array(step_times) * 1e3, np.array(step_cpu) * 1e3
+    print(f"\nprimitives: {kind}; {len(jobs)} episodes, {len(ms)} control steps")
+    print(f"{'sym':>4} {'meaning':<22} {'runs':>5} {'success':>8} {'final err mm':>13}  failures")
+    rows = {}
+    for sym in sorted(per_sym, key=contract.MANIP_SYMBOLS.index):
+        r = per_sym[sym]
+        rate = r["ok"] / r["n"]
+        err = 1e3 * float(np.mean(r["err"])) if r["err"] else float("nan")
+        rows[sym] = {"runs": r["n"], "success": rate, "final_err_mm": err,
+                     "failures": dict(r["fail"])}
+        print(f"{sym:>4} {contract.MANIP_MEANING[sym]:<22} {r['n']:>5} {rate:>8.0%} "
+              f"{err:>13.1f}  {dict(r['fail']) or ''}")
+    for t in tasks:
+        print(f"task {t}: goal reached in {np.mean(goal_ok[t]):.0%} of {len(goal_ok[t])}")
+    p50, p99 = float(np.percentile(ms, 50)), float(np.percentile(ms, 99))
+    c50, c99 = float(np.percentile(cpu_ms, 50)), float(np.percentile(cpu_ms, 99))
+    print(f"control step compute, wall clock: p50 {p50:.2f} ms, p99 {p99:.2f} ms, max "
+          f"{ms.max():.2f} ms; thread CPU: p50 {c50:.2f} ms, p99 {c99:.2f} ms "
+          f"(budget {1e3 / contract.CONTROL_HZ:.0f} ms per tick, target p99 <= 5 ms)")
+
+    out_dir = Path(args.out)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    runs = sum(r["runs"] for r in rows.values())
+    head = {"primitives": kind, "episodes": len(jobs), "steps": int(len(ms)),
+            "step_p50_ms": round(p50, 3), "step_p99_ms": round(p99, 3),
+            "step_max_ms": round(float(ms.max()), 3), "step_cpu_p50_ms": round(c50, 3),
+            "step_cpu_p99_ms": round(c99, 3),
+            "symbol_success": round(sum(r["success"] * r["runs"] for r in rows.values()) / runs, 4),
+            "goal_rate": {t: float(np.mean(v)) for t, v in goal_ok.items()}}
+    (out_dir / "bench_controller.json").write_text(json.dumps({**head, "symbols": rows}, indent=1))
+    _plot(ms, cpu_ms, rows, out_dir / "bench_controller.png", kind)
+    print(f"wrote {out_dir}/bench_controller.json and .png")
+    print(json.dumps(head))
+    return head
+
+
+def _plot(ms, cpu_ms, rows, path, kind) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.6))
+    bins = np.linspace(0, max(ms.max(), cpu_ms.max()) * 1.02, 70)
+    a.hist(ms, bins=bins, color="tab:blue", alpha=0.6, label="wall clock")
+    a.hist(cpu_ms, bins=bins, color="tab:orange", alpha=0.6, label="thread CPU")
+    for q, c in ((50, "k"), (99, "tab:red")):
+        a.axvline(np.percentile(ms, q), color=c, ls="--", label=f"wall p{q} {np.percentile(ms, q):.2f} ms")
+    a.set(xlabel="control step compute time (ms)", ylabel="steps", yscale="log",
+          title="controller step (20 Hz budget: 50 ms)")
+    a.legend()
+    syms = list(rows)
+    b.bar(syms, [100 * rows[s]["success"] for s in syms], color="tab:green")
+    for i, s in enumerate(syms):
+        b.text(i, 2, str(rows[s]["runs"]), ha="center", color="w", fontsize=8)
+    b.set(ylim=(0, 105), ylabel="success (%)", title=f"per symbol ({kind}; runs in bars)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+if __name__ == "__main__":
+    main()
