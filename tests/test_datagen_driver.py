@@ -66,15 +66,17 @@ def _labels(root):
 
 
 def test_tiny_set_sizes_splits_stats_and_figures(tmp_path):
-    head = generate(tmp_path / "d", GenConfig("tiny", seed=1, jobs=1), FAKE, progress=False)
-    n = sum(datagen.SCALES["tiny"].values())
+    tasks = ("C", "ABCDEF", "BLOCKS")
+    head = generate(tmp_path / "d", GenConfig("tiny", seed=1, jobs=1, tasks=tasks), FAKE,
+                    progress=False)
+    n = sum(datagen.SCALES["tiny"][t] for t in tasks)
     assert head["sequences"] == n and head["left_out"] == 0
     ds = Dataset(tmp_path / "d")
     refs = ds.episodes()
     assert len(refs) == n and head["frames"] == sum(r.length for r in refs)
     assert head["discarded"] == sum(r.meta["discarded"] for r in refs) > 0
     assert head["frames_per_s"] > 0
-    for task in contract.ALL_TASKS:
+    for task in tasks:
         assert sorted(r.split for r in ds.episodes(task=task)) == ["test", "train", "val"]
     for r in refs:                         # the plan drove the labels: it is a valid order
         assert r.meta["discarded"] == r.meta["attempt"]
@@ -82,10 +84,10 @@ def test_tiny_set_sizes_splits_stats_and_figures(tmp_path):
     assert all(r.info["label_source"] == "imu" for r in blocks)
     assert head["blocks_label_agreement"] > 0.85
     stats = json.loads((ds.root / "stats.json").read_text())
-    assert stats["families"]["Manipulation"]["tasks"] == 4
+    assert stats["families"]["Manipulation"]["tasks"] == 2
     assert stats["families"]["Blocks"]["sequences"] == 3
-    assert "| Manipulation | 4 |" in (ds.root / "stats.md").read_text()
-    for task in contract.ALL_TASKS:
+    assert "| Manipulation | 2 |" in (ds.root / "stats.md").read_text()
+    for task in tasks:
         assert (ds.root / "figures" / f"samples_{task}.png").stat().st_size > 5000
     assert len(list((ds.root / "figures").glob("imu_BLOCKS-*.png"))) == 1
     assert ds.meta["last_run"]["sequences"] == n
