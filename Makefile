@@ -51,5 +51,8 @@ data: setup
 bench-data: setup
 	$(PY) -m sim_bridge.bench_data --seed $(SEED)
 
+bench-primitives: setup
+	nice -n 10 $(PY) -m dsp_primitives.bench_controller --seed $(SEED)
+
 clean-venv:
 	rm -rf $(VENV)
