@@ -3,6 +3,7 @@ whose fingers stop on an object of a given width): phases, events, re-targeting,
 import numpy as np
 import pytest
 
+from dsp_primitives.bench_controller import LinearDS
 from dsp_primitives.controller import (Controller, ControllerConfig, ObjectObs, Status)
 from dsp_primitives.kinematics import HOME_Q, PandaKinematics
 from dsp_primitives.library import (BLOCK_GRASPS, BLOCK_HEIGHT, CUP_GRASP, PREGRASP, STYLE_ROTATION,
@@ -11,24 +12,6 @@ from dsp_primitives.library import (BLOCK_GRASPS, BLOCK_HEIGHT, CUP_GRASP, PREGR
 from sil_common import contract
 
 DT = 1.0 / contract.CONTROL_HZ
-
-
-class LinearDS:
-    """x_dot = -k x with a speed cap: the stand-in for a learned primitive."""
-
-    def __init__(self, k=2.0, vmax=0.25):
-        self.k, self.vmax = k, vmax
-
-    def velocity(self, x):
-        v = -self.k * np.asarray(x)
-        n = np.linalg.norm(v)
-        return v if n <= self.vmax else v * self.vmax / n
-
-    def step(self, x, dt):
-        x = np.asarray(x, float)
-        dx = x * (np.exp(-self.k * dt) - 1.0)
-        n = np.linalg.norm(dx)
-        return x + (dx if n <= self.vmax * dt else dx * self.vmax * dt / n)
 
 
 class KinematicArm:
