@@ -102,7 +102,7 @@ def main(argv=None) -> dict:
 
     from tqdm import tqdm
     from sil_common import task_model
-    from sim_bridge import goals
+    from sim_bridge import assets, goals
     from sim_bridge.scenario import sample_scenario
     from sim_bridge.world import World
 
@@ -114,7 +114,8 @@ def main(argv=None) -> dict:
         prims, kind = {n: LinearDS() for n in all_ds_names()}, "linear-baseline"
     rng = np.random.default_rng(args.seed)
     world = World()
-    ctrl = Controller(prims, places_from_layout(), ControllerConfig())
+    # '#' returns to the world's rest pose, as the demonstrator does.
+    ctrl = Controller(prims, places_from_layout(), ControllerConfig(home_q=assets.HOME_Q))
     per_sym = defaultdict(lambda: {"n": 0, "ok": 0, "err": [], "fail": defaultdict(int)})
     goal_ok, step_times, step_cpu = defaultdict(list), [], []
     jobs = [t for t in tasks for _ in range(args.episodes)]

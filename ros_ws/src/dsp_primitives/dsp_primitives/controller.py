@@ -93,7 +93,7 @@ class ControllerConfig:
     gripper_settle_eps: float = 0.0015  # m of finger width change still counted as settled
     gripper_timeout_s: float = 3.0
     lost_distance: float = 0.08       # held object seen further than this from the tool: lost
-    home_q: tuple[float, ...] = HOME_Q
+    home_q: tuple[float, ...] = HOME_Q  # where '#' takes the arm (e.g. the world's rest pose)
     ik: IKConfig = IKConfig()
 
     def __post_init__(self) -> None:
@@ -191,7 +191,9 @@ class Controller:
         self.config = config
         self.table = table
         self.kin = kinematics or PandaKinematics()
-        self.ik = replace(config.ik, home=tuple(config.home_q))
+        # The null-space posture is the IK config's (the ready pose) except on the way home,
+        # where it is the home posture itself, so '#' ends in that joint configuration.
+        self._ik_home = replace(config.ik, home=tuple(config.home_q))
         if orientation is None:
             from .ds import OrientationDS     # the one orientation DS (docs/ds.md)
             orientation = OrientationDS()
@@ -329,7 +331,8 @@ class Controller:
         dt = self.config.dt
         x_next = np.asarray(self._ds(ps).step(x, dt), dtype=float)
         R_next = self.orientation.step(tool_R, ps.goal_R, dt)
-        self._last_cmd = self.kin.diff_ik_step(q, goal + R_f @ x_next, R_next, dt, self.ik)
+        ik = self._ik_home if ps.spec.style == "home" else self.config.ik
+        self._last_cmd = self.kin.diff_ik_step(q, goal + R_f @ x_next, R_next, dt, ik)
         return ControlOutput(Status.RUNNING, self._last_cmd, **out)
 
     # -- pieces of the tick -------------------------------------------------------------------
