@@ -72,7 +72,7 @@ HANDLE_GRASP_X = DOOR_X[0] - 0.06              # where the fingers close on the 
 REGIONS = {
     "front": Box2((0.36, 0.48), (-0.30, 0.14)),
     "inside": Box2((CAB_FRONT + 0.06, CAB_FRONT + 0.11), (CAB_Y[0] + 0.11, CAB_Y[1] - 0.11)),
-    "table": Box2((0.36, 0.62), (-0.30, 0.30)),   # block stacking (no cabinet in that scene)
+    "table": Box2((0.36, 0.64), (-0.30, 0.30)),   # block stacking (no cabinet in that scene)
 }
 
 # Cup: square, really hollow (four thin walls and a bottom); the ball fits with room to spare.

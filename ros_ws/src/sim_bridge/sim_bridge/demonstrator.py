@@ -21,10 +21,11 @@ from dsp_primitives.kinematics import HOME_Q as READY_Q
 from dsp_primitives.kinematics import IKConfig, PandaKinematics
 from dsp_primitives.trajectory import CartesianPath, min_jerk
 from sil_common import contract
+from sil_common.dataset import EpisodeRecord
 
 from . import assets, goals
-from .scenario import Placement, Scenario, Spot, sample_placements, scene_family
-from .world import World
+from .scenario import Placement, Scenario, Spot, from_dict, sample_placements, scene_family
+from .world import World, WorldConfig
 
 SAFE_Z = 0.22          # tool height for moves over the table (a carried cup clears the ball)
 ENTER_Z = 0.13         # tool height of the empty hand passing the opening (clears a cup rim)
@@ -36,7 +37,7 @@ class DemoConfig:
     control_hz: float = 60.0
     speed: tuple[float, float] = (0.20, 0.32)        # mean tool speed (m/s), drawn per motion
     pause: tuple[float, float] = (0.0, 0.5)          # s of stillness between actions ('_')
-    start_idle: tuple[float, float] = (0.4, 1.2)     # s of '_' before the first action
+    start_idle: tuple[float, float] = (0.7, 1.4)     # s of '_' first (IMU calibration rest)
     tail: tuple[float, float] = (1.0, 1.8)           # s of '#' rest after the arm is home
     via_jitter: float = 0.025                        # m of random offset on via-points
     grasp_timeout: float = 1.0                       # s to wait for a grasp to register
@@ -157,25 +158,30 @@ class Demonstrator:
             s, _ = min_jerk(i / n)
             self._tick(q0 + s * (np.asarray(q_goal) - q0))
 
-    def move(self, points, R_goal, speed: float | None = None, settle: float = 0.15) -> None:
-        """Follow a min-jerk Cartesian path from the current commanded tool pose through
-        ``points`` (via-points then goal), ending at orientation ``R_goal``."""
-        pos0, R0 = self.kin.fk(self.q_cmd)
-        pts = np.vstack([pos0, np.atleast_2d(points)])
-        path = CartesianPath(pts, [R0, R_goal], speed=speed or self._speed(), angular_speed=1.5)
-        q = self.q_cmd
-        for t in np.arange(self.dt, path.duration + 1e-9, self.dt):
-            # min_jerk can round to 1 + 1e-16 just below the end, which Slerp rejects.
-            pos, R = path.sample(min(t, path.duration * (1 - 1e-4)))
-            q = self.kin.diff_ik_step(q, pos, R, self.dt, self.ik)
-            self._tick(q)
-        goal, _ = path.sample(path.duration)
+    def move(self, points, R_goal, speed: float | None = None, settle: float = 0.15,
+             curved: bool = False) -> None:
+        """Go through ``points`` in straight min-jerk legs, turning to ``R_goal`` on the first.
+
+        Legs stop at every point: a spline through sharp corners overshoots (into the cabinet
+        walls). ``curved`` bends each free-space leg through a jittered midpoint instead.
+        """
+        for pt in np.atleast_2d(points):
+            pos0, R0 = self.kin.fk(self.q_cmd)
+            pts = [pos0, self.via((pos0 + pt) / 2), pt] if curved else [pos0, pt]
+            path = CartesianPath(pts, [R0, R_goal], speed=speed or self._speed(),
+                                 angular_speed=1.5, min_duration=0.3)
+            q = self.q_cmd
+            for t in np.arange(self.dt, path.duration + 1e-9, self.dt):
+                # min_jerk can round to 1 + 1e-16 just below the end, which Slerp rejects.
+                pos, R = path.sample(min(t, path.duration * (1 - 1e-4)))
+                q = self.kin.diff_ik_step(q, pos, R, self.dt, self.ik)
+                self._tick(q)
         for _ in range(int(settle * self.cfg.control_hz)):
-            q = self.kin.diff_ik_step(q, goal, R_goal, self.dt, self.ik)
+            q = self.kin.diff_ik_step(q, pt, R_goal, self.dt, self.ik)
             self._tick(q)
-        err = np.linalg.norm(self.kin.fk(q)[0] - goal)
+        err = np.linalg.norm(self.kin.fk(q)[0] - pt)
         if err > 0.01:
-            raise DemoFailed(f"IK could not reach {np.round(goal, 3)} (residual {err:.3f} m)")
+            raise DemoFailed(f"IK could not reach {np.round(pt, 3)} (residual {err:.3f} m)")
 
     def via(self, point) -> np.ndarray:
         j = self.cfg.via_jitter
@@ -224,24 +230,24 @@ class Demonstrator:
 
     def route(self, goal, R, z_in: float = ENTER_Z, z_out: float = SAFE_Z,
               speed: float | None = None) -> None:
-        """Move the tool to ``goal`` avoiding table clutter and the cabinet: over the table at
-        z_out, through the cabinet opening at z_in."""
+        """Move the tool to ``goal`` avoiding table clutter and the cabinet: up, over the table
+        at z_out (a curved, jittered leg), through the cabinet opening at z_in, then down."""
         goal = np.asarray(goal, float)
         cur, _ = self.tool()
         inside = lambda pt: pt[0] > assets.CAB_FRONT - 0.03  # noqa: E731
-        pts = []
         if inside(cur):
-            pts += [(cur[0], cur[1], z_in), (assets.CAB_FRONT - 0.10, cur[1], z_in)]
-            cur = np.array(pts[-1])
-        hz = max(z_out, goal[2]) if not inside(goal) else z_out
-        pts.append(self.via((cur[0], cur[1], max(cur[2], hz))))
-        if inside(goal):
-            pts += [self.via((assets.CAB_FRONT - 0.10, goal[1], hz)),
-                    (assets.CAB_FRONT - 0.10, goal[1], z_in), (goal[0], goal[1], z_in)]
-        else:
-            mid = (cur[:2] + goal[:2]) / 2
-            pts += [self.via((mid[0], mid[1], hz + 0.02)), (goal[0], goal[1], hz)]
-        self.move(pts + [goal], R, speed=speed)
+            self.move([(cur[0], cur[1], z_in), (assets.CAB_FRONT - 0.10, cur[1], z_in)], R,
+                      speed=0.15, settle=0.0)
+            cur, _ = self.tool()
+        hz = z_out if inside(goal) else max(z_out, goal[2])
+        stage = (assets.CAB_FRONT - 0.10, goal[1], hz) if inside(goal) else (goal[0], goal[1], hz)
+        if cur[2] < hz - 0.02:
+            self.move([(cur[0], cur[1], hz)], R, speed=speed, settle=0.0)
+        self.move([self.via(stage) if inside(goal) else stage], R, speed=speed, settle=0.0,
+                  curved=True)
+        tail = [(assets.CAB_FRONT - 0.10, goal[1], z_in), (goal[0], goal[1], z_in)] \
+            if inside(goal) else []
+        self.move(tail + [goal], R, speed=speed)
 
     def retreat(self, R, up: float = 0.06) -> None:
         cur, _ = self.tool()
@@ -267,7 +273,10 @@ class Demonstrator:
         taken = self._current_spots(skip=name)
         if name == "cup" and "ball" in taken and goals.ball_in_cup(self.w):
             taken.pop("ball")          # the ball travels with the cup
-        return sample_placements([name], {name: region}, self.rng, taken=taken)[name]
+        try:
+            return sample_placements([name], {name: region}, self.rng, taken=taken)[name]
+        except ValueError as e:
+            raise DemoFailed(str(e)) from None
 
     def approach(self, name: str) -> tuple[np.ndarray, np.ndarray]:
         """Open the hand and bring it above ``name``'s grasp point."""
@@ -326,9 +335,8 @@ class Demonstrator:
         g, R = self.grasp_pose(name)
         self.label = contract.NO_ACTION       # blocks: the symbol marks the block's own motion
         self.w.set_gripper(contract.GRIPPER_MAX_WIDTH)
-        cur, _ = self.tool()
         above = g + (0, 0, 0.08)
-        self.move([self.via((cur[0], cur[1], max(cur[2], 0.15))), self.via(above), above], R)
+        self.route(above, R, z_out=0.15)
         self.move([g], R, speed=0.08, settle=0.2)
         self.w.set_gripper(0.0)
         for _ in range(int(self.cfg.grasp_timeout * self.cfg.control_hz)):
@@ -338,20 +346,20 @@ class Demonstrator:
         else:
             raise DemoFailed(f"grasp of {name!r} did not register")
         self.label = letter
-        pos, quat = self.w.object_pose(name)
+        pos, _ = self.w.object_pose(name)
         off = g - pos
         tx, ty, tz, tyaw = targets[letter]()
-        yaw = p.getEulerFromQuaternion(quat)[2]
-        c, s = np.cos(tyaw - yaw), np.sin(tyaw - yaw)
-        off_t = np.array([c * off[0] - s * off[1], s * off[0] + c * off[1], off[2]])
-        goal_g = np.array([tx, ty, tz + 0.003]) + off_t
         shape = assets.BLOCK_SHAPES[contract.BLOCK_COLOURS[letter]]
         R_goal = top_rotation(tyaw + (np.pi / 2 if shape.grasp_axis == "y" else 0.0))
+        # The block turns with the hand, whose yaw top_rotation may have folded by pi.
+        turn = np.arctan2(R_goal[1, 1], R_goal[0, 1]) - np.arctan2(R[1, 1], R[0, 1])
+        c, s = np.cos(turn), np.sin(turn)
+        off_t = np.array([c * off[0] - s * off[1], s * off[0] + c * off[1], off[2]])
+        goal_g = np.array([tx, ty, tz + 0.003]) + off_t
         up = g + (0, 0, 0.08)
         self.move([up], R, speed=0.12)
         self.check_held(name)
-        self.move([self.via(((up[0] + goal_g[0]) / 2, (up[1] + goal_g[1]) / 2, 0.15)),
-                   goal_g + (0, 0, 0.07)], R_goal)
+        self.route(goal_g + (0, 0, 0.07), R_goal, z_out=0.15)
         self.move([goal_g], R_goal, speed=0.06, settle=0.2)
         self.w.set_gripper(contract.GRIPPER_MAX_WIDTH)
         self.wait(0.25)
@@ -379,7 +387,7 @@ class Demonstrator:
                 ts = self.w.sim_time
                 self.action = a
                 self.w.notify_action_started(a)
-                self.label = a if blocks else contract.APPROACH_OF[a]
+                self.label = contract.NO_ACTION if blocks else contract.APPROACH_OF[a]
                 if i == 0:   # leave the tucked rest pose for the ready pose
                     self.joint_move(READY_Q, float(self.rng.uniform(1.0, 1.5)))
                 if blocks:
@@ -404,6 +412,9 @@ class Demonstrator:
                 ok = goals.goal_reached(scenario.task, self.w)
         except DemoFailed as e:
             ok, error = False, str(e)
+        if not ok and error is None:
+            error = "goal not reached"
+        self.last_error = error
         return {"success": bool(ok), "error": error, "recorder": self.rec,
                 "durations": durations, "wall_s": time.perf_counter() - t0}
 
@@ -417,9 +428,13 @@ class Demonstrator:
                 if letter not in spots:
                     name = f"block_{contract.BLOCK_COLOURS[letter]}"
                     taken = self._current_spots(skip=name)
-                    taken.update({f"{k}@goal": v for k, v in spots.items()})
-                    spots[letter] = sample_placements([name], {name: "table"}, self.rng,
-                                                      taken=taken)[name]
+                    taken.update({f"block_{contract.BLOCK_COLOURS[k]}@goal": v
+                                  for k, v in spots.items()})
+                    try:
+                        spots[letter] = sample_placements([name], {name: "table"}, self.rng,
+                                                          taken=taken)[name]
+                    except ValueError as e:
+                        raise DemoFailed(str(e)) from None
                 pl = spots[letter]
                 return pl.x, pl.y, assets.BLOCK_HEIGHT / 2, pl.yaw
             return f
@@ -431,3 +446,45 @@ class Demonstrator:
             return f
         return {"Y": fresh("Y"), "R": fresh("R"), "B": fresh("B"), "G": on("Y"), "P": on("R")}
 
+_CACHE: dict[str, Demonstrator] = {}
+
+
+def _demonstrator(config: DemoConfig, world_config: WorldConfig | None) -> Demonstrator:
+    """One world per process and world config: building it costs far more than a reset."""
+    key = repr(world_config)
+    d = _CACHE.get(key)
+    if d is None:
+        d = _CACHE[key] = Demonstrator(World(world_config), config)
+    d.cfg = config
+    return d
+
+
+def record_episode(scenario: Scenario, plan: list[str], seed: int,
+                   config: DemoConfig | None = None,
+                   world_config: WorldConfig | None = None) -> EpisodeRecord | None:
+    """Demonstrate ``plan`` in ``scenario``; the EpisodeRecord, or None when the goal failed."""
+    if isinstance(scenario, dict):
+        scenario = from_dict(scenario)
+    config = config or DemoConfig()
+    spec = contract.task_spec(scenario.task)
+    bad = [a for a in plan if a not in spec.actions]
+    if bad:
+        raise ValueError(f"plan {plan} has actions {bad} not in task {scenario.task}")
+    d = _demonstrator(config, world_config)
+    out = d.run(scenario, list(plan), seed)
+    if not out["success"]:
+        return None
+    r = out["recorder"]
+    w = d.w
+    blocks = r.blocks is not None
+    return EpisodeRecord(
+        task=scenario.task, scenario=scenario.to_dict(), plan=list(plan), labels="".join(r.labels),
+        rgb=np.stack(r.rgb), depth=np.stack(r.depth) if r.depth else None,
+        stamps=np.array(r.stamps), joint_positions=np.stack(r.q), ee_pose=np.stack(r.ee),
+        object_poses={n: np.stack(v) for n, v in r.poses.items()},
+        K=w.camera.K.copy(), T_base_camera=w.camera.T_base_camera.copy(),
+        block_states={n: np.stack(v) for n, v in r.blocks.items()} if blocks else None,
+        imu_hz=config.imu_hz if blocks else None, block_t0=0.0,
+        meta={"seed": int(seed), "success": True, "durations": out["durations"],
+              "wall_s": round(out["wall_s"], 3), "frames": len(r),
+              "source": "scripted demonstrator (sim_bridge.demonstrator)"})

@@ -166,16 +166,22 @@ def _footprint(name: str) -> float:
     return assets.FOOTPRINT[name.split("@")[0]]
 
 
+def _overlap(a: str, pa, b: str, pb) -> str | None:
+    d = math.hypot(pa.x - pb.x, pa.y - pb.y)
+    need = _footprint(a) + _footprint(b)
+    if pa.region == pb.region and d < need:
+        return f"objects {a!r} and {b!r} overlap: {d:.3f} m apart, need >= {need:.3f} m"
+    return None
+
+
 def check_free(objects: Mapping[str, Placement | Spot]) -> None:
     """Raise ValueError if two placements in one region overlap (footprints incl. hand room)."""
     items = list(objects.items())
     for i, (a, pa) in enumerate(items):
         for b, pb in items[i + 1:]:
-            d = math.hypot(pa.x - pb.x, pa.y - pb.y)
-            need = _footprint(a) + _footprint(b)
-            if pa.region == pb.region and d < need:
-                raise ValueError(f"objects {a!r} and {b!r} overlap: {d:.3f} m apart, need "
-                                 f">= {need:.3f} m")
+            msg = _overlap(a, pa, b, pb)
+            if msg:
+                raise ValueError(msg)
 
 
 def _placement(name: str, raw: Any, rng: np.random.Generator) -> Placement:
@@ -259,12 +265,10 @@ def sample_placements(names, regions: Mapping[str, str], rng: np.random.Generato
         for _ in range(tries):
             x, y = assets.REGIONS[regions[name]].sample(rng)
             pl = Placement(regions[name], x, y, float(rng.uniform(-0.3, 0.3)))
-            try:
-                check_free({**(taken or {}), **out, name: pl})
-            except ValueError:
-                continue
-            out[name] = pl
-            break
+            others = {**(taken or {}), **out}
+            if not any(_overlap(name, pl, o, po) for o, po in others.items()):
+                out[name] = pl
+                break
         else:
             raise ValueError(f"could not find a free spot for {name!r} in region "
                              f"{regions[name]!r} after {tries} tries")
@@ -286,5 +290,12 @@ def sample_scenario(task: str, rng: np.random.Generator) -> Scenario:
         door = str(rng.choice(DOOR_STATES))
     else:
         regions = {n: "table" for n in contract.BLOCK_OBJECTS}
-    objs = sample_placements(list(regions), regions, rng)
+    for _ in range(50):     # a crowded first pick can leave no room: redraw the whole scene
+        try:
+            objs = sample_placements(list(regions), regions, rng, tries=100)
+            break
+        except ValueError:
+            continue
+    else:
+        raise ValueError(f"could not sample a scene for task {task} in 50 tries")
     return Scenario(task=task, objects=objs, door=door, seed=seed)
