@@ -118,8 +118,9 @@ def declare_params_from_dataclass(node, config_cls, prefix: str = ""):
 # Diagnostics
 # ---------------------------------------------------------------------------------------------
 
-OK, WARN, ERROR, STALE = (DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR,
-                          DiagnosticStatus.STALE)
+# DiagnosticStatus's constants are 1-byte bytes; plain ints order and compare naturally.
+OK, WARN, ERROR, STALE = (int.from_bytes(c, "little") for c in (
+    DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR, DiagnosticStatus.STALE))
 _LEVEL_NAME = {OK: "OK", WARN: "WARN", ERROR: "ERROR", STALE: "STALE"}
 
 
@@ -203,7 +204,7 @@ class Diagnostics:
                   "latency_max_ms": f"{lat[-1] * 1e3:.3f}" if lat else "nan",
                   "level": _LEVEL_NAME[level], **self._values}
         name = self._node.get_fully_qualified_name()
-        return DiagnosticStatus(level=level, name=name.lstrip("/"), hardware_id=name,
+        return DiagnosticStatus(level=bytes([level]), name=name.lstrip("/"), hardware_id=name,
                                 message="; ".join(problems) or "ok",
                                 values=[KeyValue(key=k, value=v) for k, v in values.items()])
 

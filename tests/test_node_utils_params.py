@@ -1,0 +1,132 @@
+"""Parameters from config dataclasses, diagnostics, QoS mapping, and the standard main's exit
+codes. In-process nodes use their own rclpy Context on a private domain."""
+import subprocess
+import sys
+from dataclasses import dataclass
+
+import pytest
+import rclpy
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
+
+from ros_fixtures.graph import FIXTURES, REPO, ros_env, unique_domain_id
+from sil_common.contract import QOS_LATCHED, QOS_SENSOR
+from sil_common.node_utils import (OK, WARN, Diagnostics, NodeConfigError,
+                                   declare_params_from_dataclass)
+from sil_common.ros_qos import compatible_subscription_qos, describe_qos, to_qos_profile, topic_qos
+
+
+@dataclass(frozen=True)
+class Inner:
+    gain: float = 1.5
+
+
+@dataclass(frozen=True)
+class Cfg:
+    rate: float = 2          # an int default on a float field must still declare a double
+    name: str = "x"
+    flag: bool = False
+    joints: tuple[str, ...] = ()
+    weights: tuple[float, ...] = (1.0, 2.0)
+    inner: Inner = Inner()
+
+    def __post_init__(self):
+        if self.rate <= 0:
+            raise ValueError(f"rate must be > 0, got {self.rate}")
+
+
+@pytest.fixture
+def make_node(request):
+    made = []
+
+    def make(*params):
+        ctx = rclpy.Context()
+        args = ["x", "--ros-args"] + [a for p in params for a in ("-p", p)]
+        rclpy.init(context=ctx, args=args, domain_id=unique_domain_id(request.node.name))
+        node = Node("cfg_test", context=ctx, enable_rosout=False)
+        made.append((node, ctx))
+        return node
+
+    yield make
+    for node, ctx in made:
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+
+
+def test_defaults_overrides_arrays_and_nested(make_node):
+    cfg = declare_params_from_dataclass(make_node(), Cfg)
+    assert cfg == Cfg(rate=2.0) and isinstance(cfg.rate, float)
+    node = make_node("rate:=4.5", "name:=abc", "flag:=true", "joints:=[a,b]",
+                     "weights:=[3.0]", "inner.gain:=0.25")
+    cfg = declare_params_from_dataclass(node, Cfg)
+    assert cfg == Cfg(4.5, "abc", True, ("a", "b"), (3.0,), Inner(0.25))
+    assert node.get_parameter("inner.gain").value == 0.25
+
+
+def test_wrong_type_and_invalid_value_raise_config_error(make_node):
+    with pytest.raises(NodeConfigError, match=r"parameter 'rate'.*decimal point: 2.0"):
+        declare_params_from_dataclass(make_node("rate:=3"), Cfg)
+    with pytest.raises(NodeConfigError, match=r"invalid Cfg from parameters: rate must be > 0, "
+                                              r"got -1.0"):
+        declare_params_from_dataclass(make_node("rate:=-1.0"), Cfg)
+
+    @dataclass(frozen=True)
+    class Bad:
+        x: dict = None
+    with pytest.raises(TypeError, match="cannot be a ROS parameter"):
+        declare_params_from_dataclass(make_node(), Bad)
+
+
+def test_diagnostics_levels(make_node):
+    node = make_node()
+    diag = Diagnostics(node, expected_rate_hz=10.0, max_input_age_s=0.5)
+    st = diag.status()
+    assert st.level == bytes([WARN]) and "no input yet" in st.message and "rate 0.00 Hz" in st.message
+    now = node.get_clock().now().nanoseconds
+    diag.input(now)
+    for i in range(5):  # 10 Hz worth of ticks, stamped by hand through the meter
+        diag._rate.tick(now * 1e-9 - 0.4 + 0.1 * i)
+    assert diag.latency_from(now - 20_000_000) == pytest.approx(0.02, abs=0.01)
+    st = diag.status()
+    values = {kv.key: kv.value for kv in st.values}
+    assert st.level == bytes([OK]), st.message
+    assert float(values["rate_hz"]) == pytest.approx(10.0, rel=1e-3)
+    assert 15.0 < float(values["latency_median_ms"]) < 40.0
+    diag.set_status(2, "camera unplugged")
+    st = diag.status()
+    assert st.level == bytes([2]) and st.message.startswith("camera unplugged")
+    with pytest.raises(ValueError, match="diagnostic level"):
+        diag.set_status(7)
+
+
+def test_qos_mapping():
+    q = to_qos_profile(QOS_SENSOR)
+    assert q.reliability == ReliabilityPolicy.BEST_EFFORT and q.depth == 5
+    assert to_qos_profile(QOS_LATCHED).durability == DurabilityPolicy.TRANSIENT_LOCAL
+    assert describe_qos(topic_qos("joint_states")) == "reliable, volatile, keep_last(10)"
+    with pytest.raises(ValueError, match="unknown contract topic 'nope'"):
+        topic_qos("nope")
+    mixed = compatible_subscription_qos([to_qos_profile(QOS_SENSOR), to_qos_profile(QOS_LATCHED)])
+    assert mixed.reliability == ReliabilityPolicy.BEST_EFFORT
+    assert compatible_subscription_qos([to_qos_profile(QOS_LATCHED)]).durability == \
+        DurabilityPolicy.TRANSIENT_LOCAL
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize("param,message", [
+    ("rate_hz:=-1.0", "rate_hz must be in (0, 1000], got -1.0"),
+    ("rate_hz:=2", "decimal point"),
+])
+def test_node_with_bad_config_exits_2_with_clear_log(request, param, message):
+    d = unique_domain_id(request.node.name)
+    r = subprocess.run([sys.executable, str(FIXTURES / "talker.py"), "--ros-args", "-p", param],
+                       capture_output=True, text=True, timeout=60, env=ros_env(d), cwd=REPO)
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert message in r.stderr and "Traceback" not in r.stderr
+
+
+def test_core_modules_do_not_import_rclpy():
+    code = ("import sys, sil_common.msg_convert, sil_common.launcher, sil_common.recorder, "
+            "sil_common.rate_stats; print('rclpy' in sys.modules)")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert r.stdout.strip() == "False", r.stderr
