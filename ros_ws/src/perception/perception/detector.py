@@ -1,0 +1,247 @@
+"""Object poses from one RGB-D frame, in the robot base frame (ROS-free, OpenCV + numpy).
+
+Input is only what a real RGB-D camera driver plus its calibration gives: colour, aligned depth,
+intrinsics K and the extrinsics T_base_camera. Per object: colour segmentation in HSV with the
+calibrated ranges, morphological closing to group the pixels of one object, the best connected
+component, back-projection of its raw colour pixels, then a known-shape fit:
+
+- ball: least-squares sphere of known radius -> its centre;
+- cup: upright square of known size fitted to the wall points in the xy plane + rim height ->
+  the bottom centre (the world's cup frame), yaw modulo 90 degrees (the cup is square);
+- handle: solid upright box of known size and (cabinet) yaw -> the bar's centre;
+- blocks: top-face points -> centroid (= body origin, cells are equal) and yaw by matching the
+  known footprint (two-sided chamfer), modulo the shape's rotational symmetry.
+
+Upright cup and handle are assumed (the cup is only ever carried upright). An object whose
+pixels are too few, whose visible area is too small, or whose shape fit is poor is reported
+NOT visible, with NaN pose: no guess (e.g. the ball behind the closed door, under the gripper).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import Mapping
+
+import cv2
+import numpy as np
+
+from sil_common import contract
+
+from . import geometry as geo
+from .calibration import Calibration, default_calibration
+
+ALL_OBJECTS: tuple[str, ...] = contract.MANIP_OBJECTS + contract.BLOCK_OBJECTS
+
+#: One-layer block footprints (cell coordinates), the blocks' CAD model. Must match the world's.
+BLOCK_CELLS = MappingProxyType({
+    "block_blue": ((0, 0), (1, 0), (2, 0)),
+    "block_red": ((0, 0), (1, 0), (2, 0), (2, 1)),
+    "block_yellow": ((0, 0), (1, 0), (0, 1), (1, 1)),
+    "block_green": ((0, 0), (1, 0), (2, 0), (1, 1)),
+    "block_pink": ((0, 0), (1, 0), (1, 1), (2, 1)),
+})
+
+
+@dataclass(frozen=True)
+class PerceptionConfig:
+    calibration: Calibration = field(default_factory=default_calibration)
+    objects: tuple[str, ...] = ALL_OBJECTS
+    # Known geometry (metres): the objects' models, as a real system would have them from CAD.
+    ball_radius: float = 0.021
+    cup_outer: float = 0.066
+    cup_wall: float = 0.004
+    cup_height: float = 0.08
+    handle_size: tuple[float, float, float] = (0.085, 0.02, 0.025)   # x (depth), y, z
+    handle_yaw: float = 0.0            # the cabinet's yaw in the base frame (it faces the robot)
+    block_unit: float = 0.03
+    block_height: float = 0.035
+    block_cells: Mapping[str, tuple] = field(default_factory=lambda: BLOCK_CELLS)
+    # Segmentation and visibility.
+    close_kernel: int = 3              # px; closing groups an object split by a thin occluder
+    min_pixels: int = 6
+    max_pixels: int = 20000
+    #: Smallest visible area (cm^2, pixel footprints at their depth) per object kind for it to
+    #: count as seen; about a third of what each shows unoccluded.
+    min_area_cm2: Mapping[str, float] = field(default_factory=lambda: MappingProxyType(
+        {"ball": 4.0, "cup": 12.0, "handle": 4.0, "block": 6.0}))
+    max_fit_rms: float = 0.005         # m; a worse shape fit means a wrong or mangled blob
+    max_range: float = 2.5             # m; farther returns are ignored
+    fit_scale: float = 0.002           # m; robust-loss scale of the shape fits
+    top_tol: float = 0.003             # m below the highest points that count as a top face
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.calibration, Calibration):
+            raise ValueError(f"PerceptionConfig.calibration must be a Calibration, got "
+                             f"{type(self.calibration).__name__}")
+        bad = [o for o in self.objects if o not in ALL_OBJECTS]
+        if bad or not self.objects:
+            raise ValueError(f"PerceptionConfig.objects has unknown names {bad or '(empty)'}; "
+                             f"expected some of {', '.join(ALL_OBJECTS)}")
+        missing = [o for o in self.objects if o not in self.calibration.colours]
+        if missing:
+            raise ValueError(f"PerceptionConfig.calibration has no colour range for {missing}")
+        for k in ("ball_radius", "cup_outer", "cup_height", "block_unit", "block_height",
+                  "max_fit_rms", "max_range", "fit_scale", "top_tol"):
+            v = getattr(self, k)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"PerceptionConfig.{k} must be a positive number, got {v!r}")
+        if not 0 < self.cup_wall < self.cup_outer / 2:
+            raise ValueError(f"PerceptionConfig.cup_wall must be in (0, cup_outer/2), got "
+                             f"{self.cup_wall!r}")
+        if len(self.handle_size) != 3 or min(self.handle_size) <= 0:
+            raise ValueError(f"PerceptionConfig.handle_size needs 3 positive values, got "
+                             f"{self.handle_size!r}")
+        if not (isinstance(self.close_kernel, int) and 0 <= self.close_kernel <= 15):
+            raise ValueError(f"PerceptionConfig.close_kernel must be an int in 0..15, got "
+                             f"{self.close_kernel!r}")
+        if not (isinstance(self.min_pixels, int) and 3 <= self.min_pixels < self.max_pixels):
+            raise ValueError(f"PerceptionConfig needs 3 <= min_pixels < max_pixels, got "
+                             f"{self.min_pixels!r}, {self.max_pixels!r}")
+        for kind in ("ball", "cup", "handle", "block"):
+            v = self.min_area_cm2.get(kind)
+            if not (isinstance(v, (int, float)) and v >= 0):
+                raise ValueError(f"PerceptionConfig.min_area_cm2[{kind!r}] must be >= 0, got "
+                                 f"{v!r}")
+        for o in self.objects:
+            if o.startswith("block_") and not self.block_cells.get(o):
+                raise ValueError(f"PerceptionConfig.block_cells lacks {o!r}")
+
+
+@dataclass(frozen=True)
+class ObjectEstimate:
+    """One object's pose in contract.BASE_FRAME. Not visible -> pos and quat are NaN."""
+
+    name: str
+    pos: np.ndarray            # (3,) metres
+    quat: np.ndarray           # (4,) xyzw
+    visible: bool
+    pixels: int                # colour pixels of the chosen blob (0 if none)
+    stamp: float               # the source frame's stamp
+    confidence: float = 0.0    # 0..1: visible area relative to the threshold, times fit quality
+    fit_rms: float = float("nan")   # metres
+
+    @classmethod
+    def unseen(cls, name: str, stamp: float, pixels: int = 0) -> "ObjectEstimate":
+        nan = np.full(3, np.nan)
+        return cls(name, nan, np.full(4, np.nan), False, int(pixels), stamp)
+
+
+def _kind(name: str) -> str:
+    return "block" if name.startswith("block_") else name
+
+
+class Detector:
+    """Stateless per-frame detector; ``detect`` may be called from any thread on any frame."""
+
+    def __init__(self, config: PerceptionConfig | None = None):
+        self.config = config or PerceptionConfig()
+        c = self.config
+        self._kernel = (cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (c.close_kernel,) * 2)
+                        if c.close_kernel > 1 else None)
+        self._period = {n: geo.symmetry_period(c.block_cells[n])
+                        for n in c.objects if n.startswith("block_")}
+        self._boxes = {n: geo.block_boxes(c.block_cells[n], c.block_unit, c.block_height)
+                       for n in self._period}
+        self._boxes["cup"] = geo.cup_boxes(c.cup_outer, c.cup_wall, c.cup_height)
+        self._boxes["handle"] = (np.zeros((1, 3)), np.asarray(c.handle_size, float)[None] / 2)
+
+    # -- input checks ------------------------------------------------------------------------
+
+    @staticmethod
+    def _check(rgb, depth, K, T_base_camera):
+        rgb, depth = np.asarray(rgb), np.asarray(depth)
+        if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
+            raise ValueError(f"rgb must be an (H, W, 3) uint8 image, got shape {rgb.shape}, "
+                             f"dtype {rgb.dtype}")
+        if depth.shape != rgb.shape[:2]:
+            raise ValueError(f"depth must be (H, W) = {rgb.shape[:2]} like rgb, got "
+                             f"{depth.shape}")
+        if not np.issubdtype(depth.dtype, np.floating):
+            raise ValueError(f"depth must be float metres, got dtype {depth.dtype}")
+        if not np.all(np.isfinite(depth)):
+            raise ValueError(f"depth has {int(np.sum(~np.isfinite(depth)))} NaN/inf pixels; "
+                             f"mark missing returns with 0")
+        if np.any(depth < 0):
+            raise ValueError("depth has negative values; mark missing returns with 0")
+        return rgb, depth.astype(np.float64), geo.check_intrinsics(K), \
+            geo.check_extrinsics(T_base_camera)
+
+    # -- per frame ---------------------------------------------------------------------------
+
+    def detect(self, rgb, depth, K, T_base_camera, stamp: float = 0.0
+               ) -> dict[str, ObjectEstimate]:
+        rgb, depth, K, T = self._check(rgb, depth, K, T_base_camera)
+        c = self.config
+        depth = geo.correct_depth(depth, c.calibration.depth_inv_offset)
+        K = c.calibration.corrected_K(K)
+        valid = (depth > 0) & (depth < c.max_range)
+        hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)
+        eye = T[:3, 3]
+        out = {}
+        for name in c.objects:
+            mask = c.calibration.colours[name].mask(hsv) & valid
+            v, u = self._blob(mask)
+            if len(u) < c.min_pixels:
+                out[name] = ObjectEstimate.unseen(name, stamp, len(u))
+                continue
+            d = depth[v, u]
+            area_cm2 = float(np.sum((d / K[0, 0]) * (d / K[1, 1]))) * 1e4
+            pts = geo.backproject(u, v, d, K, T)
+            pos, quat, rms = self._estimate(name, pts, eye)
+            need = c.min_area_cm2[_kind(name)]
+            if area_cm2 < need or not rms <= c.max_fit_rms or not np.all(np.isfinite(pos)):
+                out[name] = ObjectEstimate.unseen(name, stamp, len(u))
+                continue
+            conf = min(1.0, area_cm2 / (3.0 * max(need, 1e-6))) * max(0.0, 1 - rms / c.max_fit_rms)
+            out[name] = ObjectEstimate(name, pos, quat, True, len(u), stamp, conf, rms)
+        return out
+
+    def detect_frame(self, frame) -> dict[str, ObjectEstimate]:
+        """Convenience for anything with rgb, depth, K, T_base_camera, stamp attributes."""
+        return self.detect(frame.rgb, frame.depth, frame.K, frame.T_base_camera, frame.stamp)
+
+    def _blob(self, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Rows and columns of the colour pixels in the largest grouped component."""
+        m8 = mask.astype(np.uint8)
+        grouped = cv2.morphologyEx(m8, cv2.MORPH_CLOSE, self._kernel) if self._kernel is not None \
+            else m8
+        n, labels, stats, _ = cv2.connectedComponentsWithStats(grouped, connectivity=8)
+        if n <= 1:
+            return np.empty(0, int), np.empty(0, int)
+        # Count only true colour pixels per component: closing may add background pixels.
+        counts = np.bincount(labels[mask], minlength=n)
+        counts[0] = 0
+        counts[counts > self.config.max_pixels] = 0
+        best = int(np.argmax(counts))
+        if counts[best] == 0:
+            return np.empty(0, int), np.empty(0, int)
+        return np.nonzero((labels == best) & mask)
+
+    def _estimate(self, name: str, pts: np.ndarray, eye: np.ndarray):
+        """(pos, quat, fit rms) from the blob's base-frame points: a closed-form or searched
+        start, then a robust fit of the object's exact shape to all its visible points."""
+        c = self.config
+        if name == "ball":
+            centre, rms = geo.fit_sphere(pts, c.ball_radius, eye, c.fit_scale)
+            return centre, np.array([0.0, 0.0, 0.0, 1.0]), rms
+        z_top = float(np.percentile(pts[:, 2], 98))
+        top = pts[pts[:, 2] > z_top - c.top_tol]
+        if name == "cup":
+            xy, yaw, _ = geo.fit_square_xy(pts[:, :2], (c.cup_outer - c.cup_wall) / 2,
+                                           c.fit_scale)
+            x0, period = (xy[0], xy[1], z_top - c.cup_height, yaw), math.pi / 2
+        elif name == "handle":
+            mean = pts.mean(axis=0)
+            ray = (mean - eye) / np.linalg.norm(mean - eye)
+            x0 = (*(mean + 0.5 * min(c.handle_size) * ray), c.handle_yaw)
+            period = None
+        else:
+            period = self._period[name]
+            yaw, _ = geo.fit_footprint_yaw(top[:, :2], c.block_cells[name], c.block_unit, period)
+            xy = top[:, :2].mean(axis=0)
+            x0 = (xy[0], xy[1], z_top - c.block_height / 2, yaw)
+        x, rms = geo.fit_boxes(pts, *self._boxes[name], x0, fit_yaw=period is not None,
+                               scale=c.fit_scale)
+        yaw = x[3] if period is None else (x[3] + period / 2) % period - period / 2
+        return x[:3], geo.yaw_quat(yaw), rms
