@@ -48,6 +48,15 @@ def objects_of(task: str) -> tuple[str, ...]:
     return contract.BLOCK_OBJECTS if scene_family(task) == "blocks" else MANIP_PLACEABLE
 
 
+def _check_names(task: str, names) -> tuple[str, ...]:
+    need = objects_of(task)
+    for name in names:
+        if name not in need:
+            raise ValueError(f"unknown object {name!r} for task {task}; expected "
+                             f"{', '.join(need)}")
+    return need
+
+
 @dataclass(frozen=True)
 class Placement:
     region: str
@@ -117,11 +126,7 @@ class Scenario:
             raise ValueError(f"scenario door {self.door!r} unknown; expected open or closed")
         if not isinstance(self.seed, int):
             raise ValueError(f"scenario seed must be an int, got {self.seed!r}")
-        need = objects_of(self.task)
-        for name in self.objects:
-            if name not in need:
-                raise ValueError(f"unknown object {name!r} for task {self.task}; expected "
-                                 f"{', '.join(need)}")
+        need = _check_names(self.task, self.objects)
         missing = [n for n in need if n not in self.objects]
         if missing:
             raise ValueError(f"scenario for task {self.task} lacks objects {missing}")
@@ -231,7 +236,15 @@ def from_dict(d: Mapping[str, Any]) -> Scenario:
         if "to" in e:
             e["to"] = _placement(str(e.get("move")), e["to"], rng)
         events.append(Event(**e))
-    return Scenario(task=d["task"], objects={n: _placement(n, pl, rng) for n, pl in objs.items()},
+    _check_names(d["task"], objs)
+    given = {n: _placement(n, pl, rng) for n, pl in objs.items()
+             if isinstance(pl, Placement) or not isinstance(pl, Mapping) or "x" in pl or "y" in pl}
+    # Placements without x, y are drawn from the seed, clear of the given ones and each other.
+    rest = {n: pl["region"] for n, pl in objs.items() if n not in given}
+    for n, region in rest.items():
+        _placement(n, objs[n], rng)                    # validates the mapping itself
+    drawn = sample_placements(list(rest), rest, rng, taken=given) if rest else {}
+    return Scenario(task=d["task"], objects={n: given.get(n) or drawn[n] for n in objs},
                     door=d.get("door", "open"), seed=seed, events=tuple(events))
 
 
