@@ -141,6 +141,7 @@ BALL_GRASP = (0.0, 0.0, 0.0)
 HANDLE_GRASP = (-0.0175, 0.0, 0.0)
 LIFT = 0.10          # straight up after a grasp, before carrying
 ABOVE_CUP = 0.15     # ball release height above the cup's bottom
+CABINET_EXIT = 0.20  # after placing in the cabinet, back the hand out through the opening (-x)
 BLOCK_HEIGHT = 0.035  # sim_bridge.assets.BLOCK_HEIGHT (tests check they agree)
 #: Per block: grasp point in the block frame and finger-axis yaw there (sim_bridge.assets
 #: BLOCK_SHAPES: grasp cell, closing axis y -> 0, x -> pi/2; tests check they agree).
@@ -190,7 +191,9 @@ _MANIP = (
     PrimitiveSpec("C", "move ball into cup", _pick("ball", BALL_GRASP)
                   + _place("cup", (0.0, 0.0, ABOVE_CUP))),
     PrimitiveSpec("D", "move ball and cup", _pick("cup", CUP_GRASP)
-                  + _place("place_cup_inside", CUP_GRASP)),
+                  + _place("place_cup_inside", CUP_GRASP)
+                  + (Phase("exit", "retreat", "tool", (-CABINET_EXIT, 0.0, 0.0), latch=True,
+                           tol=0.02),)),
     PrimitiveSpec("E", "open door", _door("handle_open")),
     PrimitiveSpec("F", "close door", _door("handle_closed")),
     PrimitiveSpec("G", "approach cup", (_approach("cup", CUP_GRASP),)),
