@@ -72,6 +72,20 @@ class Graph:
             self.executor.spin_once(timeout_sec=min(0.05, max(0.0, end - time.monotonic())))
         return until is not None and until()
 
+    def settle(self, max_s: float, min_s: float = 1.0, quiet_s: float = 0.5, probe=None) -> None:
+        """Let discovery run: at least ``min_s``, then until the graph (or ``probe()``) has not
+        changed for ``quiet_s``, at most ``max_s``."""
+        t0 = time.monotonic()
+        state, since = None, t0
+        while time.monotonic() - t0 < max_s:
+            self.spin(0.1)
+            now_state = probe() if probe else (sorted(self.topics().items()), self.nodes())
+            if now_state != state:
+                state, since = now_state, time.monotonic()
+            elif (time.monotonic() - t0 >= min_s and time.monotonic() - since >= quiet_s
+                  and self.nodes()):  # an empty graph is more likely undiscovered than empty
+                return
+
     def topics(self) -> dict[str, list[str]]:
         return dict(self.node.get_topic_names_and_types())
 
@@ -107,23 +121,28 @@ def _endpoint_lines(infos) -> list[str]:
 
 
 def cmd_list(g: Graph, a) -> int:
-    g.spin(a.wait)
+    g.settle(a.wait)
     for name, types in sorted(g.topics().items()):
         print(f"{name} [{', '.join(types)}]" if a.show_types else name)
     return 0
 
 
 def cmd_nodes(g: Graph, a) -> int:
-    g.spin(a.wait)
+    g.settle(a.wait)
     for n in g.nodes():
         print(n)
     return 0
 
 
 def cmd_info(g: Graph, a) -> int:
-    # The full wait: endpoints are discovered before their node names, which would show as
-    # _NODE_NAME_UNKNOWN_ if we answered at the first sight of the topic.
-    g.spin(a.wait)
+    def endpoints():
+        # Endpoints are discovered before their nodes' names (_NODE_NAME_UNKNOWN_ until then),
+        # so the answer waits for the names to settle too.
+        return a.topic in g.topics(), sorted(
+            (i.endpoint_type.name, i.node_namespace, i.node_name)
+            for i in g.node.get_publishers_info_by_topic(a.topic)
+            + g.node.get_subscriptions_info_by_topic(a.topic))
+    g.settle(a.wait, probe=endpoints)
     topics = g.topics()
     if a.topic not in topics:
         raise ToolError(f"unknown topic {a.topic}; topics: {', '.join(sorted(topics)) or '(none)'}")
@@ -192,15 +211,18 @@ def build_parser() -> argparse.ArgumentParser:
                                  "(the ros2cli stand-in; docs/topic_tool.md).")
     ap.add_argument("--domain-id", default=None,
                     help="ROS domain (default: $ROS_DOMAIN_ID, else the launcher's per-user id)")
-    ap.add_argument("--wait", type=float, default=1.5,
-                    help="seconds to let discovery run before answering (list/info/nodes)")
+    waiting = argparse.ArgumentParser(add_help=False)
+    waiting.add_argument("--wait", type=float, default=4.0,
+                         help="at most this many seconds of discovery before answering (it "
+                         "answers once the graph has been quiet for 0.5 s)")
     sub = ap.add_subparsers(dest="cmd", required=True)
-    p = sub.add_parser("list", help="topics")
+    p = sub.add_parser("list", help="topics", parents=[waiting])
     p.add_argument("-t", "--show-types", action="store_true")
     p.set_defaults(fn=cmd_list)
-    p = sub.add_parser("nodes", help="node names")
+    p = sub.add_parser("nodes", help="node names", parents=[waiting])
     p.set_defaults(fn=cmd_nodes)
-    p = sub.add_parser("info", help="type, publishers and subscribers with QoS")
+    p = sub.add_parser("info", help="type, publishers and subscribers with QoS",
+                       parents=[waiting])
     p.add_argument("topic")
     p.set_defaults(fn=cmd_info)
     p = sub.add_parser("echo", help="print messages, large arrays and images summarised")

@@ -1,0 +1,79 @@
+"""The topic tool against a running graph (the demo talker/listener in a private domain)."""
+import json
+import signal
+
+import pytest
+
+from ros_fixtures.graph import FIXTURES, LaunchedGraph, topic_tool, unique_domain_id
+from sil_common.topic_tool import ToolError, message_class
+
+
+def test_message_class_resolution():
+    from sensor_msgs.msg import Image
+    assert message_class("sensor_msgs/msg/Image") is Image
+    assert message_class("sensor_msgs/Image") is Image
+    with pytest.raises(ToolError, match="expected 'package/msg/Type'"):
+        message_class("Image")
+    with pytest.raises(ToolError, match="not installed here"):
+        message_class("no_such_msgs/msg/Thing")
+
+
+@pytest.fixture(scope="module")
+def graph():
+    g = LaunchedGraph(FIXTURES / "demo_launch.yaml", domain_id=unique_domain_id(__name__))
+    try:
+        g.wait_for(r"^\[listener\] .*heard")
+        yield g
+        assert g.stop(signal.SIGINT) == 0
+    finally:
+        g.kill_everything()
+
+
+@pytest.mark.ros
+def test_list_nodes_and_info(graph):
+    r = topic_tool(graph.domain_id, "list", "-t")
+    assert r.returncode == 0, r.stderr
+    lines = r.stdout.splitlines()
+    assert "/demo/image [sensor_msgs/msg/Image]" in lines
+    assert "/demo/chatter [std_msgs/msg/String]" in lines
+    assert "/diagnostics [diagnostic_msgs/msg/DiagnosticArray]" in lines
+    r = topic_tool(graph.domain_id, "nodes")
+    assert r.stdout.split() == ["/listener", "/talker"]  # the tool's own node stays hidden
+    r = topic_tool(graph.domain_id, "info", "/demo/image")
+    assert r.returncode == 0, r.stderr
+    out = r.stdout
+    assert "Type: sensor_msgs/msg/Image" in out
+    assert "Publisher count: 1\n    /talker  [sensor_msgs/msg/Image]  QoS: best_effort, volatile" in out
+    assert "Subscription count: 1\n    /listener  [sensor_msgs/msg/Image]  QoS: best_effort" in out
+    r = topic_tool(graph.domain_id, "info", "/nope", "--wait", "0.5")
+    assert r.returncode == 1 and "unknown topic /nope" in r.stderr
+
+
+@pytest.mark.ros
+def test_echo_summarises_images_and_counts(graph):
+    r = topic_tool(graph.domain_id, "echo", "/demo/image", "--once")
+    assert r.returncode == 0, r.stderr
+    assert "encoding: rgb8" in r.stdout and "frame_id: camera" in r.stdout
+    assert "data: <uint8[2304] min" in r.stdout and "(24, 32, 3)" in r.stdout
+    assert r.stdout.count("\n---") == 1
+    r = topic_tool(graph.domain_id, "echo", "/demo/chatter", "-n", "3")
+    assert r.returncode == 0, r.stderr
+    texts = [ln for ln in r.stdout.splitlines() if ln.startswith("data: ")]
+    nums = [int(t.rsplit(" ", 1)[1]) for t in texts]
+    assert len(nums) == 3 and nums == sorted(nums) and texts[0].startswith("data: from-arg")
+    r = topic_tool(graph.domain_id, "echo", "/missing", "--timeout", "0.5")
+    assert r.returncode == 1 and "no publisher on /missing" in r.stderr
+
+
+@pytest.mark.ros
+def test_hz_measures_rate_and_jitter(graph):
+    r = topic_tool(graph.domain_id, "hz", "/demo/image", "--duration", "2.5", "--json")
+    assert r.returncode == 0, r.stderr
+    lines = r.stdout.strip().splitlines()
+    assert any(ln.startswith("average rate: ") for ln in lines[:-1])
+    fig = json.loads(lines[-1])
+    assert fig["type"] == "sensor_msgs/msg/Image" and fig["messages"] >= 10
+    # The talker runs at 10 Hz; the bound only catches a wrong computation, not a slow machine.
+    assert 4.0 < fig["rate_hz"] < 25.0
+    assert 0 < fig["period_min_ms"] <= fig["period_max_ms"] and fig["period_std_ms"] >= 0
+    assert fig["bytes_per_s"] > fig["rate_hz"] * 2304  # raw CDR: pixels plus header
