@@ -105,8 +105,8 @@ def symbol_colours(task: str) -> dict[str, str]:
 
 
 def sample_frames(labels: str, n: int = 6) -> list[int]:
-    """Frame indices to show, in time order: at least one per symbol run (the longest runs
-    when there are more than n), the rest spread over the runs by their length."""
+    """Frame indices to show, in time order: at least one per symbol run (action runs first,
+    then the longest, when there are more than n), the rest spread over the runs by length."""
     runs, start = [], 0
     for i in range(1, len(labels) + 1):
         if i == len(labels) or labels[i] != labels[start]:
@@ -114,7 +114,8 @@ def sample_frames(labels: str, n: int = 6) -> list[int]:
             start = i
     if len(runs) > 1 and labels[0] == contract.NO_ACTION:
         runs = runs[1:]            # the idle start says nothing about the task
-    runs = sorted(sorted(runs, key=lambda r: r[0] - r[1])[:n])
+    idle = (contract.NO_ACTION, contract.TERMINAL)
+    runs = sorted(sorted(runs, key=lambda r: (labels[r[0]] in idle, r[0] - r[1]))[:n])
     count = [1] * len(runs)
     for _ in range(n - len(runs)):   # give the next frame to the run with the most per frame
         k = max(range(len(runs)), key=lambda j: (runs[j][1] - runs[j][0]) / count[j])

@@ -47,6 +47,9 @@ class ImuConfig:
     min_run_s: float = 0.15      # motion blips shorter than this are dropped
     speed_ref: float = 0.05      # m/s and rad/s that weigh speed and turn rate in the change
     turn_ref: float = 0.5
+    # the block that named the last frame keeps the label while it moves, unless another's
+    # change is this many times larger: a carried block that jolts its neighbours keeps its name
+    switch_ratio: float = 2.0
 
     def __post_init__(self) -> None:
         for f in fields(self):
@@ -284,15 +287,21 @@ def label_from_states(block_states: Mapping[str, np.ndarray], imu_hz: float,
     flags, scores, names = sig["flags"], sig["changes"], sig["names"]
     first_dt = stamps[1] - stamps[0] if len(stamps) > 1 else 1.0 / contract.CAMERA_HZ
     edges = np.searchsorted(sig["t"], np.r_[stamps[0] - first_dt, stamps], side="right")
-    out = []
+    out, last = [], None
     for k in range(len(stamps)):
         lo, hi = edges[k], edges[k + 1]
         moving = flags[:, lo:hi].any(axis=1) if hi > lo else np.zeros(len(names), bool)
         if not moving.any():
             out.append(contract.NO_ACTION)
+            last = None
             continue
         change = np.where(moving, scores[:, lo:hi].mean(axis=1), -np.inf)
-        out.append(_SYMBOL_OF_BLOCK[str(names[int(np.argmax(change))])])
+        best = int(np.argmax(change))
+        if last is not None and moving[last] and \
+                change[best] <= config.switch_ratio * max(change[last], 0.0):
+            best = last
+        last = best
+        out.append(_SYMBOL_OF_BLOCK[str(names[best])])
     return "".join(out)
 
 
