@@ -28,7 +28,7 @@ class WorldConfig:
     arm_forces: tuple[float, ...] = (87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0)
     finger_force: float = 20.0          # N per finger, the Panda hand's continuous force
     grasp_max_force: float = 200.0      # N the holding constraint may apply
-    solver_iterations: int = 50
+    solver_iterations: int = 30
     settle_steps: int = 48              # physics steps after reset, before time starts
     cache_dir: str | None = None        # where the fast-render Panda URDF is written
 
@@ -69,7 +69,7 @@ class World:
         self.camera = Camera(self.config.camera, self.cid)
         self.table = assets.build_table(self.cid)
         self.robot = p.loadURDF(assets.fast_panda_urdf(self.config.cache_dir), (0, 0, 0),
-                                useFixedBase=True, flags=p.URDF_USE_SELF_COLLISION_EXCLUDE_PARENT,
+                                useFixedBase=True,
                                 physicsClientId=self.cid)
         names = {p.getJointInfo(self.robot, j, physicsClientId=self.cid)[1].decode(): j
                  for j in range(p.getNumJoints(self.robot, physicsClientId=self.cid))}
