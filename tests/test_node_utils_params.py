@@ -1,15 +1,21 @@
 """Parameters from config dataclasses, diagnostics, QoS mapping, and the standard main's exit
 codes. In-process nodes use their own rclpy Context on a private domain."""
+import signal
 import subprocess
 import sys
+import time
 from dataclasses import dataclass
 
+import numpy as np
 import pytest
 import rclpy
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
 
+from sensor_msgs.msg import Image
+
 from ros_fixtures.graph import FIXTURES, REPO, ros_env, unique_domain_id
+from sil_common.msg_convert import array_to_image
 from sil_common.contract import QOS_LATCHED, QOS_SENSOR
 from sil_common.node_utils import (OK, WARN, Diagnostics, NodeConfigError,
                                    declare_params_from_dataclass)
@@ -130,3 +136,33 @@ def test_core_modules_do_not_import_rclpy():
             "sil_common.rate_stats; print('rclpy' in sys.modules)")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert r.stdout.strip() == "False", r.stderr
+
+
+@pytest.mark.ros
+def test_node_drops_malformed_images_and_stops_cleanly_on_sigterm(request):
+    """The listener logs and drops bad images instead of dying; SIGTERM ends it with exit 0."""
+    d = unique_domain_id(request.node.name)
+    proc = subprocess.Popen([sys.executable, str(FIXTURES / "listener.py")], env=ros_env(d),
+                            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=d)
+    node = Node("bad_publisher", context=ctx, enable_rosout=False)
+    try:
+        pub = node.create_publisher(Image, "/demo/image", to_qos_profile(QOS_SENSOR))
+        bad = array_to_image(np.zeros((4, 5, 3), np.uint8), "rgb8")
+        bad.step = 7
+        end = time.monotonic() + 30
+        while time.monotonic() < end and pub.get_subscription_count() == 0:
+            time.sleep(0.05)
+        for _ in range(20):
+            pub.publish(bad)
+            time.sleep(0.05)
+        time.sleep(0.5)
+        assert proc.poll() is None  # still running after 20 malformed images
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+        proc.send_signal(signal.SIGTERM)
+        out = proc.communicate(timeout=30)[0]
+    assert proc.returncode == 0 and "Traceback" not in out, out
+    assert "dropped image: Image.step=7 is smaller than width*channels*bytes=5*3*1=15" in out
