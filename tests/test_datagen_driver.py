@@ -141,3 +141,15 @@ def test_bad_config_is_a_clear_error():
     with pytest.raises(ValueError, match="unknown task"):
         GenConfig(tasks=("ABX",))
     assert datagen.main(["--scale", "tiny", "--out", "/nonexistent/x", "--tasks", "ABX"]) == 2
+
+
+def test_figure_frames_cover_every_action_run():
+    from sim_bridge.dataset_stats import sample_frames
+    labels = "__HHHHCCCCCC###"
+    idx = sample_frames(labels, 6)
+    assert idx == sorted(idx) and len(idx) == 6
+    assert {labels[i] for i in idx} == {"H", "C"}
+    labels = "_YY_GG_BB_RR_PP_" + "B" * 10
+    # six action runs, five frames: the long blue run and the first four short ones
+    assert "".join(labels[i] for i in sample_frames(labels, 5)) == "YGBRB"
+    assert sample_frames("_____", 3) == [0, 2, 4]

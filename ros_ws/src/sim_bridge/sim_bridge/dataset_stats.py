@@ -105,17 +105,16 @@ def symbol_colours(task: str) -> dict[str, str]:
 
 
 def sample_frames(labels: str, n: int = 6) -> list[int]:
-    """Frame indices to show, in time order: at least one per symbol run (action runs first,
-    then the longest, when there are more than n), the rest spread over the runs by length."""
+    """Frame indices to show, in time order: one per action run (the longest n when there are
+    more), the rest spread over those runs by their length."""
     runs, start = [], 0
     for i in range(1, len(labels) + 1):
         if i == len(labels) or labels[i] != labels[start]:
             runs.append((start, i))
             start = i
-    if len(runs) > 1 and labels[0] == contract.NO_ACTION:
-        runs = runs[1:]            # the idle start says nothing about the task
     idle = (contract.NO_ACTION, contract.TERMINAL)
-    runs = sorted(sorted(runs, key=lambda r: (labels[r[0]] in idle, r[0] - r[1]))[:n])
+    runs = [r for r in runs if labels[r[0]] not in idle] or runs
+    runs = sorted(sorted(runs, key=lambda r: r[0] - r[1])[:n])
     count = [1] * len(runs)
     for _ in range(n - len(runs)):   # give the next frame to the run with the most per frame
         k = max(range(len(runs)), key=lambda j: (runs[j][1] - runs[j][0]) / count[j])
