@@ -22,7 +22,7 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 export PYTHONUNBUFFERED := 1
 
 .PHONY: setup test run data train eval eval-offline bench bench-lasa bench-primitives \
-        bench-graph eval-closed-loop clean-venv help
+        bench-graph bench-perception eval-closed-loop clean-venv help
 
 help:
 	@echo "make run    - set up, then run the main job on the shipped models"
@@ -50,6 +50,9 @@ data: setup
 
 bench-data: setup
 	$(PY) -m sim_bridge.bench_data --seed $(SEED)
+
+bench-perception: setup
+	$(PY) -m perception.bench_perception --seed $(SEED)
 
 bench-primitives: setup
 	nice -n 10 $(PY) -m dsp_primitives.bench_controller --seed $(SEED)

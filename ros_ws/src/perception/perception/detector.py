@@ -68,6 +68,15 @@ class PerceptionConfig:
     max_fit_rms: float = 0.005         # m; a worse shape fit means a wrong or mangled blob
     max_range: float = 2.5             # m; farther returns are ignored
     fit_scale: float = 0.002           # m; robust-loss scale of the shape fits
+    #: Largest position standard deviation a fit may have (for 1 mm point noise): beyond it the
+    #: visible faces do not pin the pose down (e.g. the handle bar without its end face).
+    max_pos_sigma: float = 0.004
+    #: The handle bar must show at least this fraction of its length (else mostly hidden).
+    min_extent: float = 0.6
+    #: Blocks: mean distance from the footprint's samples to the nearest top-face point, in
+    #: pixel footprints (about 0.5 when the whole top face shows), above which a part of the
+    #: top face is hidden, so its centroid would be off.
+    max_uncovered_px: float = 0.9
     top_tol: float = 0.003             # m below the highest points that count as a top face
 
     def __post_init__(self) -> None:
@@ -82,7 +91,8 @@ class PerceptionConfig:
         if missing:
             raise ValueError(f"PerceptionConfig.calibration has no colour range for {missing}")
         for k in ("ball_radius", "cup_outer", "cup_height", "block_unit", "block_height",
-                  "max_fit_rms", "max_range", "fit_scale", "top_tol"):
+                  "max_fit_rms", "max_range", "fit_scale", "top_tol", "max_pos_sigma",
+                  "min_extent", "max_uncovered_px"):
             v = getattr(self, k)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"PerceptionConfig.{k} must be a positive number, got {v!r}")
@@ -120,11 +130,14 @@ class ObjectEstimate:
     stamp: float               # the source frame's stamp
     confidence: float = 0.0    # 0..1: visible area relative to the threshold, times fit quality
     fit_rms: float = float("nan")   # metres
+    sigma: float = float("nan")     # metres: the fit's largest position standard deviation
 
     @classmethod
-    def unseen(cls, name: str, stamp: float, pixels: int = 0) -> "ObjectEstimate":
-        nan = np.full(3, np.nan)
-        return cls(name, nan, np.full(4, np.nan), False, int(pixels), stamp)
+    def unseen(cls, name: str, stamp: float, pixels: int = 0, fit_rms: float = float("nan"),
+               sigma: float = float("nan")) -> "ObjectEstimate":
+        """Not visible; the rejected fit's rms and sigma stay for diagnostics."""
+        return cls(name, np.full(3, np.nan), np.full(4, np.nan), False, int(pixels), stamp,
+                   0.0, fit_rms, sigma)
 
 
 def _kind(name: str) -> str:
@@ -188,13 +201,14 @@ class Detector:
             d = depth[v, u]
             area_cm2 = float(np.sum((d / K[0, 0]) * (d / K[1, 1]))) * 1e4
             pts = geo.backproject(u, v, d, K, T)
-            pos, quat, rms = self._estimate(name, pts, eye)
+            pos, quat, rms, sigma = self._estimate(name, pts, eye, float(np.median(d)) / K[0, 0])
             need = c.min_area_cm2[_kind(name)]
-            if area_cm2 < need or not rms <= c.max_fit_rms or not np.all(np.isfinite(pos)):
-                out[name] = ObjectEstimate.unseen(name, stamp, len(u))
+            if (area_cm2 < need or not rms <= c.max_fit_rms or not sigma <= c.max_pos_sigma
+                    or not np.all(np.isfinite(pos))):
+                out[name] = ObjectEstimate.unseen(name, stamp, len(u), rms, sigma)
                 continue
             conf = min(1.0, area_cm2 / (3.0 * max(need, 1e-6))) * max(0.0, 1 - rms / c.max_fit_rms)
-            out[name] = ObjectEstimate(name, pos, quat, True, len(u), stamp, conf, rms)
+            out[name] = ObjectEstimate(name, pos, quat, True, len(u), stamp, conf, rms, sigma)
         return out
 
     def detect_frame(self, frame) -> dict[str, ObjectEstimate]:
@@ -218,30 +232,41 @@ class Detector:
             return np.empty(0, int), np.empty(0, int)
         return np.nonzero((labels == best) & mask)
 
-    def _estimate(self, name: str, pts: np.ndarray, eye: np.ndarray):
-        """(pos, quat, fit rms) from the blob's base-frame points: a closed-form or searched
+    def _estimate(self, name: str, pts: np.ndarray, eye: np.ndarray, pixel_m: float):
+        """(pos, quat, fit rms, position sigma) from the blob's base-frame points: a closed-form or searched
         start, then a robust fit of the object's exact shape to all its visible points."""
         c = self.config
         if name == "ball":
-            centre, rms = geo.fit_sphere(pts, c.ball_radius, eye, c.fit_scale)
-            return centre, np.array([0.0, 0.0, 0.0, 1.0]), rms
+            centre, rms, sigma = geo.fit_sphere(pts, c.ball_radius, eye, c.fit_scale)
+            return centre, np.array([0.0, 0.0, 0.0, 1.0]), rms, sigma
         z_top = float(np.percentile(pts[:, 2], 98))
         top = pts[pts[:, 2] > z_top - c.top_tol]
+        free, ok = (True, True, True, True), True
         if name == "cup":
             xy, yaw, _ = geo.fit_square_xy(pts[:, :2], (c.cup_outer - c.cup_wall) / 2,
                                            c.fit_scale)
             x0, period = (xy[0], xy[1], z_top - c.cup_height, yaw), math.pi / 2
         elif name == "handle":
+            # The bar's faces along its length leave it free to slide along itself; its tip
+            # (the end toward the robot, the panel holds the other) pins that down.
+            axis = np.array([math.cos(c.handle_yaw), math.sin(c.handle_yaw), 0.0])
+            along = pts @ axis
             mean = pts.mean(axis=0)
             ray = (mean - eye) / np.linalg.norm(mean - eye)
-            x0 = (*(mean + 0.5 * min(c.handle_size) * ray), c.handle_yaw)
-            period = None
+            centre = mean + 0.5 * min(c.handle_size) * ray
+            centre += (along.min() + c.handle_size[0] / 2 - centre @ axis) * axis
+            x0, period = (*centre, c.handle_yaw), None
+            # Only an axis-aligned bar has its length along a single coordinate to hold fixed.
+            free = (abs(axis[0]) < 0.5, abs(axis[0]) >= 0.5, True, False)
+            ok = np.ptp(along) >= c.min_extent * c.handle_size[0]
         else:
             period = self._period[name]
-            yaw, _ = geo.fit_footprint_yaw(top[:, :2], c.block_cells[name], c.block_unit, period)
+            yaw, _, coverage = geo.fit_footprint_yaw(top[:, :2], c.block_cells[name],
+                                                     c.block_unit, period)
             xy = top[:, :2].mean(axis=0)
             x0 = (xy[0], xy[1], z_top - c.block_height / 2, yaw)
-        x, rms = geo.fit_boxes(pts, *self._boxes[name], x0, fit_yaw=period is not None,
-                               scale=c.fit_scale)
+            ok = coverage <= c.max_uncovered_px * pixel_m
+        x, rms, sigma = geo.fit_boxes(pts, *self._boxes[name], x0, free=free, scale=c.fit_scale,
+                                      hops=c.cup_wall if name == "cup" else 0.0)
         yaw = x[3] if period is None else (x[3] + period / 2) % period - period / 2
-        return x[:3], geo.yaw_quat(yaw), rms
+        return x[:3], geo.yaw_quat(yaw), rms, (sigma if ok else float("inf"))

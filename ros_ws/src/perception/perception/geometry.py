@@ -85,17 +85,39 @@ def robust_fit(resid, x0, scale: float, iters: int = 20, tol: float = 1e-7):
     return x, r
 
 
+def position_sigma(resid, x, noise: float, scale: float, n_pos: int = 3) -> float:
+    """Largest standard deviation (m) of the first n_pos parameters at the fit x, for points
+    with ``noise`` m of independent error: large when the visible faces leave a direction
+    unconstrained (a bar seen without its end face slides along itself)."""
+    x = np.asarray(x, float)
+    r = resid(x)
+    w = 1.0 / np.sqrt(1.0 + (r / scale) ** 2)
+    J = np.empty((len(r), len(x)))
+    for j in range(len(x)):
+        dx = np.zeros_like(x)
+        dx[j] = 1e-6
+        J[:, j] = (resid(x + dx) - r) / 1e-6
+    H = (J * w[:, None]).T @ J
+    try:
+        cov = np.linalg.inv(H + 1e-12 * np.eye(len(x)))[:n_pos, :n_pos]
+    except np.linalg.LinAlgError:
+        return float("inf")
+    return float(noise * np.sqrt(max(np.linalg.eigvalsh(cov).max(), 0.0)))
+
+
 def fit_sphere(points: np.ndarray, radius: float, eye: np.ndarray,
-               scale: float = 0.002) -> tuple[np.ndarray, float]:
-    """Centre of a sphere of known radius through visible surface points; (centre, rms m).
+               scale: float = 0.002, noise: float = 0.001) -> tuple[np.ndarray, float, float]:
+    """Centre of a sphere of known radius through visible surface points;
+    (centre, rms m, position sigma m).
 
     The start pushes the points' mean one radius away from the camera, which is where the centre
     lies for a fully visible sphere; the robust loss shrugs off stray edge pixels."""
     mean = points.mean(axis=0)
     ray = mean - eye
     x0 = mean + radius * ray / np.linalg.norm(ray)
-    x, r = robust_fit(lambda c: np.linalg.norm(points - c, axis=1) - radius, x0, scale)
-    return x, _rms(r)
+    resid = lambda c: np.linalg.norm(points - c, axis=1) - radius  # noqa: E731
+    x, r = robust_fit(resid, x0, scale)
+    return x, _rms(r), position_sigma(resid, x, noise, scale)
 
 
 def _rot2(yaw: float) -> np.ndarray:
@@ -147,18 +169,46 @@ def upright_pose(x, y, z, yaw) -> np.ndarray:
 
 
 def fit_boxes(points: np.ndarray, centres: np.ndarray, halves: np.ndarray, x0,
-              fit_yaw: bool = True, scale: float = 0.002) -> tuple[np.ndarray, float]:
+              free=(True, True, True, True), scale: float = 0.002, hops: float = 0.0,
+              noise: float = 0.001) -> tuple[np.ndarray, float, float]:
     """Pose (x, y, z, yaw) of an upright union-of-boxes model from its visible surface points,
-    refined from x0; with ``fit_yaw`` False the yaw stays at x0's. Returns (pose, rms m)."""
+    refined from x0 in the parameters marked ``free`` (the others keep x0's values). Returns
+    (pose, rms m, position sigma m of the free position parameters, see position_sigma).
+
+    ``hops`` > 0 (a thin wall's thickness) also tries the fit shifted by that much along the
+    model's x and y axes: an outer wall face fits the same wall's inner face equally well, a
+    local minimum one wall thickness away that the other faces' points then decide."""
     x0 = np.asarray(x0, float)
-    if fit_yaw:
-        x, r = robust_fit(lambda x: boxes_sdf(points, centres, halves, upright_pose(*x)), x0,
-                          scale)
-    else:
-        xyz, r = robust_fit(lambda c: boxes_sdf(points, centres, halves,
-                                                upright_pose(*c, x0[3])), x0[:3], scale)
-        x = np.append(xyz, x0[3])
-    return x, _rms(r)
+    free = np.asarray(free, bool)
+
+    def full(sub, base):
+        x = base.copy()
+        x[free] = sub
+        return x
+
+    def resid_at(base):
+        return lambda sub: boxes_sdf(points, centres, halves, upright_pose(*full(sub, base)))
+
+    def cost(r):
+        return float(np.sum(np.sqrt(1.0 + (r / scale) ** 2)))
+
+    def fit(start):
+        sub, r = robust_fit(resid_at(start), start[free], scale)
+        return full(sub, start), r
+
+    x, r = fit(x0)
+    if hops > 0:
+        R = _rot2(x[3])
+        for d in (R[:, 0], -R[:, 0], R[:, 1], -R[:, 1]):
+            start = x.copy()
+            start[:2] += hops * d
+            if cost(resid_at(start)(start[free])) < cost(r):
+                x2, r2 = fit(start)
+                if cost(r2) < cost(r):
+                    x, r = x2, r2
+    # Sigma over the free parameters, position ones first (yaw, if free, is last).
+    sigma = position_sigma(resid_at(x), x[free], noise, scale, n_pos=int(free[:3].sum()))
+    return x, _rms(r), sigma
 
 
 def cup_boxes(outer: float, wall: float, height: float) -> tuple[np.ndarray, np.ndarray]:
@@ -208,7 +258,8 @@ def fit_footprint_yaw(xy: np.ndarray, cells, unit: float, period: float,
     centroid, by the two-sided chamfer distance (one-sided would let a small shape hide inside
     a larger view): observed -> footprint exactly (distance to the nearest cell square),
     footprint -> observed through a distance transform of the rasterised observations.
-    Returns (yaw in [-period/2, period/2), chamfer m)."""
+    Returns (yaw in [-period/2, period/2), mean observed->footprint m, mean footprint->observed
+    m); the last is large when part of the top face is hidden."""
     import cv2
     q = xy - xy.mean(axis=0)
     c = np.asarray(cells, float)
@@ -234,14 +285,14 @@ def fit_footprint_yaw(xy: np.ndarray, cells, unit: float, period: float,
         ii = np.clip(np.round((sx + reach) / grid).astype(int), 0, n - 1)
         jj = np.clip(np.round((sy + reach) / grid).astype(int), 0, n - 1)
         to_obs = dt[jj, ii].mean(axis=1)
-        return 0.5 * (to_fp + to_obs)
+        return to_fp, to_obs
 
     yaws = np.radians(np.arange(0.0, math.degrees(period), coarse_deg))
-    best = yaws[np.argmin(costs(yaws))]
+    best = yaws[np.argmin(np.add(*costs(yaws)))]
     fine = best + np.radians(np.arange(-coarse_deg, coarse_deg + 0.01, 0.5))
-    cf = costs(fine)
-    best = fine[np.argmin(cf)]
-    return float((best + period / 2) % period - period / 2), float(cf.min())
+    to_fp, to_obs = costs(fine)
+    k = int(np.argmin(to_fp + to_obs))
+    return float((fine[k] + period / 2) % period - period / 2), float(to_fp[k]), float(to_obs[k])
 
 
 def yaw_quat(yaw: float) -> np.ndarray:

@@ -1,0 +1,232 @@
+"""Perception benchmark: random scenes, random arm postures, detector vs ground truth.
+
+    python -m perception.bench_perception [--scenes 150] [--seed 0] [--depth-noise 0.0]
+
+Per object it reports the detection rate when truly visible, the false-visible rate when truly
+hidden (e.g. behind the closed door), the same for partly occluded views, position error
+(median, p90, max) and, where defined, yaw error; and the detector's compute time per frame.
+Ground truth (segmentation, object poses) is used here only, to score. Writes a PNG of error
+distributions and sample detections; the last line printed is one JSON object of headlines.
+
+Visibility truth: an object's truly visible pixels (segmentation) are compared with the pixels
+it shows with the arm moved out of view. "visible": at least 70 % of them and at least the
+detector's minimum pixel count; "hidden": none; anything else is "partial" (the detector may
+rightly call it either way; reported, not scored).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from sil_common import contract
+
+from .detector import ALL_OBJECTS, Detector, PerceptionConfig
+from .geometry import symmetry_period
+
+TASKS = contract.MANIP_TASKS + ("BLOCKS",)
+VISIBLE_FRACTION = 0.7
+
+
+def _yaw(q) -> float:
+    return 2.0 * math.atan2(q[2], q[3])
+
+
+def _yaw_err_deg(est_q, true_q, period: float) -> float:
+    d = (_yaw(est_q) - _yaw(true_q) + period / 2) % period - period / 2
+    return abs(math.degrees(d))
+
+
+def _unoccluded_counts(world, frame, calibration) -> dict[str, int]:
+    """Truth pixel counts with the arm folded out of view (joint states restored after)."""
+    import pybullet as p
+
+    from sim_bridge import assets
+
+    from .truth import object_masks
+    joints = list(world._arm)
+    saved = [p.getJointState(world.robot, j, physicsClientId=world.cid)[:2] for j in joints]
+    for j, q in zip(joints, assets.HOME_Q):
+        p.resetJointState(world.robot, j, q, 0.0, physicsClientId=world.cid)
+    counts = {n: int(m.sum()) for n, m in object_masks(world, frame, calibration).items()}
+    for j, (q, dq) in zip(joints, saved):
+        p.resetJointState(world.robot, j, q, dq, physicsClientId=world.cid)
+    return counts
+
+
+def run(scenes: int, seed: int, depth_noise: float, arm_prob: float, png: Path | None):
+    from sim_bridge.world import World
+
+    from .truth import object_masks, random_arm_posture, sample_scene
+
+    det = Detector(PerceptionConfig())
+    cal, cfg = det.config.calibration, det.config
+    rng = np.random.default_rng(seed)
+    rows, ms, samples = [], [], []
+    with World() as w:
+        for i in tqdm(range(scenes), desc="perception scenes"):
+            task = TASKS[i % len(TASKS)]
+            w.reset(sample_scene(task, rng))
+            if rng.random() < arm_prob:
+                random_arm_posture(w, rng)
+            else:
+                w.step(24)
+            f = w.render()
+            depth = f.depth
+            if depth_noise > 0:
+                # Real RGB-D noise grows with the square of the range.
+                depth = (depth + rng.normal(0, 1, depth.shape) * depth_noise * depth ** 2
+                         ).astype(np.float32)
+            t0 = time.perf_counter()
+            est = det.detect(f.rgb, depth, f.K, f.T_base_camera, f.stamp)
+            ms.append((time.perf_counter() - t0) * 1e3)
+            seen = {n: int(m.sum()) for n, m in object_masks(w, f, cal).items()}
+            free = _unoccluded_counts(w, f, cal)
+            for n in ALL_OBJECTS:
+                e = est[n]
+                if n not in seen:          # not in this scene: must not be reported either
+                    rows.append(dict(obj=n, cls="absent", visible=e.visible))
+                    continue
+                px, full = seen[n], max(free[n], seen[n])
+                cls = ("hidden" if px == 0 else "visible"
+                       if px >= cfg.min_pixels and px >= VISIBLE_FRACTION * full else "partial")
+                pos, quat = w.object_pose(n)
+                row = dict(obj=n, cls=cls, visible=e.visible, task=task)
+                if e.visible:
+                    row["err_cm"] = float(np.linalg.norm(e.pos - pos) * 100)
+                    if n.startswith("block_"):
+                        row["yaw_deg"] = _yaw_err_deg(e.quat, quat,
+                                                      symmetry_period(cfg.block_cells[n]))
+                    elif n == "cup":
+                        row["yaw_deg"] = _yaw_err_deg(e.quat, quat, math.pi / 2)
+                rows.append(row)
+            if len(samples) < 4 and (i % len(TASKS) in (0, 3, 4) or i < 2):
+                samples.append((f.rgb.copy(), f.K, f.T_base_camera, est, task))
+    return rows, ms, samples
+
+
+def _num(v):
+    """JSON-safe: NaN (no sample of that kind) becomes null."""
+    return None if isinstance(v, float) and not math.isfinite(v) else round(v, 4)
+
+
+def _pct(a, q):
+    return float(np.percentile(a, q)) if len(a) else float("nan")
+
+
+def summarise(rows, ms) -> tuple[dict, dict]:
+    per = {}
+    for n in ALL_OBJECTS:
+        r = [x for x in rows if x["obj"] == n]
+        vis = [x for x in r if x["cls"] == "visible"]
+        hid = [x for x in r if x["cls"] in ("hidden", "absent")]
+        par = [x for x in r if x["cls"] == "partial"]
+        err = [x["err_cm"] for x in vis if x["visible"]]
+        perr = [x["err_cm"] for x in par if x["visible"]]
+        yaw = [x["yaw_deg"] for x in vis if x["visible"] and "yaw_deg" in x]
+        per[n] = dict(
+            n_visible=len(vis), detection_rate=(sum(x["visible"] for x in vis) / len(vis)
+                                                if vis else float("nan")),
+            n_hidden=len(hid), false_visible=(sum(x["visible"] for x in hid) / len(hid)
+                                              if hid else float("nan")),
+            n_partial=len(par), partial_detected=(sum(x["visible"] for x in par) / len(par)
+                                                  if par else float("nan")),
+            pos_err_cm_median=_pct(err, 50), pos_err_cm_p90=_pct(err, 90),
+            pos_err_cm_max=max(err) if err else float("nan"),
+            partial_err_cm_p90=_pct(perr, 90),
+            yaw_err_deg_p90=_pct(yaw, 90))
+    all_err = [x["err_cm"] for x in rows if x["cls"] == "visible" and x["visible"]]
+    vis = [x for x in rows if x["cls"] == "visible"]
+    hid = [x for x in rows if x["cls"] in ("hidden", "absent")]
+    overall = dict(
+        pos_err_cm_median=_pct(all_err, 50), pos_err_cm_p90=_pct(all_err, 90),
+        pos_err_cm_max=max(all_err) if all_err else float("nan"),
+        within_1cm=(float(np.mean(np.array(all_err) <= 1.0)) if all_err else float("nan")),
+        detection_rate=sum(x["visible"] for x in vis) / max(1, len(vis)),
+        false_visible=sum(x["visible"] for x in hid) / max(1, len(hid)),
+        ms_per_frame=_pct(ms, 50), ms_per_frame_p90=_pct(ms, 90))
+    return per, overall
+
+
+def plot(rows, samples, png: Path) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig = plt.figure(figsize=(14, 7.5))
+    ax = fig.add_subplot(2, 1, 1)
+    data = [[x["err_cm"] for x in rows if x["obj"] == n and x["cls"] == "visible"
+             and x["visible"]] for n in ALL_OBJECTS]
+    ax.boxplot([d if d else [np.nan] for d in data], whis=(0, 100))
+    ax.set_xticks(range(1, len(ALL_OBJECTS) + 1), ALL_OBJECTS)
+    ax.axhline(1.0, color="r", ls="--", lw=1, label="1 cm target")
+    ax.set_ylabel("position error (cm), truly visible")
+    ax.set_yscale("symlog", linthresh=0.1)
+    ax.legend(loc="upper right")
+    for k, (rgb, K, T, est, task) in enumerate(samples[:4]):
+        a = fig.add_subplot(2, 4, 5 + k)
+        a.imshow(rgb)
+        Tc = np.linalg.inv(T)
+        for n, e in est.items():
+            if not e.visible:
+                continue
+            pc = Tc[:3, :3] @ e.pos + Tc[:3, 3]
+            u, v = K[0, 0] * pc[0] / pc[2] + K[0, 2], K[1, 1] * pc[1] / pc[2] + K[1, 2]
+            a.plot(u, v, "+", color="w", ms=10, mew=1.5)
+            a.text(u + 2, v - 2, n.replace("block_", ""), color="w", fontsize=7)
+        unseen = [n for n, e in est.items() if not e.visible and
+                  (task == "BLOCKS") == n.startswith("block_")]
+        a.set_title(f"{task}; not visible: {', '.join(unseen) or '-'}", fontsize=8)
+        a.axis("off")
+    fig.suptitle("perception: error per object (top), sample detections (+ = estimate)")
+    fig.tight_layout()
+    png.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(png, dpi=110)
+    plt.close(fig)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--scenes", type=int, default=150)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--depth-noise", type=float, default=0.0,
+                    help="depth noise sd at 1 m (m), growing with range squared")
+    ap.add_argument("--arm-prob", type=float, default=0.6,
+                    help="fraction of scenes with the arm in a random working posture")
+    ap.add_argument("--png", default="runs/bench_perception.png")
+    a = ap.parse_args(argv)
+    if a.scenes < 1 or not 0 <= a.arm_prob <= 1 or not 0 <= a.depth_noise < 0.05:
+        ap.error("need --scenes >= 1, --arm-prob in [0, 1], --depth-noise in [0, 0.05)")
+    rows, ms, samples = run(a.scenes, a.seed, a.depth_noise, a.arm_prob, Path(a.png))
+    per, overall = summarise(rows, ms)
+    print(f"{'object':13s} {'vis':>4s} {'det%':>6s} {'hid':>4s} {'falseV%':>7s} {'part':>4s} "
+          f"{'partDet%':>8s} {'med cm':>7s} {'p90 cm':>7s} {'max cm':>7s} {'yaw p90':>7s}")
+    for n, s in per.items():
+        print(f"{n:13s} {s['n_visible']:4d} {100 * s['detection_rate']:6.1f} {s['n_hidden']:4d} "
+              f"{100 * s['false_visible']:7.1f} {s['n_partial']:4d} "
+              f"{100 * s['partial_detected']:8.1f} {s['pos_err_cm_median']:7.2f} "
+              f"{s['pos_err_cm_p90']:7.2f} {s['pos_err_cm_max']:7.2f} {s['yaw_err_deg_p90']:7.1f}")
+    print(f"overall: error median {overall['pos_err_cm_median']:.2f} cm, p90 "
+          f"{overall['pos_err_cm_p90']:.2f} cm, max {overall['pos_err_cm_max']:.2f} cm, "
+          f"{100 * overall['within_1cm']:.1f}% within 1 cm; detection "
+          f"{100 * overall['detection_rate']:.1f}%, false visible "
+          f"{100 * overall['false_visible']:.2f}%; {overall['ms_per_frame']:.1f} ms/frame "
+          f"(p90 {overall['ms_per_frame_p90']:.1f})")
+    plot(rows, samples, Path(a.png))
+    print(f"figure: {a.png}")
+    headline = {"scenes": a.scenes, "depth_noise": a.depth_noise,
+                **{k: _num(v) for k, v in overall.items()}}
+    for n, s in per.items():
+        for k in ("pos_err_cm_median", "pos_err_cm_p90", "detection_rate", "false_visible"):
+            headline[f"{n}_{k}"] = _num(s[k])
+    print(json.dumps(headline))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
