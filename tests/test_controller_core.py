@@ -6,9 +6,9 @@ import pytest
 from dsp_primitives.bench_controller import LinearDS
 from dsp_primitives.controller import (Controller, ControllerConfig, ObjectObs, Status)
 from dsp_primitives.kinematics import HOME_Q, PandaKinematics
-from dsp_primitives.library import (BLOCK_GRASPS, BLOCK_HEIGHT, CUP_GRASP, PREGRASP, STYLE_ROTATION,
-                                    all_ds_names, places_from_layout, primitive_spec,
-                                    yaw_rotation)
+from dsp_primitives.library import (BLOCK_GRASPS, BLOCK_HEIGHT, CUP_GRASP, HANDLE_GRASP,
+                                    PREGRASP, STYLE_ROTATION, all_ds_names, places_from_layout,
+                                    primitive_spec, yaw_rotation)
 from sil_common import contract
 
 DT = 1.0 / contract.CONTROL_HZ
@@ -290,6 +290,8 @@ def test_config_validation_names_field(field, value):
 def test_library_geometry_matches_the_world_layout():
     from sim_bridge import assets
     assert assets.BLOCK_HEIGHT == pytest.approx(BLOCK_HEIGHT)
+    assert CUP_GRASP[2] == pytest.approx(assets.CUP_HEIGHT - 0.02)      # 2 cm below the rim
+    assert HANDLE_GRASP[0] == pytest.approx(assets.HANDLE_GRASP_X - 0.5 * sum(assets.HANDLE_X))
     for colour, shape in assets.BLOCK_SHAPES.items():
         grasp, yaw = BLOCK_GRASPS[colour]
         assert np.allclose(grasp[:2], shape.grasp_offset(), atol=1e-9), colour
