@@ -17,8 +17,8 @@ from sensor_msgs.msg import Image
 from ros_fixtures.graph import FIXTURES, REPO, ros_env, unique_domain_id
 from sil_common.msg_convert import array_to_image
 from sil_common.contract import QOS_LATCHED, QOS_SENSOR
-from sil_common.node_utils import (OK, WARN, Diagnostics, NodeConfigError,
-                                   declare_params_from_dataclass)
+from sil_common.node_utils import (OK, WARN, Diagnostics, NodeConfigError, contract_publisher,
+                                   contract_subscription, declare_params_from_dataclass)
 from sil_common.ros_qos import compatible_subscription_qos, describe_qos, to_qos_profile, topic_qos
 
 
@@ -87,7 +87,8 @@ def test_diagnostics_levels(make_node):
     node = make_node()
     diag = Diagnostics(node, expected_rate_hz=10.0, max_input_age_s=0.5)
     st = diag.status()
-    assert st.level == bytes([WARN]) and "no input yet" in st.message and "rate 0.00 Hz" in st.message
+    assert st.level == bytes([WARN])
+    assert "no input yet" in st.message and "rate 0.00 Hz" in st.message
     now = node.get_clock().now().nanoseconds
     diag.input(now)
     for i in range(5):  # 10 Hz worth of ticks, stamped by hand through the meter
@@ -116,6 +117,17 @@ def test_qos_mapping():
     assert mixed.reliability == ReliabilityPolicy.BEST_EFFORT
     assert compatible_subscription_qos([to_qos_profile(QOS_LATCHED)]).durability == \
         DurabilityPolicy.TRANSIENT_LOCAL
+
+
+def test_contract_topic_helpers(make_node):
+    node = make_node()
+    pub = contract_publisher(node, "color_image")
+    assert pub.topic_name == "/camera/color/image_raw" and pub.msg_type is Image
+    sub = contract_subscription(node, "joint_states", lambda m: None)
+    assert sub.topic_name == "/joint_states"
+    assert sub.qos_profile.reliability == ReliabilityPolicy.RELIABLE
+    with pytest.raises(ValueError, match="unknown contract topic 'camera'"):
+        contract_publisher(node, "camera")
 
 
 @pytest.mark.ros

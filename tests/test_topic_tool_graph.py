@@ -5,16 +5,16 @@ import signal
 import pytest
 
 from ros_fixtures.graph import FIXTURES, LaunchedGraph, topic_tool, unique_domain_id
-from sil_common.topic_tool import ToolError, message_class
+from sil_common.msg_convert import MessageError, message_class
 
 
 def test_message_class_resolution():
     from sensor_msgs.msg import Image
     assert message_class("sensor_msgs/msg/Image") is Image
     assert message_class("sensor_msgs/Image") is Image
-    with pytest.raises(ToolError, match="expected 'package/msg/Type'"):
+    with pytest.raises(MessageError, match="expected 'package/msg/Type'"):
         message_class("Image")
-    with pytest.raises(ToolError, match="not installed here"):
+    with pytest.raises(MessageError, match="not installed here"):
         message_class("no_such_msgs/msg/Thing")
 
 
@@ -43,7 +43,8 @@ def test_list_nodes_and_info(graph):
     assert r.returncode == 0, r.stderr
     out = r.stdout
     assert "Type: sensor_msgs/msg/Image" in out
-    assert "Publisher count: 1\n    /talker  [sensor_msgs/msg/Image]  QoS: best_effort, volatile" in out
+    assert ("Publisher count: 1\n    /talker  [sensor_msgs/msg/Image]  QoS: best_effort, "
+            "volatile") in out
     assert "Subscription count: 1\n    /listener  [sensor_msgs/msg/Image]  QoS: best_effort" in out
     r = topic_tool(graph.domain_id, "info", "/nope", "--wait", "0.5")
     assert r.returncode == 1 and "unknown topic /nope" in r.stderr

@@ -262,10 +262,12 @@ def load_description(path, launch_args: dict | None = None,
     args = dict(defaults)
     for k, v in (launch_args or {}).items():
         if k not in defaults:
-            raise LaunchError(f"unknown launch argument {k!r}; known: {', '.join(sorted(defaults))}")
+            raise LaunchError(f"unknown launch argument {k!r}; known: "
+                              f"{', '.join(sorted(defaults))}")
         args[k] = coerce(v, defaults[k], f"launch argument {k}")
     if args["driver"] not in DRIVERS:
-        raise LaunchError(f"launch argument driver must be one of {DRIVERS}, got {args['driver']!r}")
+        raise LaunchError(f"launch argument driver must be one of {DRIVERS}, got "
+                          f"{args['driver']!r}")
     if args["task"]:
         try:
             task_spec(args["task"])

@@ -7,6 +7,7 @@ an ndarray directly costs ~100 ms per frame (DESIGN.md section 4).
 """
 from __future__ import annotations
 
+import importlib
 import math
 
 import numpy as np
@@ -30,6 +31,19 @@ IMAGE_ENCODINGS = {
     "16UC1": (np.uint16, 1),
     "32FC1": (np.float32, 1),
 }
+
+
+def message_class(type_name: str):
+    """'sensor_msgs/msg/Image' -> the Python class (also accepts 'sensor_msgs/Image')."""
+    parts = type_name.strip().split("/")
+    if len(parts) == 2:
+        parts = [parts[0], "msg", parts[1]]
+    if len(parts) != 3 or not all(parts):
+        raise MessageError(f"bad message type {type_name!r}; expected 'package/msg/Type'")
+    try:
+        return getattr(importlib.import_module(f"{parts[0]}.{parts[1]}"), parts[2])
+    except (ImportError, AttributeError):
+        raise MessageError(f"message type {type_name!r} is not installed here") from None
 
 
 # ---------------------------------------------------------------------------------------------

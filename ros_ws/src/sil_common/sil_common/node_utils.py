@@ -28,9 +28,9 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.parameter import Parameter
 
 from sil_common.contract import TOPICS
-from sil_common.msg_convert import stamp_to_ns
+from sil_common.msg_convert import message_class, stamp_to_ns
 from sil_common.rate_stats import RateMeter
-from sil_common.ros_qos import topic_qos
+from sil_common.ros_qos import to_qos_profile
 
 
 class NodeConfigError(Exception):
@@ -115,6 +115,31 @@ def declare_params_from_dataclass(node, config_cls, prefix: str = ""):
 
 
 # ---------------------------------------------------------------------------------------------
+# Contract topics: name, type and QoS from contract.TOPICS, in one place
+# ---------------------------------------------------------------------------------------------
+
+def _contract_topic(key: str):
+    try:
+        t = TOPICS[key]
+    except KeyError:
+        raise ValueError(f"unknown contract topic {key!r}; expected one of "
+                         f"{', '.join(TOPICS)}") from None
+    return t, message_class(t.type), to_qos_profile(t.qos)
+
+
+def contract_publisher(node, key: str):
+    """A publisher for contract topic ``key`` (e.g. "joint_states") with its type and QoS."""
+    t, cls, qos = _contract_topic(key)
+    return node.create_publisher(cls, t.name, qos)
+
+
+def contract_subscription(node, key: str, callback, raw: bool = False):
+    """A subscription to contract topic ``key`` with its type and QoS."""
+    t, cls, qos = _contract_topic(key)
+    return node.create_subscription(cls, t.name, callback, qos, raw=raw)
+
+
+# ---------------------------------------------------------------------------------------------
 # Diagnostics
 # ---------------------------------------------------------------------------------------------
 
@@ -148,8 +173,7 @@ class Diagnostics:
         self._last_input_ns: int | None = None
         self._level, self._message = OK, ""
         self._values: dict[str, str] = {}
-        self._pub = node.create_publisher(DiagnosticArray, TOPICS["diagnostics"].name,
-                                          topic_qos("diagnostics"))
+        self._pub = contract_publisher(node, "diagnostics")
         self._timer = node.create_timer(period_s, self.publish)
 
     def _now_ns(self) -> int:
@@ -169,7 +193,9 @@ class Diagnostics:
         return lat
 
     def input_age_s(self) -> float | None:
-        return None if self._last_input_ns is None else (self._now_ns() - self._last_input_ns) * 1e-9
+        if self._last_input_ns is None:
+            return None
+        return (self._now_ns() - self._last_input_ns) * 1e-9
 
     def set_status(self, level: int, message: str = "") -> None:
         if level not in _LEVEL_NAME:

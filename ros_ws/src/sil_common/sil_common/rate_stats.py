@@ -45,7 +45,7 @@ class RateMeter:
         latest event is older than that (a stopped stream has no rate)."""
         if len(self._times) < 2:
             return None
-        if now_s is not None and stale_after_s is not None and now_s - self._times[-1] > stale_after_s:
+        if None not in (now_s, stale_after_s) and now_s - self._times[-1] > stale_after_s:
             return None
         periods = np.diff(np.asarray(self._times))
         mean = float(periods.mean())

@@ -16,10 +16,10 @@ from dataclasses import dataclass
 
 from rclpy.node import Node
 
+from sil_common.msg_convert import MessageError, message_class
 from sil_common.node_utils import Diagnostics, declare_params_from_dataclass, run_node
 from sil_common.recorder import COMPRESSIONS, McapRecorder, MessageDefinitionError
 from sil_common.ros_qos import compatible_subscription_qos, describe_qos
-from sil_common.topic_tool import ToolError, message_class
 
 
 @dataclass(frozen=True)
@@ -77,7 +77,7 @@ class RecorderNode(Node):
             try:
                 cls = message_class(types[0])
                 self.rec.add_topic(topic, types[0])
-            except (MessageDefinitionError, ToolError) as e:
+            except (MessageDefinitionError, MessageError) as e:
                 self._skipped.add(topic)
                 self.get_logger().warning(f"not recording {topic} [{types[0]}]: {e}")
                 continue

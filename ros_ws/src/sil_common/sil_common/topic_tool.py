@@ -12,7 +12,6 @@ The tool's own node is hidden (its name starts with '_'), like ros2cli's daemon-
 from __future__ import annotations
 
 import argparse
-import importlib
 import json
 import os
 import sys
@@ -21,26 +20,12 @@ import time
 import yaml
 
 from sil_common.launcher import LaunchError, default_domain_id, parse_domain_id
-from sil_common.msg_convert import readable
+from sil_common.msg_convert import MessageError, message_class, readable
 from sil_common.rate_stats import RateMeter
 
 
 class ToolError(RuntimeError):
     """A user-facing failure (unknown topic, bad type string); printed without a traceback."""
-
-
-def message_class(type_name: str):
-    """'sensor_msgs/msg/Image' -> the Python class (also accepts 'sensor_msgs/Image')."""
-    parts = type_name.strip().split("/")
-    if len(parts) == 2:
-        parts = [parts[0], "msg", parts[1]]
-    if len(parts) != 3 or not all(parts):
-        raise ToolError(f"bad message type {type_name!r}; expected 'package/msg/Type'")
-    try:
-        module = importlib.import_module(f"{parts[0]}.{parts[1]}")
-        return getattr(module, parts[2])
-    except (ImportError, AttributeError):
-        raise ToolError(f"message type {type_name!r} is not installed here") from None
 
 
 class Graph:
@@ -259,7 +244,7 @@ def main(argv=None) -> int:
     try:
         g = Graph(domain)
         return a.fn(g, a)
-    except ToolError as e:
+    except (ToolError, MessageError) as e:
         print(f"sil-topic: {e}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
