@@ -309,3 +309,35 @@ def test_clock_reset_forgets_sightings_from_the_future(ctrl, kin):
     ctrl.reset()
     ctrl.start("H")
     assert ctrl.step(0.05, arm.q, {}).status is Status.HOLD  # reset() forgot the ball
+
+
+class WildDS:
+    """A broken model: jumps 1 m per step, or returns NaN."""
+
+    def __init__(self, nan=False):
+        self.nan = nan
+
+    def velocity(self, x):
+        return np.full(3, np.nan) if self.nan else -20.0 * np.asarray(x)
+
+    def step(self, x, dt):
+        return np.full(3, np.nan) if self.nan else np.asarray(x) + np.array([1.0, 0.0, 0.0])
+
+
+def test_a_wild_model_is_capped_and_a_nan_model_fails_cleanly(kin):
+    cfg = ControllerConfig()
+    arm = KinematicArm()
+    ctrl = Controller({n: WildDS() for n in all_ds_names()}, places_from_layout(), cfg,
+                      kinematics=kin)
+    ctrl.start("H")
+    for i in range(10):
+        p0 = kin.fk(arm.q)[0]
+        out = ctrl.step(i * DT, arm.q.copy(), {"ball": obs([0.45, 0, 0.021], i * DT)})
+        arm.apply(out)
+        assert np.linalg.norm(kin.fk(arm.q)[0] - p0) <= cfg.max_tool_speed * DT + 1e-3
+    ctrl = Controller({n: WildDS(nan=True) for n in all_ds_names()}, places_from_layout(),
+                      kinematics=kin)
+    ctrl.start("H")
+    out = ctrl.step(0.0, arm.q, {"ball": obs([0.45, 0, 0.021], 0.0)})
+    assert out.status is Status.FAILED_BAD_INPUT and out.q_target is None
+    assert "approach_ball" in out.message

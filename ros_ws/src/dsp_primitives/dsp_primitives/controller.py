@@ -93,6 +93,7 @@ class ControllerConfig:
     gripper_settle_eps: float = 0.0015  # m of finger width change still counted as settled
     gripper_timeout_s: float = 3.0
     lost_distance: float = 0.08       # held object seen further than this from the tool: lost
+    max_tool_speed: float = 0.5       # m/s cap on the commanded tool motion, whatever the DS says
     home_q: tuple[float, ...] = HOME_Q  # where '#' takes the arm (e.g. the world's rest pose)
     ik: IKConfig = IKConfig()
 
@@ -100,7 +101,7 @@ class ControllerConfig:
         for name in ("rate_hz", "pos_tol", "rot_tol", "no_progress_s", "progress_eps",
                      "max_pose_age_s", "max_joint_age_s", "max_hold_s", "open_width",
                      "gripper_settle_s", "gripper_settle_eps", "gripper_timeout_s",
-                     "lost_distance"):
+                     "lost_distance", "max_tool_speed"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
                 raise ValueError(f"ControllerConfig.{name} must be a finite number > 0, got {v!r}")
@@ -329,8 +330,19 @@ class Controller:
             return self._finish(Status.FAILED_TIMEOUT, f"phase {ps.spec.name!r} took longer "
                                 f"than {ps.spec.timeout_s} s", **out)
         dt = self.config.dt
-        x_next = np.asarray(self._ds(ps).step(x, dt), dtype=float)
-        R_next = self.orientation.step(tool_R, ps.goal_R, dt)
+        try:
+            x_next = np.asarray(self._ds(ps).step(x, dt), dtype=float)
+            R_next = np.asarray(self.orientation.step(tool_R, ps.goal_R, dt), dtype=float)
+        except (ValueError, FloatingPointError) as e:
+            return self._finish(Status.FAILED_BAD_INPUT, f"DS {ps.spec.ds!r} failed: {e}", **out)
+        if not (_finite(x_next, (3,)) and _finite(R_next, (3, 3))):
+            return self._finish(Status.FAILED_BAD_INPUT, f"DS {ps.spec.ds!r} returned "
+                                f"{x_next.tolist()} (not 3 finite numbers)", **out)
+        # Whatever the model does, the commanded tool motion per tick stays within the cap.
+        dx = x_next - x
+        n = float(np.linalg.norm(dx))
+        if n > self.config.max_tool_speed * dt:
+            x_next = x + dx * (self.config.max_tool_speed * dt / n)
         ik = self._ik_home if ps.spec.style == "home" else self.config.ik
         self._last_cmd = self.kin.diff_ik_step(q, goal + R_f @ x_next, R_next, dt, ik)
         return ControlOutput(Status.RUNNING, self._last_cmd, **out)
