@@ -341,3 +341,16 @@ def test_a_wild_model_is_capped_and_a_nan_model_fails_cleanly(kin):
     out = ctrl.step(0.0, arm.q, {"ball": obs([0.45, 0, 0.021], 0.0)})
     assert out.status is Status.FAILED_BAD_INPUT and out.q_target is None
     assert "approach_ball" in out.message
+
+
+def test_ds_state_is_zero_at_the_attractor_and_turns_with_the_frame():
+    ph = primitive_spec("G", "blocks").phases[0]             # reach, yaw frame, pre-grasp
+    R_f = ph.frame_rotation([0, 0, np.sin(0.4), np.cos(0.4)])  # yaw 0.8
+    assert np.allclose(R_f, yaw_rotation(0.8))
+    goal_R = ph.goal_rotation(R_f)
+    target = np.array([0.5, -0.1, 0.0175])
+    goal = target + R_f @ ph.attractor(goal_R, R_f)
+    assert np.allclose(ph.ds_state(goal, target, R_f, goal_R), 0.0)
+    assert np.allclose(goal[2] - target[2], BLOCK_GRASPS["green"][0][2] + PREGRASP)
+    step = np.array([0.01, 0.0, 0.0])                          # base-frame motion of the tool
+    assert np.allclose(ph.ds_state(goal + step, target, R_f, goal_R), R_f.T @ step)

@@ -28,7 +28,7 @@ import numpy as np
 from sil_common import contract
 
 from .kinematics import HOME_Q, N_ARM, IKConfig, PandaKinematics
-from .library import LIBRARY, SPECIAL_TARGETS, Phase, PrimitiveSpec, primitive_spec, yaw_rotation
+from .library import LIBRARY, SPECIAL_TARGETS, Phase, PrimitiveSpec, primitive_spec
 
 
 @runtime_checkable
@@ -156,11 +156,6 @@ TARGETS = contract.MANIP_OBJECTS + contract.BLOCK_OBJECTS + SPECIAL_TARGETS
 _CLOCK_SKEW = 0.1   # s an observation's stamp may lead the controller's clock
 
 
-def _yaw(quat_xyzw) -> float:
-    x, y, z, w = np.asarray(quat_xyzw, dtype=float)
-    return float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
-
-
 def _finite(a, shape) -> bool:
     a = np.asarray(a, dtype=float)
     return a.shape == shape and bool(np.all(np.isfinite(a)))
@@ -269,9 +264,7 @@ class Controller:
             ob = self._object(t, now)
             if ob is None:
                 return None
-            pos = np.asarray(ob.pos, dtype=float)
-            if ps.spec.frame == "yaw":
-                R_f = yaw_rotation(_yaw(ob.quat))
+            pos, R_f = np.asarray(ob.pos, dtype=float), ps.spec.frame_rotation(ob.quat)
         frame = (pos, R_f)
         if ps.spec.latch or t == "tool":
             ps.frame = frame
@@ -306,7 +299,7 @@ class Controller:
             return self._finish(Status.FAILED_GRASP_LOST, lost)
         p_f, R_f = frame
         goal = p_f + R_f @ ps.attractor
-        x = R_f.T @ (tool_pos - goal)
+        x = ps.spec.ds_state(tool_pos, p_f, R_f, ps.goal_R)
         err = float(np.linalg.norm(x))
         out = dict(symbol=sym, phase=ps.spec.name, goal_pos=goal, error=err, gripper=gripper)
         if ps.gripper_since is not None:       # waiting for the fingers

@@ -58,6 +58,12 @@ PREGRASP = 0.06
 SPECIAL_TARGETS = ("tool", "home")
 
 
+def quat_yaw(quat_xyzw) -> float:
+    """Rotation about the base z axis of a quaternion (x, y, z, w)."""
+    x, y, z, w = np.asarray(quat_xyzw, dtype=float)
+    return float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+
+
 def yaw_rotation(yaw: float) -> np.ndarray:
     c, s = np.cos(yaw), np.sin(yaw)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
@@ -103,6 +109,16 @@ class Phase:
             raise ValueError(f"Phase {self.name!r}: tol must be > 0, got {self.tol!r}")
         if not (np.isfinite(self.timeout_s) and self.timeout_s > 0):
             raise ValueError(f"Phase {self.name!r}: timeout_s must be > 0, got {self.timeout_s!r}")
+
+    def frame_rotation(self, quat_xyzw) -> np.ndarray:
+        """R_f of this phase's target frame for an object with orientation ``quat_xyzw``."""
+        return yaw_rotation(quat_yaw(quat_xyzw)) if self.frame == "yaw" else np.eye(3)
+
+    def ds_state(self, tool_pos, target_pos, frame_R, goal_R) -> np.ndarray:
+        """The DS state x of a tool position (the attractor is x = 0). Record demonstrations
+        with this, so they train the DS exactly as the controller will run it."""
+        return (np.asarray(frame_R).T @ (np.asarray(tool_pos) - np.asarray(target_pos))
+                - self.attractor(goal_R, frame_R))
 
     def goal_rotation(self, frame_R: np.ndarray) -> np.ndarray | None:
         """Tool orientation at the goal for a grasp style (None for keep/home)."""
