@@ -406,8 +406,11 @@ class Launcher:
     def _emit(self, tag: str, line: str, color: str | None = None) -> None:
         prefix = f"\033[{color}m[{tag}]\033[0m" if (self.cfg.color and color) else f"[{tag}]"
         with self._lock:
-            self.out.write(f"{prefix} {line}\n")
-            self.out.flush()
+            try:
+                self.out.write(f"{prefix} {line}\n")
+                self.out.flush()
+            except (BrokenPipeError, ValueError):
+                pass  # e.g. piped into `head`: keep draining the nodes' pipes so they never block
 
     def log(self, line: str) -> None:
         self._emit("launcher", line, "1")
