@@ -1,0 +1,597 @@
+"""Stable first-order dynamical systems x_dot = f(x) learned from demonstrations (ROS-free).
+
+Every DS lives in its target frame (the target is the origin) and is globally asymptotically
+stable there *by construction*: each learner's parameterisation admits a Lyapunov function V
+with dV/dt < 0 for every value of its unconstrained parameters, so the optimiser cannot break it.
+
+- ``LPVDS``: f(x) = sum_k gamma_k(x) A_k x, V = x^T P x, P = L L^T + eps I,
+  A_k = P^-1 (S_k - (B_k B_k^T + eps I)) with S_k skew: A_k^T P + P A_k = -2 (B_k B_k^T + eps I).
+- ``SEDS`` (baseline): the same form with P = I (A_k + A_k^T < 0), gating from a GMM on [x, xdot].
+- ``LinearDS`` (baseline): x_dot = A x, A = S - (B B^T + eps I), i.e. SEDS with one component.
+- ``OrientationDS``: converges a rotation to its goal along the SO(3) geodesic.
+
+All learners work in any dimension (2-D for LASA, 3-D for the robot). Models save to one
+``.npz`` (arrays + a JSON meta entry, no pickle) and load with ``load_ds``. See docs/ds.md.
+"""
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+from typing import ClassVar, Sequence
+
+import numpy as np
+import torch
+from scipy.signal import savgol_filter
+
+FORMAT_VERSION = 1
+
+
+def _require(cond: bool, cls: str, field: str, value, why: str) -> None:
+    if not cond:
+        raise ValueError(f"{cls}.{field}={value!r}: {why}")
+
+
+# ----------------------------------------------------------------------------------------------
+# Configs
+# ----------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class StepConfig:
+    """Discrete-time safety shared by every DS (see ``StableDS.step``)."""
+
+    speed_cap_factor: float = 1.5   # max |xdot| = factor * the fastest demonstrated speed
+    substeps: int = 2               # Euler sub-steps per control step
+    max_halvings: int = 30          # step-size backtracking until V decreases
+
+    def __post_init__(self) -> None:
+        n = type(self).__name__
+        _require(self.speed_cap_factor > 0 and math.isfinite(self.speed_cap_factor), n,
+                 "speed_cap_factor", self.speed_cap_factor, "must be a finite number > 0")
+        _require(isinstance(self.substeps, int) and self.substeps >= 1, n, "substeps",
+                 self.substeps, "must be an int >= 1")
+        _require(isinstance(self.max_halvings, int) and self.max_halvings >= 0, n, "max_halvings",
+                 self.max_halvings, "must be an int >= 0")
+
+
+@dataclass(frozen=True)
+class PrepConfig:
+    """Demonstration preprocessing shared by every learner."""
+
+    smooth_window: int = 15         # Savitzky-Golay window (samples, odd; 0 or 1 = off)
+    samples_per_demo: int = 120     # training samples per demo (uniform in time)
+
+    def __post_init__(self) -> None:
+        n = type(self).__name__
+        _require(isinstance(self.smooth_window, int) and self.smooth_window >= 0
+                 and (self.smooth_window <= 1 or self.smooth_window % 2 == 1), n,
+                 "smooth_window", self.smooth_window, "must be 0, 1 or an odd int >= 3")
+        _require(isinstance(self.samples_per_demo, int) and self.samples_per_demo >= 4, n,
+                 "samples_per_demo", self.samples_per_demo, "must be an int >= 4")
+
+
+def _check_common(cfg) -> None:
+    n = type(cfg).__name__
+    _require(isinstance(cfg.step, StepConfig), n, "step", cfg.step, "must be a StepConfig")
+    _require(isinstance(cfg.prep, PrepConfig), n, "prep", cfg.prep, "must be a PrepConfig")
+    for f in ("eps",):
+        v = getattr(cfg, f)
+        _require(isinstance(v, float) and 0 < v < 1, n, f, v, "must be a float in (0, 1)")
+
+
+@dataclass(frozen=True)
+class LPVDSConfig:
+    """LPV-DS with a learned quadratic Lyapunov function."""
+
+    K: int = 7                      # GMM components
+    eps: float = 1e-3               # margin of P and of every -(B B^T + eps I) (normalised units)
+    iters: int = 150                # L-BFGS iterations
+    cos_weight: float = 0.5         # weight of the (1 - cos) direction term
+    learn_lyapunov: bool = True     # learn P (False: P = I, the SEDS condition)
+    learn_gating: bool = True       # refine the GMM gating jointly with the dynamics
+    gating_on_velocity: bool = False  # initial GMM over [x, xdot] (SEDS) instead of x
+    seed: int = 0
+    step: StepConfig = StepConfig()
+    prep: PrepConfig = PrepConfig()
+
+    def __post_init__(self) -> None:
+        n = type(self).__name__
+        _require(isinstance(self.K, int) and 1 <= self.K <= 64, n, "K", self.K, "must be an int in [1, 64]")
+        _require(isinstance(self.iters, int) and self.iters >= 0, n, "iters", self.iters, "must be an int >= 0")
+        _require(self.cos_weight >= 0, n, "cos_weight", self.cos_weight, "must be >= 0")
+        _check_common(self)
+
+
+def seds_config(**kw) -> LPVDSConfig:
+    """SEDS-style baseline: P = I (so A_k + A_k^T < 0), fixed GMM gating fitted on [x, xdot]."""
+    return LPVDSConfig(**{"learn_lyapunov": False, "learn_gating": False,
+                          "gating_on_velocity": True, "K": 6, **kw})
+
+
+def linear_config(**kw) -> LPVDSConfig:
+    """Linear baseline x_dot = A x with A + A^T < 0 (hence Hurwitz)."""
+    return LPVDSConfig(**{"learn_lyapunov": False, "learn_gating": False, "K": 1, **kw})
+
+
+def _config_to_json(cfg) -> dict:
+    return asdict(cfg)
+
+
+def _config_from_json(cls, d: dict):
+    kw = dict(d)
+    kw["step"] = StepConfig(**kw.get("step", {}))
+    kw["prep"] = PrepConfig(**kw.get("prep", {}))
+    names = {f.name for f in fields(cls)}
+    unknown = set(kw) - names
+    if unknown:
+        raise ValueError(f"unknown {cls.__name__} fields {sorted(unknown)}")
+    return cls(**kw)
+
+
+# ----------------------------------------------------------------------------------------------
+# Demonstrations
+# ----------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Demos:
+    """Preprocessed demonstrations in normalised units (x / pos_scale, t / time_scale)."""
+
+    x: np.ndarray          # (N, d) training samples
+    xdot: np.ndarray       # (N, d)
+    paths: tuple           # per demo, the full smoothed normalised path (T_i, d)
+    demo_id: np.ndarray    # (N,) which demo each sample came from
+    pos_scale: float
+    time_scale: float
+    max_speed: float       # fastest demonstrated speed, physical units
+
+
+def prepare_demos(demos: Sequence[np.ndarray], dt, prep: PrepConfig = PrepConfig()) -> Demos:
+    """Check, smooth and subsample demonstrations given as (T_i, d) position arrays that end at
+    the target (the origin); ``dt`` is one sample period or one per demo."""
+    if isinstance(demos, np.ndarray) and demos.ndim == 2:
+        demos = [demos]
+    if len(demos) == 0:
+        raise ValueError("demos: need at least one demonstration, got none")
+    dts = np.broadcast_to(np.asarray(dt, float), (len(demos),))
+    if not np.all(np.isfinite(dts)) or np.any(dts <= 0):
+        raise ValueError(f"dt={dt!r}: sample periods must be finite and > 0")
+    arrs = []
+    for i, d in enumerate(demos):
+        a = np.asarray(d, float)
+        if a.ndim != 2 or a.shape[0] < 8 or a.shape[1] < 1:
+            raise ValueError(f"demos[{i}]: expected a (T>=8, d) array, got shape {a.shape}")
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"demos[{i}]: contains NaN or inf")
+        if a.shape[1] != np.asarray(demos[0]).shape[1]:
+            raise ValueError(f"demos[{i}]: dimension {a.shape[1]} != {np.asarray(demos[0]).shape[1]}")
+        ext = np.ptp(a, axis=0).max()
+        if np.linalg.norm(a[-1]) > 0.1 * ext + 1e-12:
+            raise ValueError(f"demos[{i}]: ends at {a[-1]}, not at the target (origin); express "
+                             f"demonstrations in the target frame")
+        arrs.append(a)
+    pos_scale = float(np.sqrt(np.mean(np.concatenate(arrs) ** 2)))
+    time_scale = float(np.mean([(len(a) - 1) * h for a, h in zip(arrs, dts)]))
+    if pos_scale <= 0:
+        raise ValueError("demos: all positions are at the origin; nothing to learn")
+    xs, vs, ids, paths, vmax = [], [], [], [], 0.0
+    for i, (a, h) in enumerate(zip(arrs, dts)):
+        w = min(prep.smooth_window, len(a) - (1 - len(a) % 2))
+        p = savgol_filter(a, w, 3 if w > 3 else max(w - 2, 0), axis=0) if w >= 3 else a.copy()
+        p -= p[-1]  # smoothing must not move the attractor
+        v = np.gradient(p, h, axis=0)
+        vmax = max(vmax, float(np.linalg.norm(v, axis=1).max()))
+        idx = np.unique(np.linspace(0, len(p) - 1, prep.samples_per_demo).round().astype(int))
+        xs.append(p[idx] / pos_scale)
+        vs.append(v[idx] * time_scale / pos_scale)
+        ids.append(np.full(len(idx), i))
+        paths.append(p / pos_scale)
+    return Demos(np.concatenate(xs), np.concatenate(vs), tuple(paths), np.concatenate(ids),
+                 pos_scale, time_scale, vmax)
+
+
+# ----------------------------------------------------------------------------------------------
+# Base class: evaluation in physical units, safe stepping, save/load
+# ----------------------------------------------------------------------------------------------
+
+class StableDS:
+    """A learned DS in normalised units plus the scales that map it to physical units.
+
+    Subclasses implement ``_f(z)`` (normalised velocity) and ``_v(z)`` (Lyapunov function) on
+    (N, d) arrays. ``velocity``/``lyapunov``/``step`` take (d,) or (N, d) physical positions.
+    """
+
+    kind: ClassVar[str] = ""
+    _registry: ClassVar[dict] = {}
+    config_cls: ClassVar[type] = object
+
+    def __init_subclass__(cls, **kw):
+        super().__init_subclass__(**kw)
+        if cls.kind:
+            StableDS._registry[cls.kind] = cls
+
+    def __init__(self, config, params: dict, pos_scale: float, time_scale: float, max_speed: float):
+        self.config = config
+        self.params = {k: np.asarray(v, float) for k, v in params.items()}
+        self.pos_scale, self.time_scale = float(pos_scale), float(time_scale)
+        self.max_speed = float(max_speed)  # already includes the cap factor
+        self.fit_seconds = float("nan")
+        self.dim = int(self.params[self._dim_key].shape[-1])
+
+    _dim_key: ClassVar[str] = ""
+
+    # -- evaluation ------------------------------------------------------------------------
+    @staticmethod
+    def _as2d(x) -> tuple[np.ndarray, bool]:
+        a = np.asarray(x, float)
+        return (a[None], True) if a.ndim == 1 else (a, False)
+
+    def _check_x(self, x: np.ndarray) -> None:
+        if x.ndim != 2 or x.shape[1] != self.dim:
+            raise ValueError(f"x: expected shape ({self.dim},) or (N, {self.dim}), got {x.shape}")
+        if not np.all(np.isfinite(x)):
+            raise ValueError("x: contains NaN or inf")
+
+    def velocity(self, x, capped: bool = True) -> np.ndarray:
+        """x_dot = f(x) in the target frame (physical units); capped at ``max_speed``."""
+        z, one = self._as2d(x)
+        self._check_x(z)
+        v = self._f(z / self.pos_scale) * (self.pos_scale / self.time_scale)
+        if capped:
+            v = self._cap(v, self.max_speed)
+        return v[0] if one else v
+
+    def lyapunov(self, x) -> np.ndarray:
+        z, one = self._as2d(x)
+        self._check_x(z)
+        v = self._v(z / self.pos_scale)
+        return v[0] if one else v
+
+    def lyapunov_rate(self, x) -> np.ndarray:
+        """dV/dt along f (continuous time), by a central difference of V along x_dot.
+        Uncapped f: capping only rescales by a positive factor and keeps the sign."""
+        z, one = self._as2d(x)
+        self._check_x(z)
+        zn = z / self.pos_scale
+        f = self._f(zn)
+        h = 1e-6 / max(1e-12, float(np.abs(f).max()))
+        r = (self._v(zn + h * f) - self._v(zn - h * f)) / (2 * h) / self.time_scale
+        return r[0] if one else r
+
+    @staticmethod
+    def _cap(v: np.ndarray, vmax: float) -> np.ndarray:
+        s = np.linalg.norm(v, axis=1, keepdims=True)
+        return v * np.minimum(1.0, vmax / np.maximum(s, 1e-300))
+
+    def step(self, x, dt: float, max_speed: float | None = None) -> np.ndarray:
+        """One control period: ``substeps`` Euler sub-steps of the speed-capped DS, each halved
+        until V strictly decreases (or, after ``max_halvings``, held: V never increases)."""
+        if not (dt > 0 and math.isfinite(dt)):
+            raise ValueError(f"dt={dt!r}: must be a finite number > 0")
+        vmax = self.max_speed if max_speed is None else float(max_speed)
+        if not vmax > 0:
+            raise ValueError(f"max_speed={max_speed!r}: must be > 0")
+        z, one = self._as2d(x)
+        self._check_x(z)
+        z = z.copy()
+        sc = self.config.step
+        h = dt / sc.substeps
+        for _ in range(sc.substeps):
+            v0 = self._v(z / self.pos_scale)
+            f = self.velocity(z, capped=False)
+            f = self._cap(f, vmax)
+            hh = np.full(len(z), h)
+            todo = v0 > 0
+            for _ in range(sc.max_halvings + 1):
+                if not todo.any():
+                    break
+                cand = z[todo] + hh[todo, None] * f[todo]
+                ok = self._v(cand / self.pos_scale) < v0[todo]
+                idx = np.flatnonzero(todo)
+                z[idx[ok]] = cand[ok]
+                todo[idx[ok]] = False
+                hh[todo] *= 0.5
+        return z[0] if one else z
+
+    def rollout(self, x0, dt: float, n_steps: int) -> np.ndarray:
+        """Positions (n_steps+1, N, d) (or (n_steps+1, d)) from ``step``."""
+        z, one = self._as2d(x0)
+        out = np.empty((n_steps + 1,) + z.shape)
+        out[0] = z
+        for i in range(n_steps):
+            out[i + 1] = self.step(out[i], dt)
+        return out[:, 0] if one else out
+
+    # -- persistence -----------------------------------------------------------------------
+    def save(self, path) -> Path:
+        """Write parameters + config as one .npz (JSON meta entry; loadable without pickle)."""
+        path = Path(path)
+        meta = {"format": FORMAT_VERSION, "kind": self.kind, "dim": self.dim,
+                "config": _config_to_json(self.config), "pos_scale": self.pos_scale,
+                "time_scale": self.time_scale, "max_speed": self.max_speed,
+                "fit_seconds": self.fit_seconds, "param_shapes": {k: list(v.shape) for k, v in self.params.items()}}
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with open(path, "wb") as fh:
+            np.savez(fh, __meta__=np.array(json.dumps(meta)), **self.params)
+        return path
+
+    def _check_params(self) -> None:
+        """Subclass hook: raise ValueError on inconsistent parameter shapes."""
+
+
+def load_ds(path, expect_kind: str | None = None) -> StableDS:
+    """Load any DS saved by ``StableDS.save``; errors name the file and what is wrong."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"DS model file {path} does not exist")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+    except Exception as e:  # zip/npz/format errors all mean the same thing to the caller
+        raise ValueError(f"DS model file {path} is not a readable .npz: {e}") from e
+    try:
+        meta = json.loads(str(arrays.pop("__meta__")))
+        if meta.get("format") != FORMAT_VERSION:
+            raise ValueError(f"format {meta.get('format')!r} != {FORMAT_VERSION}")
+        cls = StableDS._registry.get(meta["kind"])
+        if cls is None:
+            raise ValueError(f"unknown DS kind {meta['kind']!r}")
+        if expect_kind is not None and meta["kind"] != expect_kind:
+            raise ValueError(f"holds a {meta['kind']!r} DS, expected {expect_kind!r}")
+        shapes = meta["param_shapes"]
+        if set(shapes) != set(arrays) or any(list(arrays[k].shape) != s for k, s in shapes.items()):
+            raise ValueError("parameter arrays do not match the recorded shapes")
+        if not all(np.all(np.isfinite(a)) for a in arrays.values()):
+            raise ValueError("parameters contain NaN or inf")
+        ds = cls(_config_from_json(cls.config_cls, meta["config"]), arrays, meta["pos_scale"],
+                 meta["time_scale"], meta["max_speed"])
+        ds._check_params()
+        if ds.dim != meta["dim"]:
+            raise ValueError(f"dimension {ds.dim} != recorded {meta['dim']}")
+        ds.fit_seconds = float(meta.get("fit_seconds", float("nan")))
+        return ds
+    except (KeyError, TypeError, ValueError, json.JSONDecodeError) as e:
+        raise ValueError(f"DS model file {path} is malformed: {e}") from e
+
+
+# ----------------------------------------------------------------------------------------------
+# GMM (EM) for the gating
+# ----------------------------------------------------------------------------------------------
+
+def fit_gmm(z: np.ndarray, demo_id: np.ndarray, K: int, iters: int = 40, reg: float = 1e-3):
+    """EM for a full-covariance GMM; initialised by splitting every demo into K phases (the
+    k-th segment of all demos seeds component k), which is deterministic and follows the flow."""
+    n, d = z.shape
+    resp = np.zeros((n, K))
+    for i in np.unique(demo_id):
+        m = np.flatnonzero(demo_id == i)
+        resp[m, np.minimum((np.arange(len(m)) * K) // len(m), K - 1)] = 1.0
+    for it in range(iters + 1):
+        nk = resp.sum(0) + 1e-10
+        pri = nk / n
+        mu = resp.T @ z / nk[:, None]
+        dz = z[None] - mu[:, None]
+        cov = np.einsum("kn,kni,knj->kij", resp.T, dz, dz) / nk[:, None, None] + reg * np.eye(d)
+        if it == iters:
+            break
+        logp = _gauss_logpdf(z, mu, cov) + np.log(pri)
+        logp -= logp.max(1, keepdims=True)
+        resp = np.exp(logp)
+        resp /= resp.sum(1, keepdims=True)
+    return pri, mu, cov
+
+
+def _gauss_logpdf(z, mu, cov):
+    Lc = np.linalg.cholesky(cov)
+    dz = z[None] - mu[:, None]                                   # (K, N, d)
+    sol = np.linalg.solve(Lc[:, None], dz[..., None])[..., 0]    # (K, N, d)
+    logdet = 2 * np.log(np.diagonal(Lc, axis1=1, axis2=2)).sum(1)
+    return (-0.5 * (sol ** 2).sum(-1) - 0.5 * logdet[:, None] - 0.5 * z.shape[1] * math.log(2 * math.pi)).T
+
+
+# ----------------------------------------------------------------------------------------------
+# LPV-DS (and its SEDS / linear special cases)
+# ----------------------------------------------------------------------------------------------
+
+def _lpv_matrices(raw: dict, eps: float, learn_lyapunov: bool):
+    """Unconstrained raw tensors -> (P, A_k, gating mean, gating Cholesky, log prior).
+    Stability holds for ANY raw values: A_k^T P + P A_k = -2 (B_k B_k^T + eps I)."""
+    d = raw["B"].shape[-1]
+    I = torch.eye(d, dtype=raw["B"].dtype)
+    if learn_lyapunov:
+        L = torch.tril(raw["L"])
+        P = L @ L.T + eps * I
+    else:
+        P = I
+    S = raw["W"] - raw["W"].transpose(-1, -2)
+    N = raw["B"] @ raw["B"].transpose(-1, -2) + eps * I
+    A = torch.linalg.solve(P, S - N)
+    Lg = torch.tril(raw["Cg"], -1) + torch.diag_embed(torch.exp(torch.diagonal(raw["Cg"], dim1=-2, dim2=-1)))
+    return P, A, raw["mu"], Lg, torch.log_softmax(raw["logpi"], 0)
+
+
+def _lpv_forward(P, A, mu, Lg, logpi, x):
+    """f(x) = sum_k gamma_k(x) A_k x and V(x) = x^T P x for x (N, d) tensors."""
+    dz = x[None] - mu[:, None]                                                    # (K, N, d)
+    sol = torch.linalg.solve_triangular(Lg[:, None], dz[..., None], upper=False)[..., 0]
+    logdet = torch.log(torch.diagonal(Lg, dim1=-2, dim2=-1)).sum(-1)
+    logp = -0.5 * (sol ** 2).sum(-1) - logdet[:, None] + logpi[:, None]           # (K, N)
+    gamma = torch.softmax(logp, 0)
+    f = torch.einsum("kn,kij,nj->ni", gamma, A, x)
+    V = torch.einsum("ni,ij,nj->n", x, P, x)
+    return f, V
+
+
+class LPVDS(StableDS):
+    """f(x) = sum_k gamma_k(x) A_k x with a learned P; ``SEDS``/``LinearDS`` are configs of it."""
+
+    kind = "lpv"
+    config_cls = LPVDSConfig
+    _dim_key = "mu"
+
+    def _check_params(self) -> None:
+        K, d = self.params["mu"].shape
+        want = {"P": (d, d), "A": (K, d, d), "mu": (K, d), "Lg": (K, d, d), "logpi": (K,)}
+        for k, s in want.items():
+            if self.params[k].shape != s:
+                raise ValueError(f"parameter {k} has shape {self.params[k].shape}, expected {s}")
+
+    def _tensors(self):
+        if not hasattr(self, "_t"):
+            self._t = [torch.from_numpy(self.params[k]) for k in ("P", "A", "mu", "Lg", "logpi")]
+        return self._t
+
+    def _f(self, z):
+        with torch.no_grad():
+            return _lpv_forward(*self._tensors(), torch.from_numpy(np.ascontiguousarray(z)))[0].numpy()
+
+    def _v(self, z):
+        P = self.params["P"]
+        return np.einsum("ni,ij,nj->n", z, P, z)
+
+    @classmethod
+    def fit(cls, demos: Sequence[np.ndarray], dt, config: LPVDSConfig = LPVDSConfig()) -> "LPVDS":
+        if not isinstance(config, LPVDSConfig):
+            raise ValueError(f"config: expected an LPVDSConfig, got {type(config).__name__}")
+        t0 = time.perf_counter()
+        D = prepare_demos(demos, dt, config.prep)
+        x, xd = D.x, D.xdot
+        n, d = x.shape
+        K = config.K
+        zg = np.hstack([x, xd]) if config.gating_on_velocity else x
+        pri, mu, cov = fit_gmm(zg, D.demo_id, K)
+        mu, cov = mu[:, :d], cov[:, :d, :d]   # the gating is the position marginal
+        g = torch.Generator().manual_seed(config.seed)
+        Lc = np.linalg.cholesky(cov)
+        raw = {
+            "L": torch.eye(d, dtype=torch.float64),
+            "B": torch.eye(d, dtype=torch.float64).repeat(K, 1, 1) + 0.01 * torch.randn(K, d, d, generator=g, dtype=torch.float64),
+            "W": 0.01 * torch.randn(K, d, d, generator=g, dtype=torch.float64),
+            "mu": torch.from_numpy(mu.copy()),
+            "Cg": torch.from_numpy(_diag_embed_log(Lc)),
+            "logpi": torch.from_numpy(np.log(pri)),
+        }
+        learn = ["B", "W"] + (["L"] if config.learn_lyapunov else []) + \
+                (["mu", "Cg", "logpi"] if config.learn_gating else [])
+        for k in learn:
+            raw[k].requires_grad_(True)
+        xt, vt = torch.from_numpy(x), torch.from_numpy(xd)
+        vnorm = vt.norm(dim=1)
+        scale = (vnorm ** 2).mean()
+        moving = vnorm > 1e-3 * vnorm.max()
+        opt = torch.optim.LBFGS([raw[k] for k in learn], lr=1.0, max_iter=config.iters,
+                                history_size=20, line_search_fn="strong_wolfe",
+                                tolerance_grad=1e-9, tolerance_change=1e-12)
+
+        def loss_fn():
+            opt.zero_grad()
+            f, _ = _lpv_forward(*_lpv_matrices(raw, config.eps, config.learn_lyapunov), xt)
+            loss = ((f - vt) ** 2).sum(1).mean() / scale
+            if config.cos_weight > 0:
+                cos = (f * vt).sum(1)[moving] / (f.norm(dim=1)[moving] * vnorm[moving] + 1e-12)
+                loss = loss + config.cos_weight * (1 - cos).mean()
+            loss.backward()
+            return loss
+
+        if config.iters > 0:
+            opt.step(loss_fn)
+        with torch.no_grad():
+            P, A, mu_t, Lg, logpi = _lpv_matrices(raw, config.eps, config.learn_lyapunov)
+        params = {"P": P.numpy(), "A": A.numpy(), "mu": mu_t.detach().numpy(), "Lg": Lg.numpy(),
+                  "logpi": logpi.numpy()}
+        ds = cls(config, params, D.pos_scale, D.time_scale, config.step.speed_cap_factor * D.max_speed)
+        ds.fit_seconds = time.perf_counter() - t0
+        return ds
+
+
+def _diag_embed_log(Lc: np.ndarray) -> np.ndarray:
+    out = np.tril(Lc, -1)
+    i = np.arange(Lc.shape[-1])
+    out[:, i, i] = np.log(Lc[:, i, i])
+    return out
+
+
+# ----------------------------------------------------------------------------------------------
+# Orientation
+# ----------------------------------------------------------------------------------------------
+
+def so3_log(R: np.ndarray) -> np.ndarray:
+    """Rotation vector of a rotation matrix (angle in [0, pi])."""
+    c = np.clip((np.trace(R) - 1) / 2, -1.0, 1.0)
+    ang = math.acos(c)
+    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    if ang < 1e-6:
+        return 0.5 * w
+    if math.pi - ang < 1e-4:
+        # near pi the antisymmetric part vanishes: take the axis from the symmetric part
+        B = (R + np.eye(3)) / 2
+        axis = np.sqrt(np.clip(np.diag(B), 0, None))
+        j = int(axis.argmax())
+        axis = B[j] / max(axis[j], 1e-12)
+        return ang * axis / np.linalg.norm(axis)
+    return ang / (2 * math.sin(ang)) * w
+
+
+def so3_exp(w: np.ndarray) -> np.ndarray:
+    th = float(np.linalg.norm(w))
+    K = np.array([[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]])
+    if th < 1e-9:
+        return np.eye(3) + K
+    return np.eye(3) + math.sin(th) / th * K + (1 - math.cos(th)) / th ** 2 * K @ K
+
+
+@dataclass(frozen=True)
+class OrientationDSConfig:
+    gain: float = 2.0                 # 1/s: the rotation-vector error decays as exp(-gain t)
+    max_angular_speed: float = 1.5    # rad/s cap
+
+    def __post_init__(self) -> None:
+        n = type(self).__name__
+        _require(self.gain > 0 and math.isfinite(self.gain), n, "gain", self.gain, "must be finite > 0")
+        _require(self.max_angular_speed > 0, n, "max_angular_speed", self.max_angular_speed, "must be > 0")
+
+
+class OrientationDS:
+    """r = log(R_goal^T R); body angular velocity w = -gain * r (capped). Along w the error stays
+    on one axis, r_dot = -gain r, so the angle |r| (the Lyapunov function) decreases monotonically;
+    the discrete step R <- R exp(-h r) gives r <- (1 - h) r exactly, decreasing for 0 < h < 2."""
+
+    def __init__(self, config: OrientationDSConfig = OrientationDSConfig()):
+        self.config = config
+
+    def error(self, R, R_goal) -> np.ndarray:
+        R, Rg = np.asarray(R, float), np.asarray(R_goal, float)
+        if R.shape != (3, 3) or Rg.shape != (3, 3) or not (np.all(np.isfinite(R)) and np.all(np.isfinite(Rg))):
+            raise ValueError(f"R, R_goal: expected finite 3x3 rotation matrices, got {R.shape}, {Rg.shape}")
+        return so3_log(Rg.T @ R)
+
+    def angular_velocity(self, R, R_goal) -> np.ndarray:
+        """Body-frame angular velocity (rad/s)."""
+        w = -self.config.gain * self.error(R, R_goal)
+        s = np.linalg.norm(w)
+        return w * min(1.0, self.config.max_angular_speed / max(s, 1e-300))
+
+    def step(self, R, R_goal, dt: float) -> np.ndarray:
+        if not (dt > 0 and math.isfinite(dt)):
+            raise ValueError(f"dt={dt!r}: must be a finite number > 0")
+        r = self.error(R, R_goal)
+        ang = np.linalg.norm(r)
+        h = min(self.config.gain * dt, 1.0, self.config.max_angular_speed * dt / max(ang, 1e-300))
+        return np.asarray(R, float) @ so3_exp(-h * r)
+
+
+#: Names the benchmark and the primitive library use to pick a learner.
+LEARNERS = {
+    "lpv": (LPVDS, LPVDSConfig),
+    "seds": (LPVDS, seds_config),
+    "linear": (LPVDS, linear_config),
+}
+
+
+def fit_ds(method: str, demos: Sequence[np.ndarray], dt, **config_kw) -> StableDS:
+    """Fit a learner by name (``LEARNERS``) with config overrides."""
+    if method not in LEARNERS:
+        raise ValueError(f"method={method!r}: expected one of {sorted(LEARNERS)}")
+    cls, make_cfg = LEARNERS[method]
+    return cls.fit(demos, dt, make_cfg(**config_kw))
