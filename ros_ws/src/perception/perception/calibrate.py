@@ -52,7 +52,7 @@ def colour_range(obj: np.ndarray, others: np.ndarray) -> tuple[ColourRange, floa
     return r, leak
 
 
-def geometric_calibration(targets) -> tuple[float, tuple[float, float], dict[str, float]]:
+def geometric_calibration(targets, max_pixels: int = 300) -> tuple[float, tuple[float, float], dict[str, float]]:
     """Fit the inverse-depth offset and the principal point's offset (du, dv) in pixels so that
     back-projected target pixels land on their known surfaces (the table plane alone cannot
     tell a cy shift from a depth offset: the box-made cup and blocks can; the ball cannot be a
@@ -62,6 +62,14 @@ def geometric_calibration(targets) -> tuple[float, tuple[float, float], dict[str
     A renderer's pixel-centre convention and z-buffer mapping are exactly what a real camera's
     intrinsics and depth calibration absorb; with two target kinds both are observable."""
     from scipy.optimize import least_squares
+
+    # A few hundred pixels per target pin three parameters down as well as thousands do.
+    rng = np.random.default_rng(0)
+    thin = []
+    for kind, u, v, d, K, T, ref in targets:
+        k = rng.permutation(len(u))[:max_pixels]
+        thin.append((kind, u[k], v[k], d[k], K, T, ref))
+    targets = thin
 
     def resid(x, split=False):
         out = []
