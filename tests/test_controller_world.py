@@ -29,7 +29,7 @@ def test_primitives_grasp_the_ball_and_drop_it_into_the_cup(world):
     out, log = run_symbol(world, ctrl, "C")
     assert out.status is Status.DONE, out.message
     # the world saw a physical grasp of the ball during the carry
-    assert ("carry", "ball") in log
+    assert ("carry", "ball") in [(ph, held) for ph, held, _ in log]
     world.step(120)
     assert goals.ball_in_cup(world)
     out, _ = run_symbol(world, ctrl, "#")
@@ -45,5 +45,5 @@ def test_door_opened_by_its_handle(world):
     assert run_symbol(world, ctrl, "I")[0].status is Status.DONE
     out, log = run_symbol(world, ctrl, "E")
     assert out.status is Status.DONE, out.message
-    assert ("slide", "handle") in log
+    assert ("slide", "handle") in [(ph, held) for ph, held, _ in log]
     assert world.door_position() > 0.9 * assets.DOOR_TRAVEL

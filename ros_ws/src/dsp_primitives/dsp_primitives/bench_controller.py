@@ -25,7 +25,7 @@ import numpy as np
 from sil_common import contract
 
 from .controller import Controller, ControllerConfig, ObjectObs, Status
-from .library import all_ds_names, load_primitives, places_from_layout
+from .library import all_ds_names, load_primitives, places_from_layout, primitive_spec
 
 
 class LinearDS:
@@ -53,7 +53,7 @@ def run_symbol(world, ctrl: Controller, symbol: str, max_s: float = 30.0,
                step_times: list | None = None, step_cpu: list | None = None):
     """Run one symbol's primitive in ``world`` at the control rate until it ends.
 
-    Returns (final ControlOutput, log of (phase, world.grasped_object()) per tick). Ground-truth
+    Returns (final ControlOutput, log of (phase, world.grasped_object(), error) per tick). Ground-truth
     object poses stand in for perception. ``step_times`` / ``step_cpu`` collect each step's
     wall-clock and thread-CPU compute time (the CPU time excludes preemption by other work).
     """
@@ -73,12 +73,21 @@ def run_symbol(world, ctrl: Controller, symbol: str, max_s: float = 30.0,
             world.set_arm_joint_targets(out.q_target)
         if out.gripper is not None:
             world.set_gripper(out.gripper)
-        log.append((out.phase, world.grasped_object()))
+        log.append((out.phase, world.grasped_object(), out.error))
         if out.status not in (Status.RUNNING, Status.HOLD):
             return out, log
         world.step(steps)
     ctrl.cancel()
     return out, log
+
+
+def key_phase_error(symbol: str, log) -> float:
+    """Tool error (m) when the symbol's key phase ended: the placing phase (the one that
+    releases), else its last phase (a reach, home)."""
+    phases = primitive_spec(symbol).phases
+    key = next((p.name for p in reversed(phases) if p.on_end == "open"), phases[-1].name)
+    errs = [e for ph, _, e in log if ph == key]
+    return errs[-1] if errs else float("nan")
 
 
 def symbols_for(plan) -> list[str]:
@@ -126,12 +135,12 @@ def main(argv=None) -> dict:
         plan = task_model.plan(task, task_model.state_from_scenario(sc.to_dict()), rng)
         ok = True
         for sym in symbols_for(plan):
-            out, _ = run_symbol(world, ctrl, sym, step_times=step_times, step_cpu=step_cpu)
+            out, log = run_symbol(world, ctrl, sym, step_times=step_times, step_cpu=step_cpu)
             rec = per_sym[sym]
             rec["n"] += 1
             if out is not None and out.status is Status.DONE:
                 rec["ok"] += 1
-                rec["err"].append(out.error)
+                rec["err"].append(key_phase_error(sym, log))
             else:
                 rec["fail"][out.status.value if out else "timeout"] += 1
                 ok = False
@@ -142,6 +151,7 @@ def main(argv=None) -> dict:
 
     ms, cpu_ms = np.array(step_times) * 1e3, np.array(step_cpu) * 1e3
     print(f"\nprimitives: {kind}; {len(jobs)} episodes, {len(ms)} control steps")
+    print("final err: tool error when the placing phase (else the last phase) ended")
     print(f"{'sym':>4} {'meaning':<22} {'runs':>5} {'success':>8} {'final err mm':>13}  failures")
     rows = {}
     for sym in sorted(per_sym, key=contract.MANIP_SYMBOLS.index):
