@@ -8,6 +8,16 @@ from symbol_predictor.models import (SEQ_KINDS, EmbeddingConfig, EmbeddingNet, R
 from symbol_predictor.postprocess import FlickerConfig, FlickerFilter
 from symbol_predictor.streaming import StreamingPredictor, predict_episodes
 
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    """Small tensors on 2 shared cores: intra-op threads only add contention."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
 SMALL = dict(hidden=24, window=6)
 
 
@@ -104,10 +114,9 @@ def test_seq2seq_decoder_reads_its_own_previous_predictions():
     m = build("seq2seq", n_symbols=5, hidden=16, window=4).eval()
     sp = StreamingPredictor(m)
     outs = [int(sp.step(np.random.default_rng(i).normal(size=(1, 16)))[0]) for i in range(6)]
-    # After 6 frames the decoder input holds the predictions for frames 2..5 (made at 1..4);
-    # frame 5's own is the latest, BOS only before the first prediction.
+    # After 6 frames (0..5) the decoder input holds the predictions for frames 2..5, made at
+    # frames 1..4; BOS only where no prediction exists yet.
     assert sp.sym[0].tolist() == outs[1:5]
-    assert sp.sym.max() < m.cfg.bos
     fresh = StreamingPredictor(m)
     fresh.step(np.zeros((1, 16)))
     assert (fresh.sym == m.cfg.bos).all()

@@ -14,6 +14,16 @@ from symbol_predictor.models import build
 from symbol_predictor.postprocess import FlickerConfig
 from symbol_predictor.synthetic import SyntheticDataset
 
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    """Small tensors on 2 shared cores: intra-op threads only add contention."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
 IGN, BOS = Windows.IGNORE, 9
 
 
@@ -23,21 +33,21 @@ def test_windows_alignment_padding_and_bos():
            Episode("b", "C", np.full((3, 2), 10, np.float32), np.array([3, 3, 4]))]
     w = Windows(eps, window=3)
     assert len(w) == 3 + 2                          # windows end at frames 0..T-2
-    x, sym, tgt, _ = w.batch(torch.arange(5), BOS)
+    x, sym, tgt, _ = w.batch(torch.arange(5), BOS, lags=(1, 1))
     # Episode a, window ending at frame 0: edge-padded with frame 0, only the last position
     # scored (target = label of frame 1), decoder input BOS throughout.
     assert x[0, :, 0].tolist() == [0, 0, 0]
     assert tgt[0].tolist() == [IGN, IGN, 1] and sym[0].tolist() == [BOS] * 3
-    # Window ending at frame 2: targets are the labels of frames 1..3, decoder inputs the
-    # labels of frames 0..2 with frame 0 as BOS (no prediction exists for it at run time).
+    # Window ending at frame 2: targets are the labels of frames 1..3; decoder inputs stand in
+    # for the predictions of frames 0..2: BOS for frame 0, then labels lagged by one frame.
     assert x[2, :, 0].tolist() == [0, 1, 2]
-    assert tgt[2].tolist() == [1, 1, 2] and sym[2].tolist() == [BOS, 1, 1]
+    assert tgt[2].tolist() == [1, 1, 2] and sym[2].tolist() == [BOS, 0, 1]
     # Episode b never borrows frames of a.
     assert x[4, :, 0].tolist() == [10, 10, 10]
     assert tgt[4].tolist() == [IGN, 3, 4] and sym[4].tolist() == [BOS, BOS, 3]
-    # A lag of 1 delays the decoder inputs by one frame.
-    _, sym, _, _ = w.batch(torch.tensor([2]), BOS, max_lag=1, gen=torch.Generator().manual_seed(5))
-    assert sym[0].tolist() in ([BOS, 1, 1], [BOS, BOS, 1])
+    # A lag of 2 delays them by two frames (clamped at the episode's first frame).
+    _, sym, _, _ = w.batch(torch.tensor([2]), BOS, lags=(2, 2))
+    assert sym[0].tolist() == [BOS, 0, 0]
 
 
 def _oracle_episodes(n, rng):

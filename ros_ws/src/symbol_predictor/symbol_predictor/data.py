@@ -123,9 +123,12 @@ class Windows:
     """All sliding windows over a list of episodes, kept as frame indices into one concatenated
     array (memory: N x L int32 instead of N x L x E floats).
 
-    Window for frame t (t = 0 .. T-2) covers frames t-L+1 .. t, edge-padded at the start. Per
-    position j: input emb[j]; decoder symbol labels[j - lag] (BOS for frame <= 0 or padding);
-    target labels[j + 1] (ignored on padding)."""
+    Window for frame t (t = 0 .. T-2) covers frames j = t-L+1 .. t, edge-padded at the start.
+    Per position: input emb[j]; target labels[j + 1] (ignored on padding); decoder input BOS
+    for j <= 0 (no prediction exists for frame 0), else labels[max(j - lag, 0)]. The lag
+    (>= 1 frame, drawn per window) stands in for what the decoder reads at run time: its own
+    predictions, which reach a new symbol a frame or more after the true switch. With lag 0 the
+    decoder would learn to copy the current true label and never to switch on the images."""
 
     IGNORE = -100
 
@@ -153,7 +156,7 @@ class Windows:
     def __len__(self) -> int:
         return len(self.idx)
 
-    def batch(self, rows: torch.Tensor, bos: int, sym_noise: float = 0.0, max_lag: int = 0,
+    def batch(self, rows: torch.Tensor, bos: int, sym_noise: float = 0.0, lags=(1, 3),
               n_symbols: int = 0, gen: torch.Generator | None = None):
         """-> x (B, L, E), sym_in (B, L), target (B, L), task (B,)."""
         idx, start = self.idx[rows], self.start[rows, None]
@@ -161,12 +164,13 @@ class Windows:
         frame = idx.clamp_min(start)
         x = self.emb[frame]
         target = torch.where(valid, self.labels[frame + 1], torch.full_like(idx, self.IGNORE))
-        lag = torch.randint(0, max_lag + 1, (len(rows), 1), generator=gen) if max_lag else 0
-        src = idx - lag
-        sym = torch.where(src > start, self.labels[src.clamp_min(start)],
+        lag = torch.randint(lags[0], lags[1] + 1, (len(rows), 1), generator=gen)
+        known = idx > start
+        sym = torch.where(known, self.labels[(idx - lag).clamp_min(start)],
                           torch.full_like(idx, bos))
         if sym_noise > 0:
-            flip = (torch.rand(sym.shape, generator=gen) < sym_noise) & (sym != bos)
+            # Corrupted inputs teach the decoder to recover from its own wrong predictions.
+            flip = (torch.rand(sym.shape, generator=gen) < sym_noise) & known
             sym = torch.where(flip, torch.randint(0, n_symbols, sym.shape, generator=gen), sym)
         return x, sym, target, self.task[rows]
 

@@ -5,8 +5,9 @@ beside the weights). All sequence models share one calling convention so that tr
 streaming inference and evaluation treat them alike:
 
     logits = model(x, sym_in, task)      x: (B, L, E) embeddings of frames j = t-L+1 .. t
-                                         sym_in: (B, L) long, the symbol of frame j (BOS where
-                                                 unknown); only the seq2seq decoder reads it
+                                         sym_in: (B, L) long, the symbol predicted for frame j
+                                                 (BOS where none exists); only the seq2seq
+                                                 decoder reads it
                                          task: (B,) long task index; only multi-task models read it
                                          logits: (B, L, K) -- position j predicts frame j+1 (k=1)
 

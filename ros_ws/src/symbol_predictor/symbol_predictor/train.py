@@ -44,11 +44,11 @@ class FitConfig:
     weight_decay: float = 1e-4
     seed: int = 0
     max_steps_per_epoch: int = 0    # 0: whole epoch
-    # Sequence models: window stride, decoder-input corruption (exposure bias: at run time the
-    # decoder reads its own, sometimes wrong or late, predictions).
+    # Sequence models: window stride; decoder-input lag range and corruption (exposure bias:
+    # at run time the decoder reads its own, late and sometimes wrong, predictions).
     window_stride: int = 2
-    sym_noise: float = 0.1
-    max_lag: int = 2
+    sym_lag: tuple[int, int] = (1, 3)
+    sym_noise: float = 0.05
     # CNN: every n-th frame, random shift (pixels) augmentation.
     frame_stride: int = 3
     shift: int = 3
@@ -57,12 +57,16 @@ class FitConfig:
         for n in ("epochs", "batch", "window_stride", "frame_stride"):
             if not isinstance(getattr(self, n), int) or getattr(self, n) < 1:
                 raise ValueError(f"FitConfig.{n} must be an int >= 1, got {getattr(self, n)!r}")
-        for n in ("max_steps_per_epoch", "max_lag", "shift", "seed"):
+        for n in ("max_steps_per_epoch", "shift", "seed"):
             if not isinstance(getattr(self, n), int) or getattr(self, n) < 0:
                 raise ValueError(f"FitConfig.{n} must be an int >= 0, got {getattr(self, n)!r}")
         if not self.lr > 0 or self.weight_decay < 0:
             raise ValueError(f"FitConfig needs lr > 0 and weight_decay >= 0, got lr={self.lr}, "
                              f"weight_decay={self.weight_decay}")
+        object.__setattr__(self, "sym_lag", tuple(int(v) for v in self.sym_lag))
+        if len(self.sym_lag) != 2 or not 0 <= self.sym_lag[0] <= self.sym_lag[1]:
+            raise ValueError(f"FitConfig.sym_lag must be (min, max) with 0 <= min <= max, got "
+                             f"{self.sym_lag}")
         if not 0 <= self.sym_noise < 1:
             raise ValueError(f"FitConfig.sym_noise must be in [0, 1), got {self.sym_noise}")
 
@@ -192,7 +196,7 @@ def fit_sequence(model, train_eps: list[Episode], val_eps: list[Episode], cfg: F
     val_sub = val_eps[:64]      # streaming validation is serial in time: keep it bounded
 
     def loss_fn(rows, gen):
-        x, sym, tgt, task = win.batch(rows, mc.bos, cfg.sym_noise, cfg.max_lag, mc.n_symbols, gen)
+        x, sym, tgt, task = win.batch(rows, mc.bos, cfg.sym_noise, cfg.sym_lag, mc.n_symbols, gen)
         logits = model(x, sym, task if mc.n_tasks else None)
         return F.cross_entropy(logits.reshape(-1, mc.n_symbols), tgt.reshape(-1),
                                ignore_index=Windows.IGNORE)
