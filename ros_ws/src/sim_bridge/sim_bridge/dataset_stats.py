@@ -96,9 +96,11 @@ def symbol_colours(task: str) -> dict[str, str]:
     else:
         cmap = matplotlib.colormaps["tab10"]
         cols = {s: matplotlib.colors.to_hex(cmap(i)) for i, s in enumerate(contract.ACTIONS)}
-        # an approach shares its action's hue, lighter, so a bar reads as approach->action
-        light = matplotlib.colormaps["Pastel1"]
-        cols.update({s: matplotlib.colors.to_hex(light(i)) for i, s in enumerate("GHIJ")})
+        # an approach is a lighter tint of its object's move (G~A cup, H~B ball, I~E, J~F), so
+        # a bar reads as approach -> action
+        for appr, act in (("G", "A"), ("H", "B"), ("I", "E"), ("J", "F")):
+            rgb = np.array(matplotlib.colors.to_rgb(cols[act]))
+            cols[appr] = matplotlib.colors.to_hex(0.45 * rgb + 0.55)
         cols[contract.TERMINAL] = "#404040"
     cols[contract.NO_ACTION] = "#e6e6e6"
     return {s: cols[s] for s in table.symbols}
