@@ -130,6 +130,8 @@ class Demonstrator:
         self.rng = np.random.default_rng(0)
         self.rec: Recorder | None = None
         self.label = contract.NO_ACTION
+        self.action = contract.NO_ACTION
+        self.last_error: str | None = None
         self.q_cmd = np.array(assets.HOME_Q)
 
     # -- low level -------------------------------------------------------------------------------
@@ -139,7 +141,7 @@ class Demonstrator:
             self.q_cmd = np.asarray(q7, float)
             self.w.set_arm_joint_targets(self.q_cmd)
         for _ in range(self.steps_per_tick):
-            self.rec.on_step(self.w._step_count, self.label)
+            self.rec.on_step(self.w.step_count, self.label)
             self.w.step()
         if len(self.rec) > self.cfg.max_frames:
             raise DemoFailed(f"demonstration longer than {self.cfg.max_frames} frames")
@@ -337,14 +339,7 @@ class Demonstrator:
         self.w.set_gripper(contract.GRIPPER_MAX_WIDTH)
         above = g + (0, 0, 0.08)
         self.route(above, R, z_out=0.15)
-        self.move([g], R, speed=0.08, settle=0.2)
-        self.w.set_gripper(0.0)
-        for _ in range(int(self.cfg.grasp_timeout * self.cfg.control_hz)):
-            self._tick()
-            if self.w.grasped_object() == name:
-                break
-        else:
-            raise DemoFailed(f"grasp of {name!r} did not register")
+        self.pick(name, g, R)
         self.label = letter
         pos, _ = self.w.object_pose(name)
         off = g - pos

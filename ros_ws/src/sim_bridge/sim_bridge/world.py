@@ -158,6 +158,11 @@ class World:
     def sim_time(self) -> float:
         return self._step_count / self.config.physics_hz
 
+    @property
+    def step_count(self) -> int:
+        """Physics steps since reset; a camera frame is due when divisible by steps_per_frame."""
+        return self._step_count
+
     def step(self, n: int = 1) -> None:
         for _ in range(int(n)):
             self._apply_events(lambda e: e.at is not None and e.at <= self.sim_time)
