@@ -1,7 +1,6 @@
 """The launcher running real node processes: parameters, log prefixes, respawn after kill -9,
 ordered shutdown with escalation, and no process left behind."""
 import os
-import re
 import signal
 import sys
 import textwrap
@@ -29,10 +28,7 @@ def launch(request):
 
 
 def assert_all_gone(g):
-    pids = [p for ps in g.started_pids().values() for p in ps]
-    pids += [int(m.group(1)) for m in map(re.compile(r"stubborn child pid (\d+)").search,
-                                          g.lines) if m]
-    assert pids and not [p for p in pids if alive(p)], g.text()
+    assert not g.leftover_pids(), g.text()
 
 
 def test_params_prefixes_respawn_and_ordered_shutdown(launch):

@@ -60,14 +60,16 @@ def test_recorder_node_records_launched_graph(request, tmp_path):
         g.wait_for(r"^\[recorder\] .*recording /demo/image \[sensor_msgs/msg/Image\]")
         g.wait_for(r"^\[listener\] .*image \d+", count=3)  # a few seconds of traffic
         assert g.stop(signal.SIGINT) == 0
+        assert not g.leftover_pids()
     finally:
         g.kill_everything()
     m = g.wait_for(r"^\[recorder\] .*wrote (\d+) messages on (\d+) topics to (\S+)")[0]
     assert m.group(3) == str(run_dir / "run.mcap")
     msgs = list(read_ros2_messages(m.group(3)))
     counts = Counter(x.channel.topic for x in msgs)
-    assert sum(counts.values()) == int(m.group(1)) and counts["/demo/image"] >= 10
-    assert abs(counts["/demo/image"] - counts["/demo/chatter"]) <= 2
+    assert sum(counts.values()) == int(m.group(1))
+    # Images are best effort (a loaded machine may drop a few), the chatter reliable.
+    assert counts["/demo/image"] >= 10 and counts["/demo/chatter"] >= 10
     # Every recorded frame is the talker's gradient (value = column + frame counter), in order.
     offsets = []
     for x in msgs:

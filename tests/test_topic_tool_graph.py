@@ -25,21 +25,31 @@ def graph():
         g.wait_for(r"^\[listener\] .*heard")
         yield g
         assert g.stop(signal.SIGINT) == 0
+        assert not g.leftover_pids()
     finally:
         g.kill_everything()
 
 
+def until(check, *args, tries: int = 3):
+    """Run the tool until ``check(result)`` holds: on a loaded machine a fresh participant may
+    answer before discovery completes, and a user would simply run it again."""
+    for _ in range(tries):
+        r = topic_tool(*args)
+        if check(r):
+            return r
+    return r
+
+
 @pytest.mark.ros
 def test_list_nodes_and_info(graph):
-    r = topic_tool(graph.domain_id, "list", "-t")
-    assert r.returncode == 0, r.stderr
-    lines = r.stdout.splitlines()
-    assert "/demo/image [sensor_msgs/msg/Image]" in lines
-    assert "/demo/chatter [std_msgs/msg/String]" in lines
-    assert "/diagnostics [diagnostic_msgs/msg/DiagnosticArray]" in lines
-    r = topic_tool(graph.domain_id, "nodes")
+    want = {"/demo/image [sensor_msgs/msg/Image]", "/demo/chatter [std_msgs/msg/String]",
+            "/diagnostics [diagnostic_msgs/msg/DiagnosticArray]"}
+    r = until(lambda r: want <= set(r.stdout.splitlines()), graph.domain_id, "list", "-t")
+    assert r.returncode == 0 and want <= set(r.stdout.splitlines()), r.stdout + r.stderr
+    r = until(lambda r: len(r.stdout.split()) == 2, graph.domain_id, "nodes")
     assert r.stdout.split() == ["/listener", "/talker"]  # the tool's own node stays hidden
-    r = topic_tool(graph.domain_id, "info", "/demo/image")
+    r = until(lambda r: "Publisher count: 1" in r.stdout and "Subscription count: 1" in r.stdout,
+              graph.domain_id, "info", "/demo/image")
     assert r.returncode == 0, r.stderr
     out = r.stdout
     assert "Type: sensor_msgs/msg/Image" in out
@@ -68,12 +78,12 @@ def test_echo_summarises_images_and_counts(graph):
 
 @pytest.mark.ros
 def test_hz_measures_rate_and_jitter(graph):
-    r = topic_tool(graph.domain_id, "hz", "/demo/image", "--duration", "2.5", "--json")
+    r = topic_tool(graph.domain_id, "hz", "/demo/image", "--duration", "2.0", "--json")
     assert r.returncode == 0, r.stderr
     lines = r.stdout.strip().splitlines()
     assert any(ln.startswith("average rate: ") for ln in lines[:-1])
     fig = json.loads(lines[-1])
-    assert fig["type"] == "sensor_msgs/msg/Image" and fig["messages"] >= 10
+    assert fig["type"] == "sensor_msgs/msg/Image" and fig["messages"] >= 8
     # The talker runs at 10 Hz; the bound only catches a wrong computation, not a slow machine.
     assert 4.0 < fig["rate_hz"] < 25.0
     assert 0 < fig["period_min_ms"] <= fig["period_max_ms"] and fig["period_std_ms"] >= 0

@@ -94,6 +94,14 @@ class LaunchedGraph:
         self._reader.join(timeout=5)
         return rc
 
+    def leftover_pids(self) -> list[int]:
+        """Started node processes (and children a node reported as `child pid N`) still alive."""
+        pids = [p for ps in self.started_pids().values() for p in ps]
+        pids += [int(m.group(1)) for m in map(re.compile(r"child pid (\d+)").search, self.lines)
+                 if m]
+        assert pids, "no node was started"
+        return [p for p in pids if alive(p)]
+
     def kill_everything(self):
         """Last resort for a failed test: no process of ours may outlive it."""
         if self.proc.poll() is None:

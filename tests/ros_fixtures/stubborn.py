@@ -9,7 +9,7 @@ signal.signal(signal.SIGINT, signal.SIG_IGN)
 signal.signal(signal.SIGTERM, signal.SIG_IGN)
 if "--child" not in sys.argv:
     child = subprocess.Popen([sys.executable, __file__, "--child"])
-    print(f"stubborn child pid {child.pid}", flush=True)
+    print(f"stubborn started child pid {child.pid}", flush=True)
 print("stubborn ready", flush=True)
 while True:
     time.sleep(0.1)

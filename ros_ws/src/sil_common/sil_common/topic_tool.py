@@ -57,7 +57,7 @@ class Graph:
             self.executor.spin_once(timeout_sec=min(0.05, max(0.0, end - time.monotonic())))
         return until is not None and until()
 
-    def settle(self, max_s: float, min_s: float = 1.0, quiet_s: float = 0.5, probe=None) -> None:
+    def settle(self, max_s: float, min_s: float = 1.0, quiet_s: float = 0.8, probe=None) -> None:
         """Let discovery run: at least ``min_s``, then until the graph (or ``probe()``) has not
         changed for ``quiet_s``, at most ``max_s``."""
         t0 = time.monotonic()
@@ -171,6 +171,9 @@ def cmd_hz(g: Graph, a) -> int:
         nbytes[0] += len(data)
 
     g.subscribe(a.topic, type_name, on_raw, raw=True)
+    # The publisher has to discover the new subscription too; time runs from the first message.
+    if not g.spin(a.timeout, lambda: meter.count > 0):
+        raise ToolError(f"{a.topic} has a publisher but no message came within {a.timeout:g} s")
     t0, last, stats = time.monotonic(), time.monotonic(), None
     while not a.duration or time.monotonic() - t0 < a.duration:
         g.spin(0.1)
@@ -199,7 +202,7 @@ def build_parser() -> argparse.ArgumentParser:
     waiting = argparse.ArgumentParser(add_help=False)
     waiting.add_argument("--wait", type=float, default=4.0,
                          help="at most this many seconds of discovery before answering (it "
-                         "answers once the graph has been quiet for 0.5 s)")
+                         "answers once the graph has been quiet for 0.8 s)")
     sub = ap.add_subparsers(dest="cmd", required=True)
     p = sub.add_parser("list", help="topics", parents=[waiting])
     p.add_argument("-t", "--show-types", action="store_true")
@@ -221,8 +224,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("hz", help="rate and period jitter (raw, no deserialisation)")
     p.add_argument("topic")
     p.add_argument("--window", type=int, default=100)
-    p.add_argument("--duration", type=float, default=0.0, help="stop after S seconds")
-    p.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for a publisher")
+    p.add_argument("--duration", type=float, default=0.0,
+                   help="stop S seconds after the first message")
+    p.add_argument("--timeout", type=float, default=10.0,
+                   help="seconds to wait for a publisher, then for its first message")
     p.add_argument("--json", action="store_true", help="end with one JSON line of the figures")
     p.set_defaults(fn=cmd_hz)
     return ap
