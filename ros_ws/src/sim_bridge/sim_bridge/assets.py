@@ -242,8 +242,15 @@ def build_ball(cid: int) -> int:
 
 def build_block(cid: int, colour: str) -> int:
     shape = BLOCK_SHAPES[colour]
-    half = (BLOCK_UNIT / 2, BLOCK_UNIT / 2, BLOCK_HEIGHT / 2)
-    parts = [(half, (dx, dy, 0.0)) for dx, dy in shape.cell_offsets()]
+    # Cells of a row merge into one box: fewer boxes, fewer contact points, faster physics.
+    centre = np.asarray(shape.cells, float).mean(axis=0)
+    parts = []
+    for row in sorted({c[1] for c in shape.cells}):
+        xs = sorted(c[0] for c in shape.cells if c[1] == row)
+        assert xs == list(range(xs[0], xs[-1] + 1)), "block rows must be contiguous"
+        half = ((len(xs)) * BLOCK_UNIT / 2, BLOCK_UNIT / 2, BLOCK_HEIGHT / 2)
+        mid = ((xs[0] + xs[-1]) / 2 - centre[0], row - centre[1])
+        parts.append((half, (mid[0] * BLOCK_UNIT, mid[1] * BLOCK_UNIT, 0.0)))
     col, vis = _boxes(cid, parts, shape.rgba)
     body = p.createMultiBody(BLOCK_MASS, col, vis, basePosition=(0.4, 0, BLOCK_HEIGHT / 2),
                              physicsClientId=cid)
