@@ -10,6 +10,7 @@ from sil_common import contract
 from sil_common.dataset import Dataset, DatasetError, EpisodeRecord
 from sim_bridge import datagen
 from sim_bridge.datagen import Backend, GenConfig, generate
+from sim_bridge.imu import ImuConfig, label_from_states
 from test_imu_labeller import block_motion
 
 IMU_HZ = 100.0
@@ -83,6 +84,12 @@ def test_tiny_set_sizes_splits_stats_and_figures(tmp_path):
     blocks = ds.episodes(task="BLOCKS")
     assert all(r.info["label_source"] == "imu" for r in blocks)
     assert head["blocks_label_agreement"] > 0.85
+    # the stored IMU labels are reproducible from the states and the documented noise stream
+    st = blocks[0].load_states()
+    imu_rng = np.random.default_rng(np.random.SeedSequence(blocks[0].meta["episode_seed"])
+                                    .spawn(3)[2])
+    assert blocks[0].imu_labels == label_from_states(st["block_states"], st["imu_hz"],
+                                                     st["stamps"], ImuConfig(), imu_rng)
     stats = json.loads((ds.root / "stats.json").read_text())
     assert stats["families"]["Manipulation"]["tasks"] == 2
     assert stats["families"]["Blocks"]["sequences"] == 3

@@ -137,8 +137,8 @@ def _as_dict(scenario) -> dict:
     return scenario.to_dict() if hasattr(scenario, "to_dict") else dict(scenario)
 
 
-def with_imu_labels(record: EpisodeRecord, imu: ImuConfig, seed: int) -> tuple[EpisodeRecord,
-                                                                              float | None]:
+def with_imu_labels(record: EpisodeRecord, imu: ImuConfig, seed
+                    ) -> tuple[EpisodeRecord, float | None]:
     """BLOCKS: add the IMU labels and their agreement with the demonstrator's own."""
     if record.block_states is None:
         return record, None
@@ -155,12 +155,16 @@ def make_episode(job: Mapping, backend: Backend, ds: Dataset, cfg: GenConfig,
     errors: list[str] = []
     for attempt in range(cfg.max_attempts):
         seed = episode_seed(cfg.seed, task, index, attempt)
-        rng = np.random.default_rng(seed)
+        # independent streams for the scene and plan, the demonstrator, and the IMU noise
+        scene_rng, demo_ss, imu_ss = np.random.SeedSequence(seed).spawn(3)
+        rng = np.random.default_rng(scene_rng)
         scenario = backend.sample_scenario(task, rng)
         sc = _as_dict(scenario)
         plan = task_model.plan(task, task_model.state_from_scenario(sc), rng)
         try:
-            record = backend.record_episode(scenario, plan, seed, demo_config)
+            record = backend.record_episode(scenario, plan,
+                                            int(demo_ss.generate_state(1, np.uint32)[0]),
+                                            demo_config)
         except Exception as e:  # noqa: BLE001 - a crashing demonstration is a failed one
             errors.append(f"{job['id']} attempt {attempt}: {type(e).__name__}: {e}")
             record = None
@@ -169,7 +173,7 @@ def make_episode(job: Mapping, backend: Backend, ds: Dataset, cfg: GenConfig,
         if not isinstance(record, EpisodeRecord):
             raise TypeError(f"record_episode returned {type(record).__name__}, "
                             f"expected EpisodeRecord or None")
-        record, agreement = with_imu_labels(record, cfg.imu, seed)
+        record, agreement = with_imu_labels(record, cfg.imu, imu_ss)
         gen_s = time.perf_counter() - t_start
         ds.write(job["split"], job["id"], record,
                  extra={"episode_seed": seed, "attempt": attempt, "discarded": attempt,

@@ -180,8 +180,10 @@ def imu_figure(ref: EpisodeRef, path: Path, config=None) -> None:
     from .imu import ImuConfig, imu_signals
     st = ref.load_states()
     cfg = config or ImuConfig(**Dataset(ref.path.parents[1]).meta["config"]["imu"])
-    sig = imu_signals(st["block_states"], st["imu_hz"], cfg,
-                      np.random.default_rng(ref.meta.get("episode_seed", 0)), st["block_t0"])
+    # the IMU noise stream datagen used for this episode's labels
+    imu_ss = np.random.SeedSequence(ref.meta.get("episode_seed", 0)).spawn(3)[2]
+    sig = imu_signals(st["block_states"], st["imu_hz"], cfg, np.random.default_rng(imu_ss),
+                      st["block_t0"])
     names = list(sig["names"])
     fig, axes = plt.subplots(len(names) + 2, 1, figsize=(11, 1.3 * len(names) + 1.8),
                              sharex=True, gridspec_kw={"height_ratios": [3] * len(names) + [1, 1]})
