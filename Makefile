@@ -57,5 +57,15 @@ bench-perception: setup
 bench-primitives: setup
 	nice -n 10 $(PY) -m dsp_primitives.bench_controller --seed $(SEED)
 
+# Learning core (docs/models.md): every model from $(DATA) into models/, then Table 1.
+MODELS  ?= models
+THREADS ?= 1
+train: setup
+	nice -n 10 $(PY) -m symbol_predictor.train --data $(DATA) --out $(MODELS) --threads $(THREADS)
+
+eval-offline: setup
+	nice -n 10 $(PY) -m symbol_predictor.eval_offline --data $(DATA) --models $(MODELS) \
+		--threads $(THREADS)
+
 clean-venv:
 	rm -rf $(VENV)
