@@ -111,6 +111,10 @@ def test_resume_remakes_only_what_is_missing_identically(tmp_path):
     assert head["new_frames"] == gone.length
     assert _labels(tmp_path / "d") == before
     assert not list(gone.path.parent.glob(".tmp-*"))
+    from sim_bridge import dataset_stats
+    assert dataset_stats.main([str(tmp_path / "d"), "--verify", "--no-figures"]) == 0
+    (gone.path / "rgb.npz").write_bytes(b"corrupt")
+    assert dataset_stats.main([str(tmp_path / "d"), "--verify", "--no-figures"]) == 2
     with pytest.raises(DatasetError, match="another data set"):
         generate(tmp_path / "d", GenConfig("tiny", seed=3, jobs=1, tasks=cfg.tasks), FAKE,
                  figures=False, progress=False)

@@ -40,6 +40,12 @@ def blocks_agreement(refs: list[EpisodeRef]) -> float | None:
     return round(sum(x == y for a, b in pairs for x, y in zip(a, b)) / frames, 4)
 
 
+def _worst_agreement(refs: list[EpisodeRef]) -> float | None:
+    values = [r.meta.get("imu_agreement") for r in refs]
+    values = [v for v in values if v is not None]
+    return round(min(values), 4) if values else None
+
+
 def compute_stats(ds: Dataset) -> dict:
     refs = ds.episodes()
     by_task = {t: [r for r in refs if r.task == t] for t in contract.ALL_TASKS}
@@ -52,7 +58,8 @@ def compute_stats(ds: Dataset) -> dict:
         if rs:
             out["tasks"][t] = _row(rs, 1)
     out["total"] = {**_row(refs, sum(bool(v) for v in by_task.values())),
-                    "blocks_label_agreement": blocks_agreement(by_task["BLOCKS"])}
+                    "blocks_label_agreement": blocks_agreement(by_task["BLOCKS"]),
+                    "blocks_label_agreement_min": _worst_agreement(by_task["BLOCKS"])}
     return out
 
 
@@ -72,7 +79,8 @@ def stats_markdown(stats: dict) -> str:
     agree = stats["total"]["blocks_label_agreement"]
     if agree is not None:
         text += (f"\nBLOCKS: IMU labels agree with the demonstrator's own on "
-                 f"{100 * agree:.2f}% of frames.\n")
+                 f"{100 * agree:.2f}% of frames (worst episode "
+                 f"{100 * stats['total']['blocks_label_agreement_min']:.2f}%).\n")
     return text
 
 
@@ -237,9 +245,14 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description="Rewrite a data set's stats table and figures.")
     ap.add_argument("data_dir")
     ap.add_argument("--no-figures", action="store_true")
+    ap.add_argument("--verify", action="store_true", help="check every file's sha256 too")
     args = ap.parse_args(argv)
     try:
         ds = Dataset(args.data_dir)
+        if args.verify:
+            from tqdm import tqdm
+            for ref in tqdm(ds.episodes(), desc="verify", unit="ep", file=sys.stderr):
+                ref.verify()
     except ValueError as e:
         print(f"dataset_stats: {e}", file=sys.stderr)
         return 2
