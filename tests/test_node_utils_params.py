@@ -151,10 +151,12 @@ def test_core_modules_do_not_import_rclpy():
 
 
 @pytest.mark.ros
-def test_node_drops_malformed_images_and_stops_cleanly_on_sigterm(request):
+@pytest.mark.parametrize("executor", ["single", "events"])
+def test_node_drops_malformed_images_and_stops_cleanly_on_sigterm(request, executor):
     """The listener logs and drops bad images instead of dying; SIGTERM ends it with exit 0."""
     d = unique_domain_id(request.node.name)
-    proc = subprocess.Popen([sys.executable, str(FIXTURES / "listener.py")], env=ros_env(d),
+    proc = subprocess.Popen([sys.executable, str(FIXTURES / "listener.py")],
+                            env={**ros_env(d), "SIL_EXECUTOR": executor},
                             cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     ctx = rclpy.Context()
     rclpy.init(context=ctx, domain_id=d)

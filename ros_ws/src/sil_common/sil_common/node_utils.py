@@ -247,9 +247,10 @@ class Diagnostics:
 
 def make_executor(kind: str | None = None):
     """'single' (SingleThreadedExecutor) or 'events' (rclpy.experimental.EventsExecutor);
-    default from $SIL_EXECUTOR, else 'single'. Measured with these wheels: EventsExecutor runs
-    timers at about half the CPU, but its subscriptions delivered nothing, so it is opt-in only
-    for timer-only nodes."""
+    default from $SIL_EXECUTOR, else 'single'. Measured with these wheels: EventsExecutor needs
+    about half the CPU (a 50 Hz image talker: ~0.27 s vs ~0.5 s CPU per 10 s) and handles
+    timers, subscriptions and sim time, but it is experimental and its spin() never returns (it
+    holds the GIL, so not even SIGINT gets through); run_node therefore loops on spin_once."""
     kind = kind or os.environ.get("SIL_EXECUTOR", "single")
     if kind == "events":
         from rclpy.experimental import EventsExecutor
