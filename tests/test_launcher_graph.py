@@ -82,12 +82,14 @@ def test_node_exits_respawn_limit_and_exit_code(launch, tmp_path):
             respawn_delay: 0.0
             respawn_max: 2
         """))
-    g = launch(desc)
+    g = launch(desc, "--log-dir", tmp_path / "logs")
     assert g.stop(None, timeout=60) == 1  # the launcher ends by itself once nothing is left to run
     text = g.text()
     assert text.count("[quitter] bye") == 3
     assert "respawning in 0 s (restart 2)" in text
     assert "[launcher] quitter (pid" in text and "exited with exit code 3" in text
+    assert (tmp_path / "logs" / "quitter.log").read_text() == "bye\n" * 3
+    assert "exited with exit code 3" in (tmp_path / "logs" / "launcher.log").read_text()
     assert_all_gone(g)
 
 

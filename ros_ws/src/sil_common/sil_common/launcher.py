@@ -354,6 +354,7 @@ class LauncherConfig:
     sigterm_timeout_s: float = 3.0
     color: bool = False
     poll_s: float = 0.05
+    log_dir: str = ""      # also write each node's output to <log_dir>/<name>.log
 
     def __post_init__(self):
         parse_domain_id(self.domain_id)
@@ -401,11 +402,18 @@ class Launcher:
         self._stop = threading.Event()
         self._failed_required: str | None = None
         self._failures: list[str] = []
+        self._logs: dict = {}
 
     # -- output --------------------------------------------------------------------------------
     def _emit(self, tag: str, line: str, color: str | None = None) -> None:
         prefix = f"\033[{color}m[{tag}]\033[0m" if (self.cfg.color and color) else f"[{tag}]"
         with self._lock:
+            if self.cfg.log_dir:
+                if tag not in self._logs:
+                    os.makedirs(self.cfg.log_dir, exist_ok=True)
+                    self._logs[tag] = open(os.path.join(self.cfg.log_dir, f"{tag}.log"), "a")
+                self._logs[tag].write(line + "\n")
+                self._logs[tag].flush()
             try:
                 self.out.write(f"{prefix} {line}\n")
                 self.out.flush()
@@ -537,6 +545,10 @@ class Launcher:
         finally:
             for s, h in prev.items():
                 signal.signal(s, h)
+            with self._lock:
+                for fh in self._logs.values():
+                    fh.close()
+                self._logs.clear()
         return 1 if (self._failed_required or self._failures) else 0
 
 
@@ -572,6 +584,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--sigterm-timeout", type=float, default=3.0)
     ap.add_argument("--color", action=argparse.BooleanOptionalAction, default=None,
                     help="colour the [name] prefixes (default: when stdout is a terminal)")
+    ap.add_argument("--log-dir", default="",
+                    help="also write each node's output to LOG_DIR/<name>.log (and the "
+                    "launcher's to launcher.log)")
     ap.add_argument("--dry-run", action="store_true",
                     help="print each node's command line and environment, start nothing")
     return ap
@@ -608,7 +623,7 @@ def main(argv=None) -> int:
             discovery_range=a.discovery_range or os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE")
             or "LOCALHOST",
             sigint_timeout_s=a.sigint_timeout, sigterm_timeout_s=a.sigterm_timeout,
-            color=sys.stdout.isatty() if a.color is None else a.color)
+            color=sys.stdout.isatty() if a.color is None else a.color, log_dir=a.log_dir)
     except LaunchError as e:
         print(f"[launcher] error: {e}", file=sys.stderr)
         return 2
