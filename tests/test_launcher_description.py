@@ -1,5 +1,6 @@
 """Launch descriptions: arguments, substitution, conditions, parameter files and overrides.
 Nothing is started here."""
+import json
 import textwrap
 
 import pytest
@@ -76,6 +77,7 @@ def test_conditions_env_record_and_global_parameters(tmp_path, monkeypatch):
     rec = node(desc, "recorder")
     assert rec.command[1:] == ("-m", RECORDER_MODULE)
     assert dict(rec.overrides)["output"] == f"{desc.arg('run_dir')}/run.mcap"
+    assert json.loads(dict(rec.overrides)["run_info"])["seed"] == 7
     talk = node(desc, "talk")
     assert talk.command == ("echo", "hi", "fallback")
     assert dict(talk.overrides) == {"use_sim_time": True, "seed": 7, "label": "run-7"}

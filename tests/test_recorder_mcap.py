@@ -80,6 +80,9 @@ def test_recorder_node_records_launched_graph(request, tmp_path):
             offsets.append(int(img[0, 0, 0]))
     assert offsets == sorted(offsets) and len(set(offsets)) == len(offsets)
     with open(m.group(3), "rb") as fh:
-        summary = make_reader(fh).get_summary()
+        reader = make_reader(fh)
+        summary = reader.get_summary()
+        meta = {r.name: r.metadata for r in reader.iter_metadata()}
+    assert meta["run"]["run_dir"] == str(run_dir) and meta["run"]["record"] == "True"
     assert summary.statistics.message_count == len(msgs)
     assert {c.message_encoding for c in summary.channels.values()} == {"cdr"}

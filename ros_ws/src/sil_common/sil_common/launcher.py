@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import ctypes
+import json
 import os
 import re
 import shlex
@@ -285,7 +286,8 @@ def load_description(path, launch_args: dict | None = None,
                                   for n in raw_nodes):
         # First in the list, so it is started first and stopped last: it sees the whole run.
         raw_nodes.insert(0, {"name": "recorder", "module": RECORDER_MODULE,
-                             "overrides": {"output": "$(arg run_dir)/run.mcap"}})
+                             "overrides": {"output": "$(arg run_dir)/run.mcap",
+                                           "run_info": json.dumps(args, sort_keys=True)}})
     nodes, overrides = [], {k: dict(v) for k, v in (param_overrides or {}).items()}
     for i, raw in enumerate(raw_nodes):
         where = f"{path.name}: nodes[{i}]"

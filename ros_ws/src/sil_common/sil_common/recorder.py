@@ -132,6 +132,9 @@ class McapRecorder:
             topic, MessageEncoding.CDR, self._schemas[full], metadata or {})
         self.counts[topic] = 0
 
+    def add_metadata(self, name: str, data: dict) -> None:
+        self._writer.add_metadata(name, {str(k): str(v) for k, v in data.items()})
+
     def write(self, topic: str, data: bytes, log_time_ns: int | None = None,
               publish_time_ns: int | None = None) -> None:
         if self._closed:

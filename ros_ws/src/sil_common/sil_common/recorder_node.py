@@ -10,6 +10,7 @@ without its summary section.
 """
 from __future__ import annotations
 
+import json
 import re
 import sys
 from dataclasses import dataclass
@@ -29,6 +30,7 @@ class RecorderConfig:
     topics: tuple[str, ...] = ()            # empty: every topic
     exclude: tuple[str, ...] = ()           # regular expressions matched against topic names
     compression: str = "zstd"
+    run_info: str = ""                      # JSON object, stored as the file's "run" metadata
 
     def __post_init__(self):
         if not self.output:
@@ -38,6 +40,13 @@ class RecorderConfig:
         if self.compression not in COMPRESSIONS:
             raise ValueError(f"compression must be one of {list(COMPRESSIONS)}, got "
                              f"{self.compression!r}")
+        if self.run_info:
+            try:
+                if not isinstance(json.loads(self.run_info), dict):
+                    raise ValueError("not an object")
+            except ValueError as e:
+                raise ValueError(f"run_info must be a JSON object, got {self.run_info!r}: "
+                                 f"{e}") from None
         for pattern in self.exclude:
             try:
                 re.compile(pattern)
@@ -52,6 +61,8 @@ class RecorderNode(Node):
         self.cfg = declare_params_from_dataclass(self, RecorderConfig)
         self._exclude = [re.compile(p) for p in self.cfg.exclude]
         self.rec = McapRecorder(self.cfg.output, self.cfg.compression)
+        if self.cfg.run_info:
+            self.rec.add_metadata("run", json.loads(self.cfg.run_info))
         self._subs, self._skipped = {}, set()
         self.diag = Diagnostics(self)
         self.create_timer(self.cfg.discovery_period_s, self.discover)
