@@ -147,3 +147,17 @@ def test_events_fire_at_their_time_and_at_their_action(world):
     world.notify_action_started("C")
     world.step(5)
     assert goals.object_inside_cabinet(world, "ball")
+
+
+def test_every_region_corner_and_the_handle_are_reachable_top_down():
+    from dsp_primitives.kinematics import PandaKinematics
+    from sim_bridge.demonstrator import top_rotation
+    kin = PandaKinematics()
+    R = top_rotation(np.pi / 2)
+    for name, box in assets.REGIONS.items():
+        for x in box.x:
+            for y in box.y:
+                assert kin.reachable((x, y, assets.BALL_RADIUS), R), (name, x, y)
+    for q in (0.0, assets.DOOR_TRAVEL):
+        y = assets.DOOR_Y_CLOSED + assets.HANDLE_DY + q
+        assert kin.reachable((assets.HANDLE_GRASP_X, y, assets.HANDLE_Z), R), q
