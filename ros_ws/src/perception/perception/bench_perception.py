@@ -42,8 +42,9 @@ def _yaw_err_deg(est_q, true_q, period: float) -> float:
     return abs(math.degrees(d))
 
 
-def _unoccluded_counts(world, frame, calibration) -> dict[str, int]:
-    """Truth pixel counts with the arm folded out of view (joint states restored after)."""
+def _unoccluded_counts(world, calibration) -> dict[str, int]:
+    """Truth pixel counts with the arm folded out of view (joint states restored after), from
+    a fresh render (the handle's truth mask is geometric, so it needs that render's depth)."""
     import pybullet as p
 
     from sim_bridge import assets
@@ -53,7 +54,8 @@ def _unoccluded_counts(world, frame, calibration) -> dict[str, int]:
     saved = [p.getJointState(world.robot, j, physicsClientId=world.cid)[:2] for j in joints]
     for j, q in zip(joints, assets.HOME_Q):
         p.resetJointState(world.robot, j, q, 0.0, physicsClientId=world.cid)
-    counts = {n: int(m.sum()) for n, m in object_masks(world, frame, calibration).items()}
+    counts = {n: int(m.sum()) for n, m in object_masks(world, world.render(),
+                                                           calibration).items()}
     for j, (q, dq) in zip(joints, saved):
         p.resetJointState(world.robot, j, q, dq, physicsClientId=world.cid)
     return counts
@@ -64,7 +66,8 @@ def run(scenes: int, seed: int, depth_noise: float, arm_prob: float, png: Path |
 
     from .truth import object_masks, random_arm_posture, sample_scene
 
-    det = Detector(PerceptionConfig())
+    # The detector is told the sensor's noise level, as one would configure it for a real one.
+    det = Detector(PerceptionConfig(depth_noise=depth_noise))
     cal, cfg = det.config.calibration, det.config
     rng = np.random.default_rng(seed)
     rows, ms, samples = [], [], []
@@ -82,11 +85,12 @@ def run(scenes: int, seed: int, depth_noise: float, arm_prob: float, png: Path |
                 # Real RGB-D noise grows with the square of the range.
                 depth = (depth + rng.normal(0, 1, depth.shape) * depth_noise * depth ** 2
                          ).astype(np.float32)
-            t0 = time.perf_counter()
+            # CPU time of this thread: on shared cores wall time measures the neighbours.
+            t0, w0 = time.thread_time(), time.perf_counter()
             est = det.detect(f.rgb, depth, f.K, f.T_base_camera, f.stamp)
-            ms.append((time.perf_counter() - t0) * 1e3)
+            ms.append(((time.thread_time() - t0) * 1e3, (time.perf_counter() - w0) * 1e3))
             seen = {n: int(m.sum()) for n, m in object_masks(w, f, cal).items()}
-            free = _unoccluded_counts(w, f, cal)
+            free = _unoccluded_counts(w, cal)
             for n in ALL_OBJECTS:
                 e = est[n]
                 if n not in seen:          # not in this scene: must not be reported either
@@ -149,7 +153,8 @@ def summarise(rows, ms) -> tuple[dict, dict]:
         within_1cm=(float(np.mean(np.array(all_err) <= 1.0)) if all_err else float("nan")),
         detection_rate=sum(x["visible"] for x in vis) / max(1, len(vis)),
         false_visible=sum(x["visible"] for x in hid) / max(1, len(hid)),
-        ms_per_frame=_pct(ms, 50), ms_per_frame_p90=_pct(ms, 90))
+        ms_per_frame=_pct([m[0] for m in ms], 50), ms_per_frame_p90=_pct([m[0] for m in ms], 90),
+        wall_ms_per_frame=_pct([m[1] for m in ms], 50))
     return per, overall
 
 
@@ -215,8 +220,8 @@ def main(argv=None) -> int:
           f"{overall['pos_err_cm_p90']:.2f} cm, max {overall['pos_err_cm_max']:.2f} cm, "
           f"{100 * overall['within_1cm']:.1f}% within 1 cm; detection "
           f"{100 * overall['detection_rate']:.1f}%, false visible "
-          f"{100 * overall['false_visible']:.2f}%; {overall['ms_per_frame']:.1f} ms/frame "
-          f"(p90 {overall['ms_per_frame_p90']:.1f})")
+          f"{100 * overall['false_visible']:.2f}%; {overall['ms_per_frame']:.1f} ms CPU/frame "
+          f"(p90 {overall['ms_per_frame_p90']:.1f}; wall {overall['wall_ms_per_frame']:.1f})")
     plot(rows, samples, Path(a.png))
     print(f"figure: {a.png}")
     headline = {"scenes": a.scenes, "depth_noise": a.depth_noise,

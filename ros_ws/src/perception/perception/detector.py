@@ -65,7 +65,12 @@ class PerceptionConfig:
     #: count as seen; about a third of what each shows unoccluded.
     min_area_cm2: Mapping[str, float] = field(default_factory=lambda: MappingProxyType(
         {"ball": 4.0, "cup": 12.0, "handle": 4.0, "block": 6.0}))
-    max_fit_rms: float = 0.005         # m; a worse shape fit means a wrong or mangled blob
+    #: m; a worse shape fit means a wrong or mangled blob, or a tipped-over cup (upright is
+    #: assumed). Widened by twice the expected point noise (depth_noise).
+    max_fit_rms: float = 0.0025
+    #: The depth sensor's noise sd at 1 m (m), growing with range squared; 0 for the noise-free
+    #: simulator. Widens the robust-loss scale and the fit-rms gate.
+    depth_noise: float = 0.0
     max_range: float = 2.5             # m; farther returns are ignored
     fit_scale: float = 0.002           # m; robust-loss scale of the shape fits
     #: Largest position standard deviation a fit may have (for 1 mm point noise): beyond it the
@@ -73,6 +78,9 @@ class PerceptionConfig:
     max_pos_sigma: float = 0.004
     #: The handle bar must show at least this fraction of its length (else mostly hidden).
     min_extent: float = 0.6
+    #: The bar's tip must show free space this far beyond it (m): an arm in front of the tip
+    #: would otherwise pass for the tip.
+    tip_clearance: float = 0.012
     #: Blocks: mean distance from the footprint's samples to the nearest top-face point, in
     #: pixel footprints (about 0.5 when the whole top face shows), above which a part of the
     #: top face is hidden, so its centroid would be off.
@@ -92,7 +100,7 @@ class PerceptionConfig:
             raise ValueError(f"PerceptionConfig.calibration has no colour range for {missing}")
         for k in ("ball_radius", "cup_outer", "cup_height", "block_unit", "block_height",
                   "max_fit_rms", "max_range", "fit_scale", "top_tol", "max_pos_sigma",
-                  "min_extent", "max_uncovered_px"):
+                  "min_extent", "max_uncovered_px", "tip_clearance"):
             v = getattr(self, k)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"PerceptionConfig.{k} must be a positive number, got {v!r}")
@@ -108,6 +116,9 @@ class PerceptionConfig:
         if not (isinstance(self.min_pixels, int) and 3 <= self.min_pixels < self.max_pixels):
             raise ValueError(f"PerceptionConfig needs 3 <= min_pixels < max_pixels, got "
                              f"{self.min_pixels!r}, {self.max_pixels!r}")
+        if not (isinstance(self.depth_noise, (int, float)) and 0 <= self.depth_noise < 0.05):
+            raise ValueError(f"PerceptionConfig.depth_noise must be in [0, 0.05) m, got "
+                             f"{self.depth_noise!r}")
         for kind in ("ball", "cup", "handle", "block"):
             v = self.min_area_cm2.get(kind)
             if not (isinstance(v, (int, float)) and v >= 0):
@@ -138,6 +149,24 @@ class ObjectEstimate:
         """Not visible; the rejected fit's rms and sigma stay for diagnostics."""
         return cls(name, np.full(3, np.nan), np.full(4, np.nan), False, int(pixels), stamp,
                    0.0, fit_rms, sigma)
+
+
+def _occluded(point: np.ndarray, depth: np.ndarray, K: np.ndarray, T: np.ndarray,
+              margin: float = 0.02) -> bool:
+    """Whether something stands in front of a base-frame point (3x3 pixels around its
+    projection nearer than its depth by ``margin``), or it falls outside the image: then what
+    is seen of an object there may end at the occluder, not at the object's true end."""
+    Tc = np.linalg.inv(T)
+    pc = Tc[:3, :3] @ point + Tc[:3, 3]
+    if pc[2] <= 0:
+        return True
+    u = int(round(K[0, 0] * pc[0] / pc[2] + K[0, 2]))
+    v = int(round(K[1, 1] * pc[1] / pc[2] + K[1, 2]))
+    h, w = depth.shape
+    if not (1 <= u < w - 1 and 1 <= v < h - 1):
+        return True
+    patch = depth[v - 1:v + 2, u - 1:u + 2]
+    return bool(np.any((patch > 0) & (patch < pc[2] - margin)))
 
 
 def _kind(name: str) -> str:
@@ -201,13 +230,16 @@ class Detector:
             d = depth[v, u]
             area_cm2 = float(np.sum((d / K[0, 0]) * (d / K[1, 1]))) * 1e4
             pts = geo.backproject(u, v, d, K, T)
-            pos, quat, rms, sigma = self._estimate(name, pts, eye, float(np.median(d)) / K[0, 0])
-            need = c.min_area_cm2[_kind(name)]
-            if (area_cm2 < need or not rms <= c.max_fit_rms or not sigma <= c.max_pos_sigma
+            dm = float(np.median(d))
+            noise = c.depth_noise * dm * dm          # this blob's expected point noise
+            pos, quat, rms, sigma = self._estimate(name, pts, (depth, K, T), dm / K[0, 0],
+                                                   max(c.fit_scale, noise))
+            need, max_rms = c.min_area_cm2[_kind(name)], c.max_fit_rms + 2 * noise
+            if (area_cm2 < need or not rms <= max_rms or not sigma <= c.max_pos_sigma
                     or not np.all(np.isfinite(pos))):
                 out[name] = ObjectEstimate.unseen(name, stamp, len(u), rms, sigma)
                 continue
-            conf = min(1.0, area_cm2 / (3.0 * max(need, 1e-6))) * max(0.0, 1 - rms / c.max_fit_rms)
+            conf = min(1.0, area_cm2 / (3.0 * max(need, 1e-6))) * max(0.0, 1 - rms / max_rms)
             out[name] = ObjectEstimate(name, pos, quat, True, len(u), stamp, conf, rms, sigma)
         return out
 
@@ -217,6 +249,8 @@ class Detector:
 
     def _blob(self, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Rows and columns of the colour pixels in the largest grouped component."""
+        if np.count_nonzero(mask) < self.config.min_pixels:
+            return np.empty(0, int), np.empty(0, int)
         m8 = mask.astype(np.uint8)
         grouped = cv2.morphologyEx(m8, cv2.MORPH_CLOSE, self._kernel) if self._kernel is not None \
             else m8
@@ -232,19 +266,19 @@ class Detector:
             return np.empty(0, int), np.empty(0, int)
         return np.nonzero((labels == best) & mask)
 
-    def _estimate(self, name: str, pts: np.ndarray, eye: np.ndarray, pixel_m: float):
+    def _estimate(self, name: str, pts: np.ndarray, view, pixel_m: float, scale: float):
         """(pos, quat, fit rms, position sigma) from the blob's base-frame points: a closed-form or searched
         start, then a robust fit of the object's exact shape to all its visible points."""
         c = self.config
+        eye = view[2][:3, 3]
         if name == "ball":
-            centre, rms, sigma = geo.fit_sphere(pts, c.ball_radius, eye, c.fit_scale)
+            centre, rms, sigma = geo.fit_sphere(pts, c.ball_radius, eye, scale)
             return centre, np.array([0.0, 0.0, 0.0, 1.0]), rms, sigma
         z_top = float(np.percentile(pts[:, 2], 98))
         top = pts[pts[:, 2] > z_top - c.top_tol]
         free, ok = (True, True, True, True), True
         if name == "cup":
-            xy, yaw, _ = geo.fit_square_xy(pts[:, :2], (c.cup_outer - c.cup_wall) / 2,
-                                           c.fit_scale)
+            xy, yaw, _ = geo.fit_square_xy(pts[:, :2], (c.cup_outer - c.cup_wall) / 2, scale)
             x0, period = (xy[0], xy[1], z_top - c.cup_height, yaw), math.pi / 2
         elif name == "handle":
             # The bar's faces along its length leave it free to slide along itself; its tip
@@ -258,7 +292,12 @@ class Detector:
             x0, period = (*centre, c.handle_yaw), None
             # Only an axis-aligned bar has its length along a single coordinate to hold fixed.
             free = (abs(axis[0]) < 0.5, abs(axis[0]) >= 0.5, True, False)
-            ok = np.ptp(along) >= c.min_extent * c.handle_size[0]
+            tip = centre - 0.5 * c.handle_size[0] * axis
+            # Seen whole (extent = length, to a pixel), or its tip has free space beyond it.
+            extent = np.ptp(along)
+            ok = extent >= c.min_extent * c.handle_size[0] and (
+                extent >= c.handle_size[0] - 1.5 * pixel_m
+                or not _occluded(tip - c.tip_clearance * axis, *view))
         else:
             period = self._period[name]
             yaw, _, coverage = geo.fit_footprint_yaw(top[:, :2], c.block_cells[name],
@@ -266,7 +305,7 @@ class Detector:
             xy = top[:, :2].mean(axis=0)
             x0 = (xy[0], xy[1], z_top - c.block_height / 2, yaw)
             ok = coverage <= c.max_uncovered_px * pixel_m
-        x, rms, sigma = geo.fit_boxes(pts, *self._boxes[name], x0, free=free, scale=c.fit_scale,
+        x, rms, sigma = geo.fit_boxes(pts, *self._boxes[name], x0, free=free, scale=scale,
                                       hops=c.cup_wall if name == "cup" else 0.0)
         yaw = x[3] if period is None else (x[3] + period / 2) % period - period / 2
         return x[:3], geo.yaw_quat(yaw), rms, (sigma if ok else float("inf"))
