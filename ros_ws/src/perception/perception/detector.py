@@ -275,7 +275,8 @@ class Detector:
             centre, rms, sigma = geo.fit_sphere(pts, c.ball_radius, eye, scale)
             return centre, np.array([0.0, 0.0, 0.0, 1.0]), rms, sigma
         z_top = float(np.percentile(pts[:, 2], 98))
-        top = pts[pts[:, 2] > z_top - c.top_tol]
+        # Noise blurs the top face's height: widen the band by about two sd.
+        top = pts[pts[:, 2] > z_top - c.top_tol - 2 * max(0.0, scale - c.fit_scale)]
         free, ok = (True, True, True, True), True
         if name == "cup":
             xy, yaw, _ = geo.fit_square_xy(pts[:, :2], (c.cup_outer - c.cup_wall) / 2, scale)

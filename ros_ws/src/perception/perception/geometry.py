@@ -55,7 +55,7 @@ def backproject(u, v, d, K: np.ndarray, T_base_camera: np.ndarray) -> np.ndarray
     return pc @ T_base_camera[:3, :3].T + T_base_camera[:3, 3]
 
 
-def robust_fit(resid, x0, scale: float, iters: int = 20, tol: float = 1e-7):
+def robust_fit(resid, x0, scale: float, iters: int = 15, tol: float = 2e-6):
     """Minimise sum rho(resid(x)) by Gauss-Newton with IRLS weights of the soft-L1 loss
     (numerical Jacobian). A hand-rolled loop: scipy's least_squares costs ~5 ms per call of
     overhead, which the 10 Hz perception loop cannot afford for three-parameter fits.
