@@ -85,3 +85,19 @@ def test_colour_range_validation():
         args = dict(hue=10.0, hue_tol=3.0, sat=(0, 255), val=(0, 255)) | kw
         with pytest.raises(ValueError, match=field):
             ColourRange(**args)
+
+
+def test_known_geometry_matches_the_world():
+    """The detector's object models (its 'CAD data') are the world's own dimensions."""
+    from sim_bridge import assets
+
+    from perception.detector import PerceptionConfig
+    c = PerceptionConfig()
+    assert c.ball_radius == assets.BALL_RADIUS
+    assert (c.cup_outer, c.cup_wall, c.cup_height) == (
+        assets.CUP_OUTER, assets.CUP_WALL, assets.CUP_HEIGHT)
+    assert np.allclose(c.handle_size, (assets.HANDLE_X[1] - assets.HANDLE_X[0],
+                                       *assets.HANDLE_SIZE_YZ))
+    assert (c.block_unit, c.block_height) == (assets.BLOCK_UNIT, assets.BLOCK_HEIGHT)
+    assert {n: tuple(map(tuple, v)) for n, v in c.block_cells.items()} == {
+        f"block_{k}": tuple(map(tuple, s.cells)) for k, s in assets.BLOCK_SHAPES.items()}
