@@ -12,6 +12,7 @@ from dsp_primitives.library import (BLOCK_GRASPS, BLOCK_HEIGHT, CUP_GRASP, HANDL
 from sil_common import contract
 
 DT = 1.0 / contract.CONTROL_HZ
+REACH_TOL = primitive_spec("H").phases[0].tol + 1e-3    # the pre-grasp convergence radius
 
 
 class KinematicArm:
@@ -98,7 +99,7 @@ def test_approach_converges_to_pregrasp_pose(ctrl, kin):
     assert out.status is Status.DONE
     pos, R = kin.fk(arm.q)
     R_goal = STYLE_ROTATION["top"]
-    assert np.linalg.norm(pos - (ball + [0, 0, PREGRASP])) < 0.01       # above the grasp
+    assert np.linalg.norm(pos - (ball + [0, 0, PREGRASP])) < REACH_TOL    # above the grasp
     assert np.degrees(np.linalg.norm(ctrl.orientation_error(R, R_goal))) < 6
     assert outs[0].gripper == pytest.approx(0.08)                          # opened at start
     # every command within the joint velocity limits and the joint limits
@@ -109,12 +110,12 @@ def test_approach_converges_to_pregrasp_pose(ctrl, kin):
 
 def test_cup_inside_the_cabinet_is_reached(ctrl, kin):
     arm = KinematicArm()
-    cup = places_from_layout()["place_cup_inside"]
+    cup = places_from_layout()["place_cup_inside"][0]
     ctrl.start("G")
     out, _ = run(ctrl, arm, lambda t: {"cup": obs(cup, t)})
     assert out.status is Status.DONE
     pos, R = kin.fk(arm.q)
-    assert np.linalg.norm(pos - (cup + CUP_GRASP + [0, 0, PREGRASP])) < 0.01
+    assert np.linalg.norm(pos - (cup + CUP_GRASP + [0, 0, PREGRASP])) < REACH_TOL
     assert np.linalg.norm(ctrl.orientation_error(R, STYLE_ROTATION["top"])) < 0.1
 
 
@@ -137,7 +138,7 @@ def test_block_grasp_turns_with_the_block(ctrl, kin):
     pos, R = kin.fk(arm.q)
     grasp, finger_yaw = BLOCK_GRASPS["green"]
     g = block + yaw_rotation(yaw) @ np.array(grasp)
-    assert np.linalg.norm(pos - (g + [0, 0, PREGRASP])) < 0.012
+    assert np.linalg.norm(pos - (g + [0, 0, PREGRASP])) < REACH_TOL
     fingers = R[:, 1]
     axis = yaw_rotation(yaw + finger_yaw)[:, 1]     # yaw 0: along y; green: along its x
     assert abs(abs(fingers @ axis) - 1) < 0.02
@@ -150,7 +151,7 @@ def test_moved_object_moves_the_attractor_without_replanning(ctrl, kin):
     ctrl.start("H")
     out, outs = run(ctrl, arm, lambda t: {"ball": obs(a if t < 1.0 else b, t)})
     assert out.status is Status.DONE
-    assert np.linalg.norm(kin.fk(arm.q)[0] - (b - back)) < 0.01
+    assert np.linalg.norm(kin.fk(arm.q)[0] - (b - back)) < REACH_TOL
     assert any(np.allclose(o.goal_pos, a - back) for o in outs)
 
 
@@ -167,9 +168,9 @@ def test_pick_and_place_fires_gripper_events_in_order(ctrl, kin):
     assert events == [0.0, 0.08]              # close at the grasp, open at the place
     phases = [o.phase for o in outs]
     assert [p for i, p in enumerate(phases) if i == 0 or p != phases[i - 1]] == \
-        ["grasp", "lift", "carry", "retreat"]
+        ["grasp", "lift", "carry", "lower", "retreat"]
     assert ctrl.holding is None
-    assert np.linalg.norm(arm.objects["ball"] - places_from_layout()["place_ball_front"]) < 0.015
+    assert np.linalg.norm(arm.objects["ball"] - places_from_layout()["place_ball_front"][0]) < 0.015
 
 
 def test_grasp_on_nothing_is_missed(ctrl):
@@ -354,3 +355,16 @@ def test_ds_state_is_zero_at_the_attractor_and_turns_with_the_frame():
     assert np.allclose(goal[2] - target[2], BLOCK_GRASPS["green"][0][2] + PREGRASP)
     step = np.array([0.01, 0.0, 0.0])                          # base-frame motion of the tool
     assert np.allclose(ph.ds_state(goal + step, target, R_f, goal_R), R_f.T @ step)
+
+
+def test_place_spot_avoids_objects_on_the_table(ctrl):
+    arm = KinematicArm()
+    spots = places_from_layout()["place_ball_front"]
+    arm.objects["ball"] = np.array([0.42, -0.25, 0.021])
+    arm.object_width = 0.042
+    cup = spots[0] * [1, 1, 0]                   # the cup stands on the preferred spot
+    ctrl.start("B")
+    out, outs = run(ctrl, arm, lambda t: {**arm.seen(t), "cup": obs(cup, t)})
+    assert out.status is Status.DONE, out.message
+    assert np.linalg.norm((arm.objects["ball"] - cup)[:2]) >= ctrl.config.place_clearance - 0.02
+    assert np.min(np.linalg.norm(spots - arm.objects["ball"], axis=1)) < 0.015   # on a spot

@@ -94,6 +94,7 @@ class ControllerConfig:
     gripper_timeout_s: float = 3.0
     lost_distance: float = 0.08       # held object seen further than this from the tool: lost
     max_tool_speed: float = 0.5       # m/s cap on the commanded tool motion, whatever the DS says
+    place_clearance: float = 0.12     # m a chosen place spot keeps from other objects
     home_q: tuple[float, ...] = HOME_Q  # where '#' takes the arm (e.g. the world's rest pose)
     ik: IKConfig = IKConfig()
 
@@ -101,7 +102,7 @@ class ControllerConfig:
         for name in ("rate_hz", "pos_tol", "rot_tol", "no_progress_s", "progress_eps",
                      "max_pose_age_s", "max_joint_age_s", "max_hold_s", "open_width",
                      "gripper_settle_s", "gripper_settle_eps", "gripper_timeout_s",
-                     "lost_distance", "max_tool_speed"):
+                     "lost_distance", "max_tool_speed", "place_clearance"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
                 raise ValueError(f"ControllerConfig.{name} must be a finite number > 0, got {v!r}")
@@ -141,6 +142,7 @@ class _PhaseState:
     spec: Phase
     t0: float | None = None
     frame: tuple | None = None              # latched target frame (pos, R_f)
+    last_frame: tuple | None = None         # the frame of the latest tick
     goal_R: np.ndarray | None = None
     attractor: np.ndarray | None = None
     gripper_since: float | None = None      # the end event fired at this time
@@ -154,6 +156,7 @@ TARGETS = contract.MANIP_OBJECTS + contract.BLOCK_OBJECTS + SPECIAL_TARGETS
 
 
 _CLOCK_SKEW = 0.1   # s an observation's stamp may lead the controller's clock
+_NOT_ON_TABLE = ("handle",)   # perceived, but never in the way of a place spot
 
 
 def _finite(a, shape) -> bool:
@@ -165,8 +168,9 @@ class Controller:
     """Runs primitives from ``library.LIBRARY`` with the given learned DS models.
 
     ``primitives``: DS name -> Primitive (see ``library.load_primitives``). ``places``: fixed
-    scene frames (name -> base-frame position) that the library's targets name, e.g.
-    ``place_cup_front``; an object target is looked up in the observations instead.
+    scene frames that the library's targets name (e.g. ``place_cup_front``), each a base-frame
+    position or (N, 3) candidate spots in order of preference: when the phase starts the first
+    spot clear of the objects seen is taken. Object targets are looked up in the observations.
     """
 
     def __init__(self, primitives: Mapping[str, Primitive], places: Mapping[str, np.ndarray],
@@ -179,11 +183,14 @@ class Controller:
         bad = [k for k, v in primitives.items() if not isinstance(v, Primitive)]
         if bad:
             raise ValueError(f"primitives {bad} lack velocity(x)/step(x, dt)")
+        self.places = {}
         for k, v in places.items():
-            if not _finite(v, (3,)):
-                raise ValueError(f"place {k!r} must be 3 finite numbers, got {v!r}")
+            a = np.atleast_2d(np.asarray(v, dtype=float))
+            if a.ndim != 2 or a.shape[1] != 3 or len(a) == 0 or not np.all(np.isfinite(a)):
+                raise ValueError(f"place {k!r} must be a 3-D position or (N, 3) candidates, got "
+                                 f"{v!r}")
+            self.places[k] = a
         self.primitives = dict(primitives)
-        self.places = {k: np.asarray(v, dtype=float) for k, v in places.items()}
         self.config = config
         self.table = table
         self.kin = kinematics or PandaKinematics()
@@ -259,16 +266,26 @@ class Controller:
         elif t == "home":
             pos = self.home_pos
         elif t in self.places:
-            pos = self.places[t]
+            pos = self._choose_place(self.places[t], now)
         else:
             ob = self._object(t, now)
             if ob is None:
                 return None
             pos, R_f = np.asarray(ob.pos, dtype=float), ps.spec.frame_rotation(ob.quat)
         frame = (pos, R_f)
-        if ps.spec.latch or t == "tool":
+        if ps.spec.latch or t == "tool" or t in self.places:
             ps.frame = frame
         return frame
+
+    def _choose_place(self, candidates: np.ndarray, now: float) -> np.ndarray:
+        """The first candidate spot with ``place_clearance`` to every object seen on the table
+        (the held one aside), else the one with the most clearance."""
+        others = [np.asarray(ob.pos)[:2] for n, ob in self._seen.items()
+                  if n != self.holding and n not in _NOT_ON_TABLE and self._object(n, now)]
+        if len(candidates) == 1 or not others:
+            return candidates[0]
+        d = np.linalg.norm(candidates[:, None, :2] - np.array(others)[None], axis=2).min(axis=1)
+        return candidates[int(np.argmax(np.minimum(d, self.config.place_clearance)))]
 
     # -- the tick -----------------------------------------------------------------------------
     def step(self, now: float, joint_positions, objects: Mapping[str, ObjectObs] | None = None,
@@ -297,7 +314,7 @@ class Controller:
         self._hold_since, self.status = None, Status.RUNNING
         if (lost := self._grasp_lost(width, tool_pos, now)) is not None:
             return self._finish(Status.FAILED_GRASP_LOST, lost)
-        p_f, R_f = frame
+        p_f, R_f = ps.last_frame = frame
         goal = p_f + R_f @ ps.attractor
         x = ps.spec.ds_state(tool_pos, p_f, R_f, ps.goal_R)
         err = float(np.linalg.norm(x))
@@ -404,8 +421,10 @@ class Controller:
         return ControlOutput(Status.RUNNING, self._last_cmd, **out)
 
     def _next_phase(self, out: dict) -> ControlOutput:
-        self._phases.pop(0)
+        done = self._phases.pop(0)
         if self._phases:
+            if self._phases[0].spec.follow:
+                self._phases[0].frame = done.last_frame
             return ControlOutput(Status.RUNNING, self._last_cmd, **out)
         return self._finish(Status.DONE, "all phases done", **out)
 

@@ -11,7 +11,8 @@ frame and may fire a gripper event at its start or end (``Phase`` below).
   that frame's rotation, the DS state is ``x = R_f^T (p_tool - p_target) - attractor``: the DS
   converges to x = 0, the attractor, which is ``offset`` (backed off by ``PREGRASP`` along the
   approach axis for a pre-grasp). An object target is tracked every tick (a moved object moves
-  the attractor, no re-planning) unless ``latch`` freezes it when the phase starts.
+  the attractor, no re-planning) unless ``latch`` freezes it when the phase starts; ``follow``
+  keeps the frame the previous phase ended with (lowering onto the spot the carry chose).
 - ``style``: the tool orientation at the goal: ``top`` (tool z down, turned by ``yaw`` in the
   target frame), ``keep`` (the orientation when the phase starts: carry what you hold as you
   grasped it) or ``home``. A parallel gripper is symmetric, so a grasp may be taken turned by
@@ -80,6 +81,7 @@ class Phase:
     yaw: float = 0.0                  # finger-axis yaw of the grasp in the target frame (rad)
     pregrasp: bool = False            # stop PREGRASP short of offset along the approach axis
     latch: bool = False               # freeze the target frame when the phase starts
+    follow: bool = False              # keep the previous phase's (final) target frame
     on_start: str | None = None       # gripper event: "open" | "close" | None
     on_end: str | None = None
     tol: float | None = None          # convergence radius (m); None: the controller's default
@@ -156,7 +158,9 @@ BALL_GRASP = (0.0, 0.0, 0.0)
 HANDLE_GRASP = (-0.0175, 0.0, 0.0)
 LIFT = 0.10          # straight up after a grasp, before carrying
 ABOVE_CUP = 0.15     # ball release height above the cup's bottom
+PLACE_ABOVE = 0.08   # a carry ends this far above the place, then lowers the object onto it
 CABINET_EXIT = 0.20  # after placing in the cabinet, back the hand out through the opening (-x)
+DOOR_RETREAT = (-0.12, 0.0, 0.06)  # off the handle: up and back, clear of the cabinet's side
 BLOCK_HEIGHT = 0.035  # sim_bridge.assets.BLOCK_HEIGHT (tests check they agree)
 #: Per block: grasp point in the block frame and finger-axis yaw there (sim_bridge.assets
 #: BLOCK_SHAPES: grasp cell, closing axis y -> 0, x -> pi/2; tests check they agree).
@@ -170,8 +174,10 @@ BLOCK_GRASPS = MappingProxyType({
 
 
 def _approach(target, grasp, frame="position", yaw=0.0):
+    # A pre-grasp needs no precision (the grasp phase has its own), and reaching deep into the
+    # cabinet the elbow may meet the roof's edge a centimetre short of it.
     return Phase("reach", f"approach_{target.split('_')[0]}", target, grasp, "top", frame, yaw,
-                 pregrasp=True, on_start="open")
+                 pregrasp=True, on_start="open", tol=0.025)
 
 
 def _pick(target, grasp, frame="position", yaw=0.0, lift=LIFT):
@@ -183,17 +189,22 @@ def _pick(target, grasp, frame="position", yaw=0.0, lift=LIFT):
     return grasp_phase, Phase("lift", "lift", "tool", (0.0, 0.0, lift), latch=True, tol=0.015)
 
 
-def _place(target, offset, retreat=(0.0, 0.0, 0.08), frame="position"):
-    """Carry what is held to ``offset`` in the target frame, release, back off (in base axes)."""
-    return (Phase("carry", "carry", target, offset, frame=frame, on_end="open", tol=0.01),
-            Phase("retreat", "retreat", "tool", retreat, latch=True, tol=0.02))
+def _place(target, offset, retreat=(0.0, 0.0, 0.08), frame="position", lower=True):
+    """Carry what is held over ``offset`` in the target frame, lower it there, release, back off
+    (in base axes). Without ``lower`` it is released where the carry ends (a drop)."""
+    over = (offset[0], offset[1], offset[2] + PLACE_ABOVE) if lower else offset
+    carry = Phase("carry", "carry", target, over, frame=frame,
+                  on_end=None if lower else "open", tol=0.015 if lower else 0.01)
+    put = (Phase("lower", "lower", target, offset, frame=frame, follow=True, on_end="open",
+                 tol=0.01),) if lower else ()
+    return (carry,) + put + (Phase("retreat", "retreat", "tool", retreat, latch=True, tol=0.02),)
 
 
 def _door(handle_goal):
     """Grasp the handle, drag it (and the door) to where the handle belongs, let go, back off."""
     return _pick("handle", HANDLE_GRASP, lift=0.0) + (
         Phase("slide", "slide", handle_goal, HANDLE_GRASP, on_end="open", tol=0.01),
-        Phase("retreat", "retreat", "tool", (0.0, 0.0, 0.08), latch=True, tol=0.02))
+        Phase("retreat", "retreat", "tool", DOOR_RETREAT, latch=True, tol=0.02))
 
 
 _HOME = (Phase("home", "home", "home", style="home", on_start="open", tol=0.01),)
@@ -204,7 +215,7 @@ _MANIP = (
     PrimitiveSpec("B", "move ball", _pick("ball", BALL_GRASP)
                   + _place("place_ball_front", BALL_GRASP)),
     PrimitiveSpec("C", "move ball into cup", _pick("ball", BALL_GRASP)
-                  + _place("cup", (0.0, 0.0, ABOVE_CUP))),
+                  + _place("cup", (0.0, 0.0, ABOVE_CUP), lower=False)),
     PrimitiveSpec("D", "move ball and cup", _pick("cup", CUP_GRASP)
                   + _place("place_cup_inside", CUP_GRASP)
                   + (Phase("exit", "retreat", "tool", (-CABINET_EXIT, 0.0, 0.0), latch=True,
@@ -289,22 +300,29 @@ def places_from_layout() -> dict[str, np.ndarray]:
 
     A real cell would calibrate these; in simulation the world's layout module is the truth.
     Place frames say where the carried object's frame ends up; ``handle_*`` where the handle's.
+    Places on the table are (N, 3) candidate spots, most preferred first (the controller takes
+    the first one clear of the objects it sees).
     """
     from sim_bridge import assets as a   # only the simulated scene needs the simulator's layout
 
-    def mid(box, fx=0.5, fy=0.5):
-        return box.x[0] + fx * (box.x[1] - box.x[0]), box.y[0] + fy * (box.y[1] - box.y[0])
+    def spots(box, z, fx, fy, margin=0.0):
+        """Grid spots of a region, ordered by distance from the preferred point (fx, fy)."""
+        xs = np.linspace(box.x[0] + margin, box.x[1] - margin, 3)
+        ys = np.linspace(box.y[0] + margin, box.y[1] - margin, 5)
+        g = np.array([(x, y, z) for x in xs for y in ys])
+        pref = np.array([box.x[0] + fx * (box.x[1] - box.x[0]), box.y[0] + fy * (box.y[1] - box.y[0])])
+        return g[np.argsort(np.linalg.norm(g[:, :2] - pref, axis=1), kind="stable")]
 
     front, inside, table = a.REGIONS["front"], a.REGIONS["inside"], a.REGIONS["table"]
     handle = np.array([0.5 * sum(a.HANDLE_X), a.DOOR_Y_CLOSED + a.HANDLE_DY, a.HANDLE_Z])
     bz = a.BLOCK_HEIGHT / 2
     return {
-        "place_cup_front": np.array([*mid(front, 0.5, 0.25), 0.0]),
-        "place_ball_front": np.array([*mid(front, 0.5, 0.8), a.BALL_RADIUS]),
-        "place_cup_inside": np.array([*mid(inside), 0.0]),
+        "place_cup_front": spots(front, 0.0, 0.5, 0.25),
+        "place_ball_front": spots(front, a.BALL_RADIUS, 0.5, 0.8),
+        "place_cup_inside": spots(inside, 0.0, 0.5, 0.5),
         "handle_closed": handle,
         "handle_open": handle + [0.0, a.DOOR_TRAVEL, 0.0],
-        "place_stack_yellow": np.array([*mid(table, 0.4, 0.15), bz]),
-        "place_stack_red": np.array([*mid(table, 0.4, 0.85), bz]),
-        "place_blue": np.array([*mid(table, 0.7, 0.5), bz]),
+        "place_stack_yellow": spots(table, bz, 0.4, 0.15),
+        "place_stack_red": spots(table, bz, 0.4, 0.85),
+        "place_blue": spots(table, bz, 0.7, 0.5),
     }
