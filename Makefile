@@ -57,6 +57,9 @@ bench-perception: setup
 bench-primitives: setup
 	nice -n 10 $(PY) -m dsp_primitives.bench_controller --seed $(SEED)
 
+bench-lasa: setup
+	nice -n 10 $(PY) -m dsp_primitives.lasa_bench --seed $(SEED)
+
 # Learning core (docs/models.md): every model from $(DATA) into models/, then Table 1.
 MODELS  ?= models
 THREADS ?= 1

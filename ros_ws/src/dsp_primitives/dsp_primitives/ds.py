@@ -15,6 +15,7 @@ All learners work in any dimension (2-D for LASA, 3-D for the robot). Models sav
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import time
@@ -61,7 +62,7 @@ class PrepConfig:
     """Demonstration preprocessing shared by every learner."""
 
     smooth_window: int = 15         # Savitzky-Golay window (samples, odd; 0 or 1 = off)
-    samples_per_demo: int = 120     # training samples per demo (uniform in time)
+    samples_per_demo: int = 60      # training samples per demo (uniform in time)
 
     def __post_init__(self) -> None:
         n = type(self).__name__
@@ -87,7 +88,7 @@ class LPVDSConfig:
 
     K: int = 7                      # GMM components
     eps: float = 1e-3               # margin of P and of every -(B B^T + eps I) (normalised units)
-    iters: int = 150                # L-BFGS iterations
+    iters: int = 60                 # L-BFGS iterations
     cos_weight: float = 0.5         # weight of the (1 - cos) direction term
     learn_lyapunov: bool = True     # learn P (False: P = I, the SEDS condition)
     learn_gating: bool = True       # refine the GMM gating jointly with the dynamics
@@ -216,7 +217,8 @@ class StableDS:
         self.params = {k: np.asarray(v, float) for k, v in params.items()}
         self.pos_scale, self.time_scale = float(pos_scale), float(time_scale)
         self.max_speed = float(max_speed)  # already includes the cap factor
-        self.fit_seconds = float("nan")
+        self.fit_seconds = float("nan")       # wall time of the fit
+        self.fit_cpu_seconds = float("nan")   # process CPU time of the fit (robust to busy cores)
         self.dim = int(self.params[self._dim_key].shape[-1])
 
     _dim_key: ClassVar[str] = ""
@@ -423,6 +425,18 @@ def _lpv_forward(P, A, mu, Lg, logpi, x):
     return f, V
 
 
+@contextlib.contextmanager
+def _one_thread():
+    """Tiny tensors: torch's intra-op threads only add overhead, and on busy cores a thread
+    hand-off costs milliseconds (softmax of a 7x20 tensor: 2.6 ms vs 4 us single-threaded)."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(n)
+
+
 class LPVDS(StableDS):
     """f(x) = sum_k gamma_k(x) A_k x with a learned P; ``SEDS``/``LinearDS`` are configs of it."""
 
@@ -443,7 +457,7 @@ class LPVDS(StableDS):
         return self._t
 
     def _f(self, z):
-        with torch.no_grad():
+        with torch.no_grad(), _one_thread():
             return _lpv_forward(*self._tensors(), torch.from_numpy(np.ascontiguousarray(z)))[0].numpy()
 
     def _v(self, z):
@@ -454,7 +468,7 @@ class LPVDS(StableDS):
     def fit(cls, demos: Sequence[np.ndarray], dt, config: LPVDSConfig = LPVDSConfig()) -> "LPVDS":
         if not isinstance(config, LPVDSConfig):
             raise ValueError(f"config: expected an LPVDSConfig, got {type(config).__name__}")
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         D = prepare_demos(demos, dt, config.prep)
         x, xd = D.x, D.xdot
         n, d = x.shape
@@ -495,13 +509,14 @@ class LPVDS(StableDS):
             return loss
 
         if config.iters > 0:
-            opt.step(loss_fn)
+            with _one_thread():
+                opt.step(loss_fn)
         with torch.no_grad():
             P, A, mu_t, Lg, logpi = _lpv_matrices(raw, config.eps, config.learn_lyapunov)
         params = {"P": P.numpy(), "A": A.numpy(), "mu": mu_t.detach().numpy(), "Lg": Lg.numpy(),
                   "logpi": logpi.numpy()}
         ds = cls(config, params, D.pos_scale, D.time_scale, config.step.speed_cap_factor * D.max_speed)
-        ds.fit_seconds = time.perf_counter() - t0
+        ds.fit_seconds, ds.fit_cpu_seconds = time.perf_counter() - t0, time.process_time() - c0
         return ds
 
 
