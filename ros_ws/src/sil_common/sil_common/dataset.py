@@ -480,8 +480,8 @@ class Dataset:
         return EpisodeRef(path, info)
 
     def episodes(self, split: str | None = None, task: str | None = None) -> list[EpisodeRef]:
-        """Refs of the complete episodes of ``split`` (all splits if None), sorted by id;
-        temp dirs of interrupted writes are skipped."""
+        """Refs of the complete episodes of ``split`` (all splits if None: train, val, test),
+        sorted by id within a split; temp dirs of interrupted writes are skipped."""
         splits = SPLITS if split is None else (split,)
         if split is not None and split not in SPLITS:
             raise ValueError(f"split {split!r} is not one of {SPLITS}")
