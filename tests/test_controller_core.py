@@ -204,7 +204,7 @@ def test_held_object_seen_away_from_hand_is_lost(ctrl):
     # perception sees the ball stay on the table while the hand lifts and carries
     out, _ = run(ctrl, arm, lambda t: {"ball": obs(ball, t),
                                        "cup": obs([0.42, 0.1, 0.0], t)})
-    assert out.status is Status.FAILED_GRASP_LOST and "from the hand" in out.message
+    assert out.status is Status.FAILED_GRASP_LOST and "where the hand holds it" in out.message
 
 
 def test_nan_and_stale_inputs_hold_then_fail(ctrl):
@@ -368,3 +368,15 @@ def test_place_spot_avoids_objects_on_the_table(ctrl):
     assert out.status is Status.DONE, out.message
     assert np.linalg.norm((arm.objects["ball"] - cup)[:2]) >= ctrl.config.place_clearance - 0.02
     assert np.min(np.linalg.norm(spots - arm.objects["ball"], axis=1)) < 0.015   # on a spot
+
+
+def test_cup_held_at_its_rim_is_not_lost_while_carried(ctrl):
+    arm = KinematicArm()
+    arm.objects["cup"] = np.array([0.42, -0.2, 0.0])         # its frame: the bottom centre
+    arm.object_width = 0.066
+    ctrl.start("G")
+    run(ctrl, arm, arm.seen)
+    ctrl.start("A")
+    out, outs = run(ctrl, arm, arm.seen, t0=10.0, max_s=40.0)
+    assert out.status is Status.DONE, out.message
+    assert "lower" in [o.phase for o in outs]

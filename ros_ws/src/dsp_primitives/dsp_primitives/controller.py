@@ -92,7 +92,7 @@ class ControllerConfig:
     gripper_settle_s: float = 0.4     # fingers must not move for this long to count as settled
     gripper_settle_eps: float = 0.0015  # m of finger width change still counted as settled
     gripper_timeout_s: float = 3.0
-    lost_distance: float = 0.08       # held object seen further than this from the tool: lost
+    lost_distance: float = 0.05       # held object seen this far from its grasp point: lost
     max_tool_speed: float = 0.5       # m/s cap on the commanded tool motion, whatever the DS says
     place_clearance: float = 0.12     # m a chosen place spot keeps from other objects
     home_q: tuple[float, ...] = HOME_Q  # where '#' takes the arm (e.g. the world's rest pose)
@@ -209,6 +209,7 @@ class Controller:
         self._seen: dict[str, ObjectObs] = {}
         self._hold_since: float | None = None
         self._last_cmd: np.ndarray | None = None
+        self._held_offset = np.zeros(3)
 
     # -- lifecycle ----------------------------------------------------------------------------
     def start(self, symbol: str) -> PrimitiveSpec:
@@ -395,9 +396,9 @@ class Controller:
             return f"the fingers closed ({width * 1000:.1f} mm): {self.holding!r} slipped out"
         ob = self._object(self.holding, now)
         if ob is not None:
-            d = float(np.linalg.norm(np.asarray(ob.pos) - tool_pos))
+            d = float(np.linalg.norm(np.asarray(ob.pos) - tool_pos - self._held_offset))
             if d > self.config.lost_distance:
-                return f"{self.holding!r} seen {d:.3f} m from the hand"
+                return f"{self.holding!r} seen {d:.3f} m from where the hand holds it"
         return None
 
     def _gripper_wait(self, ps: _PhaseState, now: float, width: float, out: dict) -> ControlOutput:
@@ -411,7 +412,8 @@ class Controller:
             if width < c.min_grasp_width:
                 return self._finish(Status.FAILED_GRASP_MISSED, f"phase {ps.spec.name!r}: the "
                                     f"fingers closed on nothing ({width * 1000:.1f} mm)", **out)
-            self.holding = ps.spec.target
+            # Where the object's frame sits relative to the tool while held: the grasp point.
+            self.holding, self._held_offset = ps.spec.target, -(ps.last_frame[1] @ ps.attractor)
             return self._next_phase(out)
         if not closing and (settled or width >= c.open_width - c.gripper_settle_eps):
             return self._next_phase(out)
