@@ -199,11 +199,12 @@ def imu_figure(ref: EpisodeRef, path: Path, config=None) -> None:
     letters = {f"block_{c}": s for s, c in contract.BLOCK_COLOURS.items()}
     for ax, b in zip(axes, range(len(names))):
         col = _BLOCK_RGB[letters[names[b]]]
-        ax.plot(t, sig["q_quantised"][b], lw=0.8)
+        ax.plot(t, sig["q_quantised"][b], lw=0.8, label=["x", "y", "z", "w"])
         ax.fill_between(t, -1, 1, where=sig["flags"][b], color=col, alpha=0.35, lw=0)
         ax.set_ylim(-1.05, 1.05)
         ax.set_ylabel(names[b].replace("block_", ""), fontsize=8)
         ax.tick_params(labelsize=7)
+    axes[0].legend(loc="lower left", ncol=4, fontsize=7, frameon=False)
     colours = symbol_colours("BLOCKS")
     stamps = st["stamps"]
     for ax, labels, name in ((axes[-2], ref.demo_labels, "demonstrator"),
