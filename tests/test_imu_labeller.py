@@ -191,3 +191,19 @@ def test_pybullet_block_carried_and_stacked():
     expected = _expected(stamps, [(t1, t2)], "G")
     assert sum(a != b for a, b in zip(labels, expected)) <= 3, (labels, expected)
     assert set(labels[int(t2 * 10) + 3:]) == {"_"}
+
+
+def test_the_named_block_keeps_its_label_while_it_moves():
+    # red starts moving while pink's carry slows down: pink keeps the name until red's change
+    # is switch_ratio times larger; without that hysteresis red takes over at once
+    states = {"block_pink": block_motion(7.0, [(2.0, 5.0, (0.35, 0.0, 0.0), 0.8)]),
+              "block_red": block_motion(7.0, [(4.0, 5.4, (0.0, 0.03, 0.0), 0.0)],
+                                        p0=(0.3, 0.3, 0.02))}
+    stamps = np.arange(1, 70) / 10.0
+    sticky = label_from_states(states, HZ, stamps, ImuConfig(), np.random.default_rng(0))
+    eager = label_from_states(states, HZ, stamps, ImuConfig(switch_ratio=1.0),
+                              np.random.default_rng(0))
+    carry = np.flatnonzero((stamps > 2.2) & (stamps <= 4.6))
+    assert {sticky[k] for k in carry} == {"P"}
+    assert "R" in {eager[k] for k in carry}
+    assert sticky.rstrip("_").endswith("R") and eager.rstrip("_").endswith("R")
