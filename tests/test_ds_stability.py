@@ -1,0 +1,130 @@
+"""Stable DS learners (dsp_primitives.ds): stability by construction, in continuous and 20 Hz
+discrete time, for fitted and for random parameters; re-targeting; orientation."""
+import numpy as np
+import pytest
+import torch
+
+from dsp_primitives import ds
+from sil_common import contract
+
+DT = 1.0 / contract.CONTROL_HZ
+
+
+def curved_demos(d=3, n=5, T=120, seed=0):
+    """Five curved 3-D (or 2-D) reaches that end at the origin, with varied starts."""
+    rng = np.random.default_rng(seed)
+    t = np.linspace(0, 1, T)[:, None]
+    out = []
+    for _ in range(n):
+        start = np.array([0.3, 0.2, 0.25][:d]) + 0.03 * rng.standard_normal(d)
+        bend = np.array([0.0, -0.15, 0.1][:d]) * np.sin(np.pi * t)
+        out.append(start * (1 - t) ** 2 + bend * (1 - t))
+    return out
+
+
+@pytest.fixture(scope="module", params=["lpv", "seds", "linear"])
+def fitted(request):
+    return ds.fit_ds(request.param, curved_demos(), 0.02, iters=25)
+
+
+def random_starts(n=60, scale=1.0, d=3, seed=1):
+    return np.random.default_rng(seed).standard_normal((n, d)) * scale
+
+
+def test_random_unconstrained_parameters_are_stable():
+    g = torch.Generator().manual_seed(0)
+    for d in (2, 3):
+        for K in (1, 5):
+            for learn_P in (True, False):
+                raw = {k: 3.0 * torch.randn(*s, generator=g, dtype=torch.float64) for k, s in
+                       {"L": (d, d), "B": (K, d, d), "W": (K, d, d), "mu": (K, d),
+                        "Cg": (K, d, d), "logpi": (K,)}.items()}
+                P, A, mu, Lg, logpi = ds._lpv_matrices(raw, 1e-3, learn_P)
+                assert torch.linalg.eigvalsh(P).min() > 0
+                Q = A.transpose(-1, -2) @ P + P @ A
+                assert torch.linalg.eigvalsh(0.5 * (Q + Q.transpose(-1, -2))).max() < 0
+                model = ds.LPVDS(ds.LPVDSConfig(K=K), {"P": P.numpy(), "A": A.numpy(),
+                                 "mu": mu.numpy(), "Lg": Lg.numpy(), "logpi": logpi.numpy()},
+                                 1.0, 1.0, 10.0)
+                x = random_starts(300, 5.0, d)
+                assert np.all(model.lyapunov_rate(x) < 0)
+                V = model.lyapunov(x[:50])
+                for _ in range(40):
+                    x[:50] = model.step(x[:50], 0.05)
+                    Vn = model.lyapunov(x[:50])
+                    assert np.all(Vn < V)
+                    V = Vn
+
+
+def test_continuous_time_lyapunov_decrease_along_rollouts(fitted):
+    traj = fitted.rollout(random_starts(40, 0.5), DT, 80)
+    pts = traj.reshape(-1, 3)
+    pts = pts[np.linalg.norm(pts, axis=1) > 1e-6]
+    assert np.all(fitted.lyapunov_rate(pts) < 0)
+
+
+def test_discrete_20hz_lyapunov_decreases_every_step_and_converges(fitted):
+    x = np.vstack([random_starts(40, 0.4), random_starts(10, 5.0, seed=2)])  # far starts too
+    V = fitted.lyapunov(x)
+    for _ in range(int(40 / DT)):
+        x = fitted.step(x, DT)
+        Vn = fitted.lyapunov(x)
+        assert np.all((Vn < V) | (V == 0)), "V must decrease every control step"
+        V = Vn
+    assert np.linalg.norm(x, axis=1).max() < 0.02
+
+
+def test_speed_cap_and_coarse_steps_keep_the_decrease(fitted):
+    x = random_starts(30, 1.0)
+    for dt in (DT, 0.5, 3.0):   # coarse periods exercise the backtracking
+        y = fitted.step(x, dt, max_speed=0.05)
+        assert np.all(np.linalg.norm(y - x, axis=1) <= 0.05 * dt * (1 + 1e-9))
+        assert np.all(fitted.lyapunov(y) < fitted.lyapunov(x))
+
+
+def test_moved_target_moves_the_attractor(fitted):
+    goal = np.array([0.5, 0.0, 0.3])
+    p = goal + np.array([0.3, 0.2, 0.25])
+    for k in range(int(30 / DT)):
+        if k == int(2 / DT):
+            goal = np.array([0.4, 0.3, 0.2])     # the object moved: next tick, new attractor
+        p = goal + fitted.step(p - goal, DT)
+    assert np.linalg.norm(p - goal) < 0.01
+
+
+def test_fitted_velocity_follows_the_demos():
+    demos = curved_demos()
+    m = ds.fit_ds("lpv", demos, 0.02, iters=40)
+    x = demos[0][:-10]
+    v = np.gradient(demos[0], 0.02, axis=0)[:-10]
+    cos = np.sum(m.velocity(x) * v, 1) / (np.linalg.norm(m.velocity(x), axis=1) * np.linalg.norm(v, axis=1))
+    assert np.median(cos) > 0.95
+
+
+def test_orientation_ds_converges_monotonically():
+    rng = np.random.default_rng(0)
+    o = ds.OrientationDS()
+    for _ in range(20):
+        R = ds.so3_exp(rng.standard_normal(3) * 1.5)
+        G = ds.so3_exp(rng.standard_normal(3))
+        ang = np.linalg.norm(o.error(R, G))
+        for _ in range(200):
+            R = o.step(R, G, DT)
+            a = np.linalg.norm(o.error(R, G))
+            assert a < ang or ang < 1e-9
+            ang = a
+            assert np.allclose(R.T @ R, np.eye(3), atol=1e-9)
+        assert ang < 1e-3
+    # the angle-pi case has no unique geodesic; any choice must still converge
+    R = ds.so3_exp(np.array([np.pi, 0, 0]))
+    for _ in range(200):
+        R = o.step(R, np.eye(3), DT)
+    assert np.linalg.norm(o.error(R, np.eye(3))) < 1e-3
+
+
+def test_so3_log_exp_round_trip():
+    rng = np.random.default_rng(3)
+    for _ in range(50):
+        w = rng.standard_normal(3)
+        w *= rng.uniform(0, np.pi - 1e-3) / np.linalg.norm(w)
+        assert np.allclose(ds.so3_log(ds.so3_exp(w)), w, atol=1e-6)
