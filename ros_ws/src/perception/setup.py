@@ -19,6 +19,8 @@ setup(
     license="Apache-2.0",
     entry_points={
         # Node entry points are added by the graph issue, one per node, named after it.
-        "console_scripts": [],
+        "console_scripts": [
+            "perception_node = perception.perception_node:main",
+        ],
     },
 )

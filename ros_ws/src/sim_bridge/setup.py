@@ -19,6 +19,8 @@ setup(
     license="Apache-2.0",
     entry_points={
         # Node entry points are added by the graph issue, one per node, named after it.
-        "console_scripts": [],
+        "console_scripts": [
+            "sim_bridge_node = sim_bridge.sim_bridge_node:main",
+        ],
     },
 )

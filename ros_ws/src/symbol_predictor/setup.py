@@ -19,6 +19,10 @@ setup(
     license="Apache-2.0",
     entry_points={
         # Node entry points are added by the graph issue, one per node, named after it.
-        "console_scripts": [],
+        "console_scripts": [
+            "embedding_node = symbol_predictor.embedding_node:main",
+            "symbol_predictor_node = symbol_predictor.symbol_predictor_node:main",
+            "action_queue_node = symbol_predictor.action_queue_node:main",
+        ],
     },
 )

@@ -237,4 +237,34 @@ TOPICS = MappingProxyType({
                          CAMERA_HZ),
     "diagnostics": Topic("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray", QOS_RELIABLE,
                          1.0),
+    # The node graph (docs/interfaces.md describes every one of these).
+    "object_poses": Topic("/perception/object_poses", "geometry_msgs/msg/PoseArray",
+                          QOS_RELIABLE, CAMERA_HZ),
+    "embedding": Topic("/embedding", "sensor_msgs/msg/Image", QoS("reliable", "volatile", 20),
+                       CAMERA_HZ),
+    "symbol": Topic("/symbol_predictor/symbol", "std_msgs/msg/String", QOS_RELIABLE, SYMBOL_HZ),
+    "symbol_stamped": Topic("/symbol_predictor/symbol_stamped", "std_msgs/msg/Header",
+                            QOS_RELIABLE, SYMBOL_HZ),
+    "queue_state": Topic("/action_queue/state", "std_msgs/msg/String", QOS_LATCHED),
+    "queue_force": Topic("/action_queue/force", "std_msgs/msg/String", QOS_RELIABLE),
+    "controller_state": Topic("/dsp_controller/state", "std_msgs/msg/String", QOS_LATCHED),
+    "sim_goal_status": Topic("/sim/goal_status", "std_msgs/msg/String", QOS_LATCHED, 1.0),
+})
+
+#: Objects in the order of the poses in ``object_poses`` (a PoseArray); a not-visible object's
+#: pose is all NaN. The order never changes, so no names travel with the poses.
+PERCEIVED_OBJECTS: tuple[str, ...] = MANIP_OBJECTS + BLOCK_OBJECTS
+
+
+@dataclass(frozen=True)
+class Service:
+    name: str
+    type: str       # ROS interface name, e.g. "std_srvs/srv/Trigger"
+
+
+SERVICES = MappingProxyType({
+    # success + message=symbol; success false + message "" when nothing is queued
+    "next_action": Service("/action_queue/next", "std_srvs/srv/Trigger"),
+    "queue_clear": Service("/action_queue/clear", "std_srvs/srv/Trigger"),
+    "sim_reset": Service("/sim/reset", "std_srvs/srv/Trigger"),      # sim-only
 })

@@ -139,6 +139,49 @@ def contract_subscription(node, key: str, callback, raw: bool = False):
     return node.create_subscription(cls, t.name, callback, qos, raw=raw)
 
 
+def _contract_service_type(key: str):
+    from sil_common.contract import SERVICES
+    try:
+        sv = SERVICES[key]
+    except KeyError:
+        raise ValueError(f"unknown contract service {key!r}; expected one of "
+                         f"{', '.join(SERVICES)}") from None
+    pkg, _, name = sv.type.split("/")
+    import importlib
+    return sv, getattr(importlib.import_module(f"{pkg}.srv"), name)
+
+
+def contract_service(node, key: str, callback):
+    """A service server for contract service ``key`` (e.g. "next_action")."""
+    sv, cls = _contract_service_type(key)
+    return node.create_service(cls, sv.name, callback)
+
+
+def contract_client(node, key: str):
+    """A client of contract service ``key``; returns (client, request class)."""
+    sv, cls = _contract_service_type(key)
+    return node.create_client(cls, sv.name), cls.Request
+
+
+class ThrottledLog:
+    """Warnings at most once per ``period_s`` (wall time) per key, with the count of repeats:
+    a flood of bad messages must not flood the log."""
+
+    def __init__(self, node, period_s: float = 2.0):
+        import time
+        self._node, self._period, self._time = node, period_s, time.monotonic
+        self._last: dict[str, float] = {}
+        self._count: dict[str, int] = {}
+
+    def warn(self, key: str, text: str) -> None:
+        now = self._time()
+        self._count[key] = self._count.get(key, 0) + 1
+        if now - self._last.get(key, -1e9) >= self._period:
+            n = self._count.pop(key)
+            self._last[key] = now
+            self._node.get_logger().warning(text + (f" (x{n} since last report)" if n > 1 else ""))
+
+
 # ---------------------------------------------------------------------------------------------
 # Diagnostics
 # ---------------------------------------------------------------------------------------------

@@ -1,0 +1,5 @@
+sim_bridge:
+  ros__parameters:
+    clock_steps: 2          # 120 Hz sim clock: the 20 Hz control period is exactly 6 ticks
+    joint_state_steps: 4    # 60 Hz /joint_states
+    goal_period_s: 1.0

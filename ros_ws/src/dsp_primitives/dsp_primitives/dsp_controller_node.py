@@ -1,0 +1,222 @@
+"""The 20 Hz control loop: the controller core on the latest joint state and object poses.
+
+Each tick (sim time): if /joint_states or /perception/object_poses is older than
+``max_input_age_s`` (or never came), the arm is HELD: no command is published (the driver keeps
+its last target), and /diagnostics and the log say why. Otherwise ``Controller.step`` runs and its
+joint targets go out as a one-point JointTrajectory (time_from_start = one control period), its
+gripper events as a Float64 width. When no primitive runs (idle, done or failed) the node asks
+the action queue for the next symbol (/action_queue/next); `#` is the primitive that returns home.
+The executed-action state (JSON, latched) is republished on every change of symbol, phase or
+status.
+"""
+from __future__ import annotations
+
+import json
+import math
+import sys
+from dataclasses import dataclass
+
+import numpy as np
+from builtin_interfaces.msg import Duration
+from rclpy.node import Node
+from std_msgs.msg import Float64, String
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+from sil_common import contract
+from sil_common.msg_convert import MessageError, joint_state_to_arrays, stamp_to_ns
+from sil_common.node_utils import (ERROR, OK, Diagnostics, NodeConfigError, ThrottledLog,
+                                   contract_client, contract_publisher, contract_subscription,
+                                   declare_params_from_dataclass, run_node)
+
+from .controller import Controller, ControllerConfig, ObjectObs, Status
+from .library import all_ds_names, load_primitives, places_from_layout
+
+PRIMITIVE_KINDS = ("learned", "linear_baseline")
+
+
+@dataclass(frozen=True)
+class ControllerNodeConfig:
+    task: str = "C"
+    primitives_dir: str = "models/primitives"
+    #: "learned": the DS models in primitives_dir; "linear_baseline": x_dot = -k x for every
+    #: primitive (dsp_primitives.bench_controller.LinearDS), to test the graph without models
+    primitives: str = "learned"
+    max_input_age_s: float = 0.5     # joint state or object poses older than this: hold
+    poll_period_s: float = 0.25      # how often an idle controller asks the queue again
+
+    def __post_init__(self) -> None:
+        contract.task_spec(self.task)
+        if self.primitives not in PRIMITIVE_KINDS:
+            raise ValueError(f"ControllerNodeConfig.primitives must be one of {PRIMITIVE_KINDS}, "
+                             f"got {self.primitives!r}")
+        for k in ("max_input_age_s", "poll_period_s"):
+            v = getattr(self, k)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"ControllerNodeConfig.{k} must be > 0, got {v!r}")
+
+
+def pose_array_to_obs(msg) -> dict[str, ObjectObs]:
+    if len(msg.poses) != len(contract.PERCEIVED_OBJECTS):
+        raise MessageError(f"PoseArray has {len(msg.poses)} poses, expected "
+                           f"{len(contract.PERCEIVED_OBJECTS)} ({', '.join(contract.PERCEIVED_OBJECTS)})")
+    if msg.header.frame_id != contract.BASE_FRAME:
+        raise MessageError(f"PoseArray frame_id {msg.header.frame_id!r}, expected "
+                           f"{contract.BASE_FRAME!r}")
+    t = stamp_to_ns(msg.header.stamp) * 1e-9
+    out = {}
+    for name, p in zip(contract.PERCEIVED_OBJECTS, msg.poses):
+        pos = np.array([p.position.x, p.position.y, p.position.z])
+        quat = np.array([p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w])
+        visible = bool(np.all(np.isfinite(pos)) and np.all(np.isfinite(quat))
+                       and abs(np.linalg.norm(quat) - 1) < 1e-2)
+        out[name] = ObjectObs(pos, quat, t, visible)
+    return out
+
+
+class DspControllerNode(Node):
+    def __init__(self):
+        super().__init__("dsp_controller")
+        self.ncfg = declare_params_from_dataclass(self, ControllerNodeConfig)
+        self.ccfg = declare_params_from_dataclass(self, ControllerConfig, "controller.")
+        try:
+            if self.ncfg.primitives == "learned":
+                prims = load_primitives(self.ncfg.primitives_dir)
+            else:
+                from .bench_controller import LinearDS
+                prims = {n: LinearDS() for n in all_ds_names()}
+        except (FileNotFoundError, ValueError) as e:
+            self.get_logger().error(f"cannot load the primitives: {e}")
+            raise NodeConfigError(str(e)) from None
+        table = contract.symbol_table_for(self.ncfg.task).name
+        self.ctrl = Controller(prims, places_from_layout(), self.ccfg, table)
+        self.log = ThrottledLog(self)
+        self.diag = Diagnostics(self, expected_rate_hz=self.ccfg.rate_hz,
+                                max_input_age_s=self.ncfg.max_input_age_s)
+        self.pub_traj = contract_publisher(self, "joint_trajectory")
+        self.pub_grip = contract_publisher(self, "gripper_command")
+        self.pub_state = contract_publisher(self, "controller_state")
+        contract_subscription(self, "joint_states", self.on_joints)
+        contract_subscription(self, "object_poses", self.on_poses)
+        self.next_client, self._Req = contract_client(self, "next_action")
+        self.q9 = self.js_ns = self.objects = self.poses_ns = None
+        self._pending = None
+        self._last_poll = -1e9
+        self._state_key = None
+        self.executed: list[str] = []
+        self.holding = False
+        self.create_timer(self.ccfg.dt, self.tick)
+        self.publish_state("idle", "")
+        self.get_logger().info(f"dsp_controller: task {self.ncfg.task}, primitives "
+                               f"{self.ncfg.primitives} ({self.ncfg.primitives_dir})")
+
+    # -- inputs -----------------------------------------------------------------------------
+    def on_joints(self, msg) -> None:
+        try:
+            pos, _, _ = joint_state_to_arrays(msg, contract.ARM_JOINTS + contract.FINGER_JOINTS)
+        except MessageError as e:
+            self.log.warn("joints", f"dropped joint state: {e}")
+            return
+        self.q9, self.js_ns = pos, stamp_to_ns(msg.header.stamp)
+
+    def on_poses(self, msg) -> None:
+        try:
+            self.objects = pose_array_to_obs(msg)
+        except MessageError as e:
+            self.log.warn("poses", f"dropped object poses: {e}")
+            return
+        self.poses_ns = stamp_to_ns(msg.header.stamp)
+        self.diag.input(msg.header.stamp)
+
+    # -- the tick ---------------------------------------------------------------------------
+    def _stale(self, now_ns: int) -> str | None:
+        lim = self.ncfg.max_input_age_s
+        for what, ns in (("joint state", self.js_ns), ("object poses", self.poses_ns)):
+            if ns is None:
+                return f"no {what} yet"
+            if ns > now_ns + 1e8:
+                return f"{what} stamped in the future (clock reset?)"
+            if (now_ns - ns) * 1e-9 > lim:
+                return f"{what} is {(now_ns - ns) * 1e-9:.2f} s old > {lim} s"
+        return None
+
+    def tick(self) -> None:
+        now_ns = self.get_clock().now().nanoseconds
+        now = now_ns * 1e-9
+        self.diag.tick()
+        why = self._stale(now_ns)
+        if why:
+            if not self.holding:
+                self.get_logger().warning(f"HOLDING the arm (no motion commands): {why}")
+            self.holding = True
+            self.diag.set_status(ERROR, f"holding: {why}")
+            self.publish_state("hold_stale_input", why)
+            return
+        if self.holding:
+            self.get_logger().info("inputs fresh again: resuming")
+            self.holding = False
+            self.diag.set_status(OK)
+        if self.ctrl.status not in (Status.RUNNING, Status.HOLD):
+            self.request_next(now)
+        out = self.ctrl.step(now, self.q9, self.objects, self.js_ns * 1e-9)
+        if out.q_target is not None:
+            traj = JointTrajectory(joint_names=list(contract.ARM_JOINTS))
+            traj.header.stamp = self.get_clock().now().to_msg()
+            dt = self.ccfg.dt
+            traj.points = [JointTrajectoryPoint(
+                positions=[float(v) for v in out.q_target],
+                time_from_start=Duration(sec=int(dt), nanosec=int((dt % 1) * 1e9)))]
+            self.pub_traj.publish(traj)
+        if out.gripper is not None:
+            self.pub_grip.publish(Float64(data=float(out.gripper)))
+        if out.status.failed and out.message:
+            self.log.warn("failed", f"{out.symbol}: {out.status.value}: {out.message}")
+        self.publish_state(out.status.value, out.message, out.phase)
+
+    def request_next(self, now: float) -> None:
+        if self._pending is not None or now - self._last_poll < self.ncfg.poll_period_s:
+            return
+        if not self.next_client.service_is_ready():
+            self.log.warn("queue", "action queue service not available yet")
+            return
+        self._last_poll = now
+        self._pending = self.next_client.call_async(self._Req())
+        self._pending.add_done_callback(self.on_next)
+
+    def on_next(self, future) -> None:
+        self._pending = None
+        try:
+            res = future.result()
+        except Exception as e:  # noqa: BLE001 -- a failed call is retried on the next poll
+            self.log.warn("queue", f"next-action call failed: {e}")
+            return
+        if not res.success:
+            return
+        try:
+            self.ctrl.start(res.message)
+        except ValueError as e:
+            self.log.warn("start", f"cannot run symbol {res.message!r}: {e}")
+            return
+        self.executed.append(res.message)
+        self.get_logger().info(f"executing {res.message}")
+        self._last_poll = -1e9
+        self.publish_state(self.ctrl.status.value, "started")
+
+    def publish_state(self, status: str, message: str, phase: str | None = None) -> None:
+        symbol = self.ctrl.spec.symbol if self.ctrl.spec else None
+        key = (symbol, phase, status, len(self.executed))
+        if key == self._state_key:
+            return
+        self._state_key = key
+        self.pub_state.publish(String(data=json.dumps({
+            "symbol": symbol, "phase": phase, "status": status, "message": message,
+            "executed": self.executed[-50:], "stamp_ns": self.get_clock().now().nanoseconds})))
+        self.diag.set_value("symbol", symbol or "-")
+        self.diag.set_value("status", status)
+
+
+def main(args=None):
+    sys.exit(run_node(DspControllerNode, args))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,223 @@
+"""The PyBullet world as the hardware stand-in (docs/interfaces.md, "arm driver contract").
+
+It publishes what a real arm + RGB-D camera driver publishes (/clock aside) and accepts what
+ros2_control's joint_trajectory_controller and a gripper adapter accept. Physics advances in
+chunks of ``clock_steps`` physics steps from a wall-clock timer whose period follows ``rtf``;
+/clock is published after every chunk, so sim time is exactly what has been simulated and every
+other node (use_sim_time) follows it. When the machine cannot keep up, the achieved real-time
+factor drops (reported on /diagnostics); nothing is skipped.
+
+Sim-only extras (not part of the driver contract): /sim/reset, scenario events (a person moving
+things, fired by time or by the start of an action seen on /dsp_controller/state) and the
+ground-truth /sim/goal_status for evaluation, which no predictor or controller reads.
+"""
+from __future__ import annotations
+
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from rclpy.clock import ClockType
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
+
+from sil_common import contract
+from sil_common.msg_convert import (MessageError, K_to_camera_info, array_to_image,
+                                    arrays_to_joint_state, ns_to_stamp)
+from sil_common.node_utils import (Diagnostics, NodeConfigError, ThrottledLog,
+                                   contract_publisher, contract_service, contract_subscription,
+                                   declare_params_from_dataclass, run_node)
+
+from . import goals, scenario as scen
+from .world import World, WorldConfig
+
+
+@dataclass(frozen=True)
+class SimBridgeConfig:
+    task: str = "C"
+    scenario: str = ""          # scenario file (yaml/json); empty: sampled from ``seed``
+    seed: int = 0
+    rtf: float = 1.0            # target real-time factor (sim seconds per wall second)
+    clock_steps: int = 2        # physics steps per /clock tick (2 at 240 Hz: 120 Hz sim clock)
+    joint_state_steps: int = 4  # physics steps per /joint_states (4 at 240 Hz: 60 Hz)
+    goal_period_s: float = 1.0  # sim seconds between /sim/goal_status messages
+
+    def __post_init__(self) -> None:
+        contract.task_spec(self.task)
+        if not (math.isfinite(self.rtf) and 0.01 <= self.rtf <= 100.0):
+            raise ValueError(f"SimBridgeConfig.rtf must be in 0.01..100, got {self.rtf!r}")
+        for k in ("clock_steps", "joint_state_steps"):
+            if not 1 <= getattr(self, k) <= 240:
+                raise ValueError(f"SimBridgeConfig.{k} must be in 1..240, got {getattr(self, k)!r}")
+        if self.joint_state_steps % self.clock_steps:
+            raise ValueError(f"SimBridgeConfig.joint_state_steps ({self.joint_state_steps}) must "
+                             f"be a multiple of clock_steps ({self.clock_steps})")
+        if self.goal_period_s <= 0:
+            raise ValueError(f"SimBridgeConfig.goal_period_s must be > 0, got {self.goal_period_s!r}")
+
+
+def load_scenario(cfg: SimBridgeConfig) -> scen.Scenario:
+    if cfg.scenario:
+        s = scen.load(cfg.scenario)
+        if s.task != cfg.task:
+            raise ValueError(f"scenario file {cfg.scenario} is for task {s.task}, the bridge runs "
+                             f"task {cfg.task}")
+        return s
+    return scen.sample_scenario(cfg.task, np.random.default_rng(cfg.seed))
+
+
+class SimBridgeNode(Node):
+    def __init__(self):
+        super().__init__("sim_bridge")
+        self.cfg = declare_params_from_dataclass(self, SimBridgeConfig)
+        try:
+            self.scenario = load_scenario(self.cfg)
+        except ValueError as e:
+            self.get_logger().error(str(e))
+            raise NodeConfigError(str(e)) from None
+        self.world = World(WorldConfig())
+        self.world.reset(self.scenario)
+        if self.cfg.clock_steps > self.world.config.steps_per_frame or \
+                self.world.config.steps_per_frame % self.cfg.clock_steps:
+            msg = (f"clock_steps {self.cfg.clock_steps} must divide the camera period of "
+                   f"{self.world.config.steps_per_frame} physics steps")
+            self.get_logger().error(msg)
+            raise NodeConfigError(msg)
+        self.log = ThrottledLog(self)
+        self.pub_clock = contract_publisher(self, "clock")
+        self.pub_js = contract_publisher(self, "joint_states")
+        self.pub_rgb = contract_publisher(self, "color_image")
+        self.pub_depth = contract_publisher(self, "depth_image")
+        self.pub_info = contract_publisher(self, "color_info")
+        self.pub_goal = contract_publisher(self, "sim_goal_status")
+        contract_subscription(self, "joint_trajectory", self.on_trajectory)
+        contract_subscription(self, "gripper_command", self.on_gripper)
+        contract_subscription(self, "controller_state", self.on_controller_state)
+        contract_service(self, "sim_reset", self.on_reset)
+        # The bridge's own clock must be wall time: it is what /clock is made from.
+        self.diag = Diagnostics(self, expected_rate_hz=None, period_s=1.0)
+        self._names = list(contract.ARM_JOINTS + contract.FINGER_JOINTS)
+        self._last_action = None
+        self._goal_t = -1e9
+        self._reached_at = None
+        self._wall0, self._sim0 = time.monotonic(), 0.0
+        period = self.cfg.clock_steps / self.world.config.physics_hz / self.cfg.rtf
+        self.create_timer(period, self.tick, clock=self._wall_clock())
+        self.publish_clock()
+        self.publish_camera()
+        self.get_logger().info(
+            f"sim_bridge: task {self.cfg.task}, scenario "
+            f"{self.cfg.scenario or f'sampled (seed {self.cfg.seed})'}, door {self.scenario.door}, "
+            f"objects {', '.join(f'{n}@{p.region}' for n, p in self.scenario.objects.items())}, "
+            f"rtf {self.cfg.rtf}")
+
+    def _wall_clock(self):
+        from rclpy.clock import Clock as RclClock
+        return RclClock(clock_type=ClockType.STEADY_TIME)
+
+    # -- time -------------------------------------------------------------------------------
+    def _stamp(self):
+        return ns_to_stamp(int(round(self.world.sim_time * 1e9)))
+
+    def publish_clock(self) -> None:
+        self.pub_clock.publish(Clock(clock=self._stamp()))
+
+    def tick(self) -> None:
+        w = self.world
+        w.step(self.cfg.clock_steps)
+        self.publish_clock()
+        if w.step_count % self.cfg.joint_state_steps == 0:
+            self.pub_js.publish(arrays_to_joint_state(self._names, w.joint_positions(),
+                                                      w.joint_velocities(), stamp=self._stamp()))
+        if w.step_count % w.config.steps_per_frame == 0:
+            self.publish_camera()
+        if w.sim_time - self._goal_t >= self.cfg.goal_period_s:
+            self.publish_goal()
+        self.diag.tick()
+        wall = time.monotonic() - self._wall0
+        if wall > 1.0:
+            self.diag.set_value("rtf", f"{(w.sim_time - self._sim0) / wall:.3f}")
+        self.diag.set_value("sim_time_s", f"{w.sim_time:.3f}")
+
+    def publish_camera(self) -> None:
+        f = self.world.render()
+        stamp, frame = self._stamp(), contract.CAMERA_FRAME
+        h, w = f.depth.shape
+        self.pub_rgb.publish(array_to_image(f.rgb, "rgb8", stamp, frame))
+        self.pub_depth.publish(array_to_image(f.depth.astype(np.float32), "32FC1", stamp, frame))
+        self.pub_info.publish(K_to_camera_info(f.K, w, h, stamp, frame))
+
+    def publish_goal(self) -> None:
+        self._goal_t = self.world.sim_time
+        reached = bool(goals.goal_reached(self.cfg.task, self.world))
+        if reached and self._reached_at is None:
+            self._reached_at = self.world.sim_time
+        self.pub_goal.publish(String(data=json.dumps({
+            "task": self.cfg.task, "goal_reached": reached, "sim_time": round(self.world.sim_time, 3),
+            "first_reached_at": self._reached_at, "grasped": self.world.grasped_object()})))
+
+    # -- commands ---------------------------------------------------------------------------
+    def on_trajectory(self, msg) -> None:
+        try:
+            names = list(msg.joint_names)
+            unknown = [n for n in names if n not in contract.ARM_JOINTS]
+            missing = [n for n in contract.ARM_JOINTS if n not in names]
+            if unknown or missing:
+                raise MessageError(f"JointTrajectory joint_names {names}: unknown {unknown}, "
+                                   f"missing {missing}")
+            if not msg.points:
+                raise MessageError("JointTrajectory has no points")
+            pos = np.asarray(msg.points[0].positions, dtype=float)
+            if pos.shape != (len(names),) or not np.all(np.isfinite(pos)):
+                raise MessageError(f"JointTrajectory point 0 positions {pos.tolist()} are not "
+                                   f"{len(names)} finite values")
+            q7 = pos[[names.index(n) for n in contract.ARM_JOINTS]]
+            self.world.set_arm_joint_targets(q7)
+        except (MessageError, ValueError) as e:
+            self.log.warn("trajectory", f"dropped arm command: {e}")
+            return
+        self.diag.input()
+
+    def on_gripper(self, msg) -> None:
+        width = float(msg.data)
+        if not (math.isfinite(width) and 0.0 <= width <= contract.GRIPPER_MAX_WIDTH + 1e-9):
+            self.log.warn("gripper", f"dropped gripper command {width!r}: width must be in "
+                                     f"0..{contract.GRIPPER_MAX_WIDTH} m")
+            return
+        self.world.set_gripper(width)
+
+    def on_controller_state(self, msg) -> None:
+        try:
+            symbol = json.loads(msg.data).get("symbol")
+        except (json.JSONDecodeError, AttributeError) as e:
+            self.log.warn("state", f"dropped controller state: {e}")
+            return
+        if symbol and symbol != self._last_action:
+            self.world.notify_action_started(symbol)
+        self._last_action = symbol
+
+    def on_reset(self, request, response):
+        self.world.reset(self.scenario)
+        self._reached_at, self._goal_t, self._last_action = None, -1e9, None
+        self._wall0, self._sim0 = time.monotonic(), 0.0
+        self.publish_clock()
+        response.success, response.message = True, "world reset to the scenario; sim time 0"
+        self.get_logger().info(response.message)
+        return response
+
+    def destroy_node(self):
+        self.world.close()
+        return super().destroy_node()
+
+
+def main(args=None):
+    sys.exit(run_node(SimBridgeNode, args))
+
+
+if __name__ == "__main__":
+    main()

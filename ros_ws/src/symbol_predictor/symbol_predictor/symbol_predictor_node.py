@@ -1,0 +1,127 @@
+"""The symbol loop: embeddings in, the next action symbol (k = 1) out at 2 Hz of sim time.
+
+Every embedding (10 Hz, one per camera frame) is stepped through
+``streaming.StreamingPredictor``, the class the offline evaluation uses, so the model sees
+frames at the rate it was trained on. A symbol is published for the first frame of each
+1/publish_hz period of its stamp (every 5th frame at 10 Hz), right when that frame's embedding
+arrives: the camera-to-symbol latency is embedding + one model step, not a timer's wait.
+
+Outputs: /symbol_predictor/symbol (std_msgs/String, the bare symbol: readable in an echo) and
+/symbol_predictor/symbol_stamped (std_msgs/Header: stamp = the source camera frame's stamp,
+frame_id = the symbol), which the action queue reads.
+"""
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from rclpy.node import Node
+from std_msgs.msg import Header, String
+
+from sil_common import contract
+from sil_common.msg_convert import MessageError, image_to_array, stamp_to_ns
+from sil_common.node_utils import (Diagnostics, NodeConfigError, ThrottledLog,
+                                   contract_publisher, contract_subscription,
+                                   declare_params_from_dataclass, run_node)
+
+from .embedding_node import load_model
+from .postprocess import FlickerConfig
+from .streaming import StreamingPredictor
+
+
+@dataclass(frozen=True)
+class PredictorNodeConfig:
+    model_path: str = ""            # empty: models/<task>/seq2seq_sl20.pt
+    task: str = "C"
+    publish_hz: float = contract.SYMBOL_HZ
+    flicker_min_len: int = 0        # 0: no flicker filter; else FlickerConfig.min_len
+    flicker_threshold: float = 0.5
+    threads: int = 1
+
+    def __post_init__(self) -> None:
+        contract.task_spec(self.task)
+        if not self.model_path:
+            object.__setattr__(self, "model_path", f"models/{self.task}/seq2seq_sl20.pt")
+        if not 0 < self.publish_hz <= contract.CAMERA_HZ:
+            raise ValueError(f"PredictorNodeConfig.publish_hz must be in (0, "
+                             f"{contract.CAMERA_HZ}], got {self.publish_hz!r}")
+        if self.flicker_min_len < 0:
+            raise ValueError(f"PredictorNodeConfig.flicker_min_len must be >= 0, got "
+                             f"{self.flicker_min_len!r}")
+        if not 1 <= self.threads <= 64:
+            raise ValueError(f"PredictorNodeConfig.threads must be in 1..64, got {self.threads!r}")
+
+    def flicker(self) -> FlickerConfig | None:
+        return (FlickerConfig(self.flicker_threshold, self.flicker_min_len)
+                if self.flicker_min_len else None)
+
+
+class SymbolPredictorNode(Node):
+    def __init__(self):
+        super().__init__("symbol_predictor")
+        self.cfg = declare_params_from_dataclass(self, PredictorNodeConfig)
+        torch.set_num_threads(self.cfg.threads)
+        model, self.meta = load_model(self, self.cfg.model_path, ("seq2seq", "attn_lstm", "tcn"))
+        self.table = contract.symbol_table_for(self.cfg.task)
+        if model.cfg.n_symbols != len(self.table):
+            msg = (f"model {self.cfg.model_path} predicts {model.cfg.n_symbols} symbols; task "
+                   f"{self.cfg.task} uses the {len(self.table)}-symbol {self.table.name} table")
+            self.get_logger().error(msg)
+            raise NodeConfigError(msg)
+        task = (contract.MANIP_TASKS.index(self.cfg.task) if model.cfg.n_tasks else None)
+        try:
+            self.sp = StreamingPredictor(model, 1, task, self.cfg.flicker())
+        except ValueError as e:
+            self.get_logger().error(f"model {self.cfg.model_path}: {e}")
+            raise NodeConfigError(str(e)) from None
+        self.dim = model.cfg.embed_dim
+        self.log = ThrottledLog(self)
+        self.diag = Diagnostics(self, expected_rate_hz=self.cfg.publish_hz, max_input_age_s=0.5)
+        self.pub = contract_publisher(self, "symbol")
+        self.pub_stamped = contract_publisher(self, "symbol_stamped")
+        contract_subscription(self, "embedding", self.on_embedding)
+        self._last_ns, self._last_slot = -1, None
+        self.get_logger().info(f"symbol_predictor: {self.cfg.model_path} (task {self.cfg.task}, "
+                               f"SL {model.cfg.window}, flicker {self.cfg.flicker()})")
+
+    def on_embedding(self, msg) -> None:
+        try:
+            emb = image_to_array(msg, "32FC1").ravel()
+            if emb.shape != (self.dim,) or not np.all(np.isfinite(emb)):
+                raise MessageError(f"embedding must be {self.dim} finite floats, got "
+                                   f"{emb.shape[0]} values (finite: {bool(np.all(np.isfinite(emb)))})")
+        except MessageError as e:
+            self.log.warn("embedding", f"dropped embedding: {e}")
+            return
+        ns = stamp_to_ns(msg.header.stamp)
+        if ns <= self._last_ns:
+            if ns < self._last_ns:          # the clock went back (world reset): a new episode
+                self.get_logger().info("stamps went back in time: predictor reset")
+                self.sp.reset()
+                self._last_slot = None
+            else:
+                return                      # a duplicate frame
+        self._last_ns = ns
+        self.diag.input(msg.header.stamp)
+        index = int(self.sp.step(emb[None])[0])
+        slot = int(ns * 1e-9 * self.cfg.publish_hz)
+        if slot == self._last_slot or index < 0:    # index -1: flicker filter has no symbol yet
+            return
+        self._last_slot = slot
+        symbol = self.table.symbol(index)
+        self.pub.publish(String(data=symbol))
+        self.pub_stamped.publish(Header(stamp=msg.header.stamp, frame_id=symbol))
+        self.diag.latency_from(msg.header.stamp)
+        self.diag.set_value("symbol", symbol)
+        self.diag.set_value("p_max", f"{float(self.sp.probs[0].max()):.3f}")
+        self.diag.tick()
+
+
+def main(args=None):
+    sys.exit(run_node(SymbolPredictorNode, args))
+
+
+if __name__ == "__main__":
+    main()
