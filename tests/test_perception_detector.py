@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from perception.calibration import default_calibration
-from perception.detector import ALL_OBJECTS, Detector, ObjectEstimate, PerceptionConfig
+from perception.detector import (ALL_OBJECTS, REASONS, Detector, ObjectEstimate,
+                                 PerceptionConfig)
 
 SCENES = {
     "front": {"task": "C", "door": "open", "objects": {
@@ -64,7 +65,7 @@ def test_manipulation_objects_within_1cm(frames, det):
             e = est[name]
             assert e.visible, (key, name, e)
             assert np.linalg.norm(e.pos - truth[name][0]) < 0.01, (key, name, e.pos, truth[name])
-            assert e.stamp == f.stamp and e.pixels >= det.config.min_pixels
+            assert e.stamp == f.stamp and e.pixels >= det.config.min_pixels and e.reason == ""
             assert 0 < e.confidence <= 1
         # Upright cup: its yaw is reported modulo its 90 degree symmetry.
         d = (_yaw(est["cup"].quat) - _yaw(truth["cup"][1]) + math.pi / 4) % (math.pi / 2) \
@@ -77,7 +78,7 @@ def test_manipulation_objects_within_1cm(frames, det):
 def test_ball_in_closed_cabinet_is_not_visible(frames, det):
     f, _ = frames["ball_shut_in"]
     e = det.detect_frame(f)["ball"]
-    assert not e.visible and e.pixels == 0
+    assert not e.visible and e.pixels == 0 and e.reason == "few pixels"
     assert np.all(np.isnan(e.pos)) and np.all(np.isnan(e.quat))
 
 
@@ -139,6 +140,7 @@ def test_blank_and_garbage_images_give_all_not_visible(det, frames):
         est = det.detect(rgb, depth, f.K, f.T_base_camera, 3.0)
         assert set(est) == set(ALL_OBJECTS)
         assert not any(e.visible for e in est.values()), {n: e.pixels for n, e in est.items()}
+        assert all(e.reason in REASONS for e in est.values())
         assert all(isinstance(e, ObjectEstimate) and e.stamp == 3.0 for e in est.values())
 
 

@@ -177,3 +177,22 @@ def test_colour_range_wraps_hue():
     red = ColourRange(178.0, 4.0, (100, 255), (50, 255))
     hsv = np.array([[[1, 200, 200], [176, 200, 200], [8, 200, 200], [178, 50, 200]]], np.uint8)
     assert red.mask(hsv).tolist() == [[True, True, False, False]]
+
+
+def test_detector_handle_needs_its_tip():
+    """The handle's position along the bar comes from its tip: seen whole it is exact; with an
+    occluder in front of the tip it is not visible (the occluder's edge is no tip)."""
+    det = Detector(PerceptionConfig(calibration=Calibration(default_calibration().colours),
+                                    objects=("handle",)))
+    size = np.array(det.config.handle_size)
+    centre = np.array([0.5355, 0.09, 0.25])
+    bar = ("box", (centre - size / 2, centre + size / 2), (20, 20, 24))
+    rgb, depth = render([bar])
+    e = det.detect(rgb, depth, K, T_BC)["handle"]
+    assert e.visible and np.linalg.norm(e.pos - centre) < 2e-3, e
+    tip = centre - (size[0] / 2, 0, 0)
+    p = EYE + 0.8 * (tip - EYE) + (0.01, 0, 0)       # covers the tip and 2 cm of the bar
+    cover = ("box", (p - 0.02, p + 0.02), (230, 230, 230))
+    rgb, depth = render([bar, cover])
+    e = det.detect(rgb, depth, K, T_BC)["handle"]
+    assert not e.visible and e.reason == "bar end hidden" and e.pixels > 0, e

@@ -12,7 +12,7 @@ from perception.smoothing import PoseSmoother, SmoothingConfig
 
 def est(x, t, yaw=0.0, visible=True):
     if not visible:
-        return {"ball": ObjectEstimate.unseen("ball", t)}
+        return {"ball": ObjectEstimate.unseen("ball", t, "few pixels")}
     return {"ball": ObjectEstimate("ball", np.array([x, 0.0, 0.02]), yaw_quat(yaw), True, 20, t)}
 
 

@@ -119,6 +119,60 @@ def _num(v):
     return None if isinstance(v, float) and not math.isfinite(v) else round(v, 4)
 
 
+def run_demos(n: int, seed: int, det: Detector) -> tuple[list, list, int]:
+    """The detector on every frame of scripted demonstrations (arm moving, objects grasped and
+    carried, the door sliding; float16 depth as recorded). No segmentation there, so scored:
+    the error of every visible report, and false visible where the object is certainly hidden
+    (inside the cabinet with the door shut). Returns (rows, per-frame ms, failed demos)."""
+    from sil_common import task_model
+    from sim_bridge import assets
+    from sim_bridge.demonstrator import record_episode
+
+    from .truth import sample_scene
+    rng = np.random.default_rng(seed + 7919)
+    rows, ms, failed = [], [], 0
+    closed_handle_y = assets.DOOR_Y_CLOSED + assets.HANDLE_DY
+    for k in tqdm(range(n), desc="demonstrations"):
+        task = contract.MANIP_TASKS[k % len(contract.MANIP_TASKS)]
+        sc = sample_scene(task, rng)
+        plan = task_model.plan(task, task_model.state_from_scenario(sc.to_dict()), rng)
+        rec = record_episode(sc, plan, int(rng.integers(1 << 30)))
+        if rec is None or rec.depth is None:
+            failed += 1
+            continue
+        for i in range(len(rec.labels)):
+            t0 = time.thread_time()
+            est = det.detect(rec.rgb[i], rec.depth[i].astype(np.float32), rec.K,
+                             rec.T_base_camera, float(rec.stamps[i]))
+            ms.append(((time.thread_time() - t0) * 1e3, float("nan")))
+            shut = abs(rec.object_poses["handle"][i][1] - closed_handle_y) < 0.01
+            for name in contract.MANIP_OBJECTS:
+                pose = rec.object_poses[name][i]
+                e = est[name]
+                inside = name != "handle" and pose[0] > assets.CAB_FRONT
+                row = dict(obj=name, label=rec.labels[i], task=task, visible=e.visible,
+                           cls="hidden" if inside and shut else "any")
+                if e.visible:
+                    row["err_cm"] = float(np.linalg.norm(e.pos - pose[:3]) * 100)
+                rows.append(row)
+    return rows, ms, failed
+
+
+def summarise_demos(rows) -> dict:
+    out = {}
+    for n in contract.MANIP_OBJECTS:
+        r = [x for x in rows if x["obj"] == n]
+        err = [x["err_cm"] for x in r if x["visible"]]
+        hid = [x for x in r if x["cls"] == "hidden"]
+        out[n] = dict(frames=len(r), reported_visible=len(err) / max(1, len(r)),
+                      err_cm_median=_pct(err, 50), err_cm_p90=_pct(err, 90),
+                      err_cm_p99=_pct(err, 99), within_1cm=(float(np.mean(np.array(err) <= 1))
+                                                            if err else float("nan")),
+                      n_hidden=len(hid), false_visible=(sum(x["visible"] for x in hid) / len(hid)
+                                                        if hid else float("nan")))
+    return out
+
+
 def _pct(a, q):
     return float(np.percentile(a, q)) if len(a) else float("nan")
 
@@ -203,10 +257,14 @@ def main(argv=None) -> int:
                     help="depth noise sd at 1 m (m), growing with range squared")
     ap.add_argument("--arm-prob", type=float, default=0.6,
                     help="fraction of scenes with the arm in a random working posture")
+    ap.add_argument("--demos", type=int, default=4,
+                    help="scripted demonstrations (one per manipulation task in turn) to run "
+                         "the detector on every frame of")
     ap.add_argument("--png", default="runs/bench_perception.png")
     a = ap.parse_args(argv)
-    if a.scenes < 1 or not 0 <= a.arm_prob <= 1 or not 0 <= a.depth_noise < 0.05:
-        ap.error("need --scenes >= 1, --arm-prob in [0, 1], --depth-noise in [0, 0.05)")
+    if a.scenes < 1 or a.demos < 0 or not 0 <= a.arm_prob <= 1 or not 0 <= a.depth_noise < 0.05:
+        ap.error("need --scenes >= 1, --demos >= 0, --arm-prob in [0, 1], "
+                 "--depth-noise in [0, 0.05)")
     rows, ms, samples = run(a.scenes, a.seed, a.depth_noise, a.arm_prob, Path(a.png))
     per, overall = summarise(rows, ms)
     print(f"{'object':13s} {'vis':>4s} {'det%':>6s} {'hid':>4s} {'falseV%':>7s} {'part':>4s} "
@@ -222,6 +280,19 @@ def main(argv=None) -> int:
           f"{100 * overall['detection_rate']:.1f}%, false visible "
           f"{100 * overall['false_visible']:.2f}%; {overall['ms_per_frame']:.1f} ms CPU/frame "
           f"(p90 {overall['ms_per_frame_p90']:.1f}; wall {overall['wall_ms_per_frame']:.1f})")
+    demo = {}
+    if a.demos:
+        drows, dms, failed = run_demos(a.demos, a.seed, Detector(PerceptionConfig(
+            objects=contract.MANIP_OBJECTS)))
+        demo = summarise_demos(drows)
+        print(f"demonstrations: {a.demos - failed} run ({failed} failed), {len(dms)} frames, "
+              f"{_pct([m[0] for m in dms], 50):.1f} ms CPU/frame (manipulation objects only)")
+        print(f"{'object':8s} {'frames':>6s} {'visible%':>8s} {'med cm':>7s} {'p90 cm':>7s} "
+              f"{'p99 cm':>7s} {'<=1cm%':>7s} {'shut in':>7s} {'falseV%':>7s}")
+        for n, d in demo.items():
+            print(f"{n:8s} {d['frames']:6d} {100 * d['reported_visible']:8.1f} "
+                  f"{d['err_cm_median']:7.2f} {d['err_cm_p90']:7.2f} {d['err_cm_p99']:7.2f} "
+                  f"{100 * d['within_1cm']:7.1f} {d['n_hidden']:7d} {100 * d['false_visible']:7.1f}")
     plot(rows, samples, Path(a.png))
     print(f"figure: {a.png}")
     headline = {"scenes": a.scenes, "depth_noise": a.depth_noise,
@@ -229,6 +300,9 @@ def main(argv=None) -> int:
     for n, s in per.items():
         for k in ("pos_err_cm_median", "pos_err_cm_p90", "detection_rate", "false_visible"):
             headline[f"{n}_{k}"] = _num(s[k])
+    for n, d in demo.items():
+        for k in ("err_cm_p90", "within_1cm", "reported_visible", "false_visible"):
+            headline[f"demo_{n}_{k}"] = _num(d[k])
     print(json.dumps(headline))
     return 0
 

@@ -142,13 +142,19 @@ class ObjectEstimate:
     confidence: float = 0.0    # 0..1: visible area relative to the threshold, times fit quality
     fit_rms: float = float("nan")   # metres
     sigma: float = float("nan")     # metres: the fit's largest position standard deviation
+    reason: str = ""                # why not visible (one of REASONS), "" when visible
 
     @classmethod
-    def unseen(cls, name: str, stamp: float, pixels: int = 0, fit_rms: float = float("nan"),
-               sigma: float = float("nan")) -> "ObjectEstimate":
+    def unseen(cls, name: str, stamp: float, reason: str, pixels: int = 0,
+               fit_rms: float = float("nan"), sigma: float = float("nan")) -> "ObjectEstimate":
         """Not visible; the rejected fit's rms and sigma stay for diagnostics."""
         return cls(name, np.full(3, np.nan), np.full(4, np.nan), False, int(pixels), stamp,
-                   0.0, fit_rms, sigma)
+                   0.0, fit_rms, sigma, reason)
+
+
+#: Why an object is reported not visible, in the order the gates are checked.
+REASONS = ("few pixels", "small area", "bar end hidden", "top face hidden", "poor fit",
+           "pose unconstrained")
 
 
 def _occluded(point: np.ndarray, depth: np.ndarray, K: np.ndarray, T: np.ndarray,
@@ -225,19 +231,22 @@ class Detector:
             mask = c.calibration.colours[name].mask(hsv) & valid
             v, u = self._blob(mask)
             if len(u) < c.min_pixels:
-                out[name] = ObjectEstimate.unseen(name, stamp, len(u))
+                out[name] = ObjectEstimate.unseen(name, stamp, "few pixels", len(u))
                 continue
             d = depth[v, u]
             area_cm2 = float(np.sum((d / K[0, 0]) * (d / K[1, 1]))) * 1e4
             pts = geo.backproject(u, v, d, K, T)
             dm = float(np.median(d))
             noise = c.depth_noise * dm * dm          # this blob's expected point noise
-            pos, quat, rms, sigma = self._estimate(name, pts, (depth, K, T), dm / K[0, 0],
-                                                   max(c.fit_scale, noise))
+            pos, quat, rms, sigma, why = self._estimate(name, pts, (depth, K, T), dm / K[0, 0],
+                                                        max(c.fit_scale, noise))
             need, max_rms = c.min_area_cm2[_kind(name)], c.max_fit_rms + 2 * noise
-            if (area_cm2 < need or not rms <= max_rms or not sigma <= c.max_pos_sigma
-                    or not np.all(np.isfinite(pos))):
-                out[name] = ObjectEstimate.unseen(name, stamp, len(u), rms, sigma)
+            why = ("small area" if area_cm2 < need else why or
+                   ("poor fit" if not rms <= max_rms else
+                    "pose unconstrained" if not (sigma <= c.max_pos_sigma
+                                                 and np.all(np.isfinite(pos))) else ""))
+            if why:
+                out[name] = ObjectEstimate.unseen(name, stamp, why, len(u), rms, sigma)
                 continue
             conf = min(1.0, area_cm2 / (3.0 * max(need, 1e-6))) * max(0.0, 1 - rms / max_rms)
             out[name] = ObjectEstimate(name, pos, quat, True, len(u), stamp, conf, rms, sigma)
@@ -267,17 +276,17 @@ class Detector:
         return np.nonzero((labels == best) & mask)
 
     def _estimate(self, name: str, pts: np.ndarray, view, pixel_m: float, scale: float):
-        """(pos, quat, fit rms, position sigma) from the blob's base-frame points: a closed-form or searched
+        """(pos, quat, fit rms, position sigma, reason not to trust it or "") from the blob's base-frame points: a closed-form or searched
         start, then a robust fit of the object's exact shape to all its visible points."""
         c = self.config
         eye = view[2][:3, 3]
         if name == "ball":
             centre, rms, sigma = geo.fit_sphere(pts, c.ball_radius, eye, scale)
-            return centre, np.array([0.0, 0.0, 0.0, 1.0]), rms, sigma
+            return centre, np.array([0.0, 0.0, 0.0, 1.0]), rms, sigma, ""
         z_top = float(np.percentile(pts[:, 2], 98))
         # Noise blurs the top face's height: widen the band by about two sd.
         top = pts[pts[:, 2] > z_top - c.top_tol - 2 * max(0.0, scale - c.fit_scale)]
-        free, ok = (True, True, True, True), True
+        free, why = (True, True, True, True), ""
         if name == "cup":
             xy, yaw, _ = geo.fit_square_xy(pts[:, :2], (c.cup_outer - c.cup_wall) / 2, scale)
             x0, period = (xy[0], xy[1], z_top - c.cup_height, yaw), math.pi / 2
@@ -296,17 +305,19 @@ class Detector:
             tip = centre - 0.5 * c.handle_size[0] * axis
             # Seen whole (extent = length, to a pixel), or its tip has free space beyond it.
             extent = np.ptp(along)
-            ok = extent >= c.min_extent * c.handle_size[0] and (
-                extent >= c.handle_size[0] - 1.5 * pixel_m
-                or not _occluded(tip - c.tip_clearance * axis, *view))
+            if extent < c.min_extent * c.handle_size[0] or (
+                    extent < c.handle_size[0] - 1.5 * pixel_m
+                    and _occluded(tip - c.tip_clearance * axis, *view)):
+                why = "bar end hidden"
         else:
             period = self._period[name]
             yaw, _, coverage = geo.fit_footprint_yaw(top[:, :2], c.block_cells[name],
                                                      c.block_unit, period)
             xy = top[:, :2].mean(axis=0)
             x0 = (xy[0], xy[1], z_top - c.block_height / 2, yaw)
-            ok = coverage <= c.max_uncovered_px * pixel_m
+            if coverage > c.max_uncovered_px * pixel_m:
+                why = "top face hidden"
         x, rms, sigma = geo.fit_boxes(pts, *self._boxes[name], x0, free=free, scale=scale,
                                       hops=c.cup_wall if name == "cup" else 0.0)
         yaw = x[3] if period is None else (x[3] + period / 2) % period - period / 2
-        return x[:3], geo.yaw_quat(yaw), rms, (sigma if ok else float("inf"))
+        return x[:3], geo.yaw_quat(yaw), rms, sigma, why
