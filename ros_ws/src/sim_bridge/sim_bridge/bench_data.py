@@ -3,7 +3,8 @@
     python -m sim_bridge.bench_data --episodes 10 --jobs 2 [--tasks C ABC ...] [--seed 0]
 
 Prints a per-task table and ends with ONE JSON line of headline figures. Throughput counts
-everything an episode costs (physics, IK, rendering RGB-D at the default resolution, recording).
+everything an episode costs (physics, IK, rendering RGB-D at the default resolution, recording),
+in wall time and in CPU time (the latter is what counts on cores shared with other work).
 """
 from __future__ import annotations
 
@@ -26,12 +27,12 @@ def _one(job: tuple[str, int]) -> dict:
     rng = np.random.default_rng(seed)
     sc = sample_scenario(task, rng)
     plan = task_model.plan(task, task_model.state_from_scenario(sc.to_dict()), rng)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     rec = demonstrator.record_episode(sc, plan, seed)
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     d = next(iter(demonstrator._CACHE.values()))
     return {"task": task, "ok": rec is not None, "frames": rec.length if rec else len(d.rec),
-            "wall_s": wall, "error": None if rec else d.last_error, "plan": "".join(plan)}
+            "wall_s": wall, "cpu_s": cpu, "error": None if rec else d.last_error, "plan": "".join(plan)}
 
 
 def main(argv=None) -> dict:
@@ -54,16 +55,19 @@ def main(argv=None) -> dict:
             results.append(r)
     wall = time.perf_counter() - t0
     per_task = {}
-    print(f"{'task':8s} {'success':>9s} {'frames':>8s} {'len range':>11s} {'fps/proc':>9s}")
+    print(f"{'task':8s} {'success':>9s} {'frames':>8s} {'len range':>11s} {'fps/proc':>9s} "
+          f"{'fps/cpu':>8s}")
     for t in a.tasks:
         rs = [r for r in results if r["task"] == t]
         ok = [r for r in rs if r["ok"]]
         lens = [r["frames"] for r in ok] or [0]
         fps = sum(r["frames"] for r in rs) / max(1e-9, sum(r["wall_s"] for r in rs))
+        fps_cpu = sum(r["frames"] for r in rs) / max(1e-9, sum(r["cpu_s"] for r in rs))
         per_task[t] = {"success": len(ok) / len(rs), "n": len(rs), "min_len": min(lens),
-                       "max_len": max(lens), "fps_per_process": round(fps, 1)}
+                       "max_len": max(lens), "fps_per_process": round(fps, 1),
+                       "fps_per_cpu_s": round(fps_cpu, 1)}
         print(f"{t:8s} {len(ok):4d}/{len(rs):<4d} {sum(lens):8d} {min(lens):5d}-{max(lens):<5d} "
-              f"{fps:9.1f}")
+              f"{fps:9.1f} {fps_cpu:8.1f}")
         for err, n in Counter(r["error"] for r in rs if not r["ok"]).most_common(3):
             print(f"           {n} x {err}")
     frames = sum(r["frames"] for r in results)
@@ -72,6 +76,9 @@ def main(argv=None) -> dict:
             "success": {t: v["success"] for t, v in per_task.items()},
             "frames": frames, "frames_per_s": round(frames / wall, 1),
             "frames_per_s_per_process": round(frames / sum(r["wall_s"] for r in results), 1),
+            # CPU time does not depend on what else shares the cores: frames per CPU second
+            # times the core count is the throughput the machine gives when it is ours alone.
+            "frames_per_cpu_s": round(frames / sum(r["cpu_s"] for r in results), 1),
             "jobs": a.jobs}
     print(json.dumps(head))
     return head
