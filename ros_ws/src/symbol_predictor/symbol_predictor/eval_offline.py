@@ -210,7 +210,9 @@ def render_markdown(res: dict, title: str) -> str:
                     continue
                 name = MODEL_LABEL[family] + (" +filter" if filt == "filtered" else "")
                 vals = [_fmt(m[k]) for k in EXTRA_METRICS[:5]]
-                vals += [f"{m['over_segmentation']:.2f}", f"{m['switch_delay']:.1f}"]
+                d = m["switch_delay"]
+                vals += [f"{m['over_segmentation']:.2f}", "-" if d is None or np.isnan(d)
+                         else f"{d:.1f}"]
                 L.append(f"| {name} | {ROW_NAME[task]} | " + " | ".join(vals) + " |")
     if res["seeds"]:
         L += ["", "## Headline model over training seeds (seq2seq, ABCDEF, SL20)", "",

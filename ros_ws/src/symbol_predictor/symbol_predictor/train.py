@@ -315,7 +315,10 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2],
                     help="training seeds of the headline model (ABCDEF SL20 seq2seq)")
     ap.add_argument("--no-multitask", action="store_true")
-    ap.add_argument("--epochs", type=int, default=FitConfig.epochs)
+    ap.add_argument("--epochs", type=int, default=FitConfig.epochs,
+                    help="epochs of each sequence model")
+    ap.add_argument("--steps", type=int, default=FitConfig.max_steps_per_epoch,
+                    help="at most this many mini-batches per sequence-model epoch (0: all)")
     ap.add_argument("--cnn-epochs", type=int, default=TrainConfig.cnn.epochs)
     ap.add_argument("--threads", type=int, default=2)
     a = ap.parse_args(argv)
@@ -326,7 +329,8 @@ def main(argv=None) -> int:
         cfg = TrainConfig(tasks=tuple(a.tasks), windows=tuple(a.windows), kinds=tuple(a.kinds),
                           multitask=not a.no_multitask, headline_seeds=tuple(a.seeds),
                           cnn=replace(TrainConfig.cnn, epochs=a.cnn_epochs),
-                          seq=replace(FitConfig(), epochs=a.epochs))
+                          seq=replace(FitConfig(), epochs=a.epochs,
+                                      max_steps_per_epoch=a.steps))
     except (ValueError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
