@@ -1,12 +1,12 @@
 """Benchmark of the 20 Hz controller core in the PyBullet world (no ROS).
 
-Random scenes per task; the task planner's action order, each action preceded by its approach
-symbol, then ``#``; every symbol run by ``Controller`` until it ends. Reports per-symbol success
+Random scenes per task; the task planner's action order (each manipulation action preceded by
+its approach symbol, as the demonstrations are labelled), then ``#``; every symbol run by ``Controller`` until it ends. Reports per-symbol success
 and final error, the task goal rate, and the compute time of one control step (p50/p99; target
 p99 <= 5 ms). Object poses are the world's ground truth here: the benchmark measures the
 controller and its primitives, not perception.
 
-    python -m dsp_primitives.bench_controller [--episodes 4] [--tasks C,ABC,ABCDEF]
+    python -m dsp_primitives.bench_controller [--episodes 4] [--tasks C,ABC,ABCDEF,BLOCKS]
         [--models models/primitives] [--out results/controller]
 
 Without learned primitives in ``--models`` it runs the linear stable DS baseline (and says so).
@@ -81,31 +81,35 @@ def run_symbol(world, ctrl: Controller, symbol: str, max_s: float = 30.0,
     return out, log
 
 
-def key_phase_error(symbol: str, log) -> float:
+def key_phase_error(symbol: str, table: str, log) -> float:
     """Tool error (m) when the symbol's key phase ended: the placing phase (the one that
     releases), else its last phase (a reach, home)."""
-    phases = primitive_spec(symbol).phases
+    phases = primitive_spec(symbol, table).phases
     key = next((p.name for p in reversed(phases) if p.on_end == "open"), phases[-1].name)
     errs = [e for ph, _, e in log if ph == key]
     return errs[-1] if errs else float("nan")
 
 
-def symbols_for(plan) -> list[str]:
+def symbols_for(task: str, plan) -> list[str]:
+    """What the controller runs for a plan: manipulation actions after their approach symbol
+    (as the demonstrations are labelled), block moves as they are; then the terminal symbol."""
+    if task == "BLOCKS":
+        return list(plan) + [contract.TERMINAL]
     return [s for a in plan for s in (contract.APPROACH_OF[a], a)] + [contract.TERMINAL]
 
 
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--episodes", type=int, default=4, help="scenes per task")
-    ap.add_argument("--tasks", default="C,ABC,ABCDEF")
+    ap.add_argument("--tasks", default="C,ABC,ABCDEF,BLOCKS")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--models", default="models/primitives")
     ap.add_argument("--out", default="results/controller")
     args = ap.parse_args(argv)
     tasks = [t for t in args.tasks.split(",") if t]
     for t in tasks:
-        if t not in contract.MANIP_TASKS:
-            raise SystemExit(f"--tasks: {t!r} is not a manipulation task ({contract.MANIP_TASKS})")
+        if t not in contract.ALL_TASKS:
+            raise SystemExit(f"--tasks: {t!r} is not a task ({', '.join(contract.ALL_TASKS)})")
     if args.episodes < 1:
         raise SystemExit(f"--episodes must be >= 1, got {args.episodes}")
 
@@ -124,23 +128,26 @@ def main(argv=None) -> dict:
     rng = np.random.default_rng(args.seed)
     world = World()
     # '#' returns to the world's rest pose, as the demonstrator does.
-    ctrl = Controller(prims, places_from_layout(), ControllerConfig(home_q=assets.HOME_Q))
+    ctrls = {t.name: Controller(prims, places_from_layout(), ControllerConfig(home_q=assets.HOME_Q),
+                                table=t.name) for t in (contract.MANIP_TABLE, contract.BLOCK_TABLE)}
     per_sym = defaultdict(lambda: {"n": 0, "ok": 0, "err": [], "fail": defaultdict(int)})
     goal_ok, step_times, step_cpu = defaultdict(list), [], []
     jobs = [t for t in tasks for _ in range(args.episodes)]
     for task in tqdm(jobs, desc="episodes"):
         sc = sample_scenario(task, rng)
         world.reset(sc)
+        table = contract.symbol_table_for(task).name
+        ctrl = ctrls[table]
         ctrl.reset()
         plan = task_model.plan(task, task_model.state_from_scenario(sc.to_dict()), rng)
         ok = True
-        for sym in symbols_for(plan):
+        for sym in symbols_for(task, plan):
             out, log = run_symbol(world, ctrl, sym, step_times=step_times, step_cpu=step_cpu)
-            rec = per_sym[sym]
+            rec = per_sym[(table, sym)]
             rec["n"] += 1
             if out is not None and out.status is Status.DONE:
                 rec["ok"] += 1
-                rec["err"].append(key_phase_error(sym, log))
+                rec["err"].append(key_phase_error(sym, table, log))
             else:
                 rec["fail"][out.status.value if out else "timeout"] += 1
                 ok = False
@@ -152,15 +159,18 @@ def main(argv=None) -> dict:
     ms, cpu_ms = np.array(step_times) * 1e3, np.array(step_cpu) * 1e3
     print(f"\nprimitives: {kind}; {len(jobs)} episodes, {len(ms)} control steps")
     print("final err: tool error when the placing phase (else the last phase) ended")
-    print(f"{'sym':>4} {'meaning':<22} {'runs':>5} {'success':>8} {'final err mm':>13}  failures")
+    print(f"{'sym':>7} {'meaning':<22} {'runs':>5} {'success':>8} {'final err mm':>13}  failures")
     rows = {}
-    for sym in sorted(per_sym, key=contract.MANIP_SYMBOLS.index):
-        r = per_sym[sym]
+    order = [(t.name, s) for t in (contract.MANIP_TABLE, contract.BLOCK_TABLE)
+             for s in t.symbols + (contract.TERMINAL,)]
+    for table, sym in sorted(per_sym, key=order.index):
+        r = per_sym[(table, sym)]
         rate = r["ok"] / r["n"]
         err = 1e3 * float(np.mean(r["err"])) if r["err"] else float("nan")
-        rows[sym] = {"runs": r["n"], "success": rate, "final_err_mm": err,
+        key = sym if table == contract.MANIP_TABLE.name else f"blocks:{sym}"
+        rows[key] = {"runs": r["n"], "success": rate, "final_err_mm": err,
                      "failures": dict(r["fail"])}
-        print(f"{sym:>4} {contract.MANIP_MEANING[sym]:<22} {r['n']:>5} {rate:>8.0%} "
+        print(f"{key:>7} {primitive_spec(sym, table).meaning:<22} {r['n']:>5} {rate:>8.0%} "
               f"{err:>13.1f}  {dict(r['fail']) or ''}")
     for t in tasks:
         print(f"task {t}: goal reached in {np.mean(goal_ok[t]):.0%} of {len(goal_ok[t])}")
@@ -190,7 +200,7 @@ def _plot(ms, cpu_ms, rows, path, kind) -> None:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.6))
+    fig, (a, b) = plt.subplots(1, 2, figsize=(11, 3.8))
     bins = np.linspace(0, max(ms.max(), cpu_ms.max()) * 1.02, 70)
     a.hist(ms, bins=bins, color="tab:blue", alpha=0.6, label="wall clock")
     a.hist(cpu_ms, bins=bins, color="tab:orange", alpha=0.6, label="thread CPU")
@@ -201,6 +211,7 @@ def _plot(ms, cpu_ms, rows, path, kind) -> None:
     a.legend()
     syms = list(rows)
     b.bar(syms, [100 * rows[s]["success"] for s in syms], color="tab:green")
+    b.tick_params(axis="x", labelrotation=60, labelsize=8)
     for i, s in enumerate(syms):
         b.text(i, 2, str(rows[s]["runs"]), ha="center", color="w", fontsize=8)
     b.set(ylim=(0, 105), ylabel="success (%)", title=f"per symbol ({kind}; runs in bars)")
