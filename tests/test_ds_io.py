@@ -12,9 +12,11 @@ def model():
     return ds.fit_ds("lpv", curved_demos(), 0.02, K=3, iters=15)
 
 
-def test_save_load_round_trip(model, tmp_path):
+@pytest.mark.parametrize("method", ["lpv", "clf"])
+def test_save_load_round_trip(method, tmp_path):
+    model = ds.fit_ds(method, curved_demos(), 0.02, K=3, iters=15)
     path = model.save(tmp_path / "m.npz")
-    back = ds.load_ds(path, expect_kind="lpv")
+    back = ds.load_ds(path, expect_kind=model.kind)
     x = np.random.default_rng(0).standard_normal((20, 3))
     assert back.config == model.config
     assert np.array_equal(back.velocity(x), model.velocity(x))

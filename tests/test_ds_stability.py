@@ -22,7 +22,7 @@ def curved_demos(d=3, n=5, T=120, seed=0):
     return out
 
 
-@pytest.fixture(scope="module", params=["lpv", "seds", "linear"])
+@pytest.fixture(scope="module", params=["lpv", "clf", "seds", "linear"])
 def fitted(request):
     return ds.fit_ds(request.param, curved_demos(), 0.02, iters=25)
 
@@ -54,6 +54,29 @@ def test_random_unconstrained_parameters_are_stable():
                     Vn = model.lyapunov(x[:50])
                     assert np.all(Vn < V)
                     V = Vn
+
+
+def test_clf_with_random_parameters_is_stable():
+    rng = np.random.default_rng(0)
+    for d in (2, 3):
+        K, L = 4, 3
+
+        def pd(n):
+            M = rng.standard_normal((n, d, d))
+            return M @ M.transpose(0, 2, 1) + 1e-3 * np.eye(d)
+        params = {"A": 3 * rng.standard_normal((K, d, d)), "b": 3 * rng.standard_normal((K, d)),
+                  "mu": rng.standard_normal((K, d)), "Lg": np.linalg.cholesky(pd(K)),
+                  "logpi": np.log(np.full(K, 1 / K)), "P0": pd(1)[0], "Pl": pd(L),
+                  "ml": rng.standard_normal((L, d))}
+        model = ds.CLFDS(ds.CLFDSConfig(K=K, n_asym=L), params, 1.0, 1.0, 10.0)
+        x = random_starts(300, 3.0, d)
+        assert np.all(model.lyapunov_rate(x) < 0)
+        V = model.lyapunov(x)
+        for _ in range(40):
+            x = model.step(x, 0.05)
+            Vn = model.lyapunov(x)
+            assert np.all(Vn < V)
+            V = Vn
 
 
 def test_continuous_time_lyapunov_decrease_along_rollouts(fitted):

@@ -393,6 +393,84 @@ def _gauss_logpdf(z, mu, cov):
 
 
 # ----------------------------------------------------------------------------------------------
+# Shared pieces of the GMM-gated learners
+# ----------------------------------------------------------------------------------------------
+
+def _gating(mu, Lg, logpi, x):
+    """Posterior gamma_k(x) (K, N) of a GMM with Cholesky factors Lg."""
+    dz = x[None] - mu[:, None]                                                    # (K, N, d)
+    sol = torch.linalg.solve_triangular(Lg[:, None], dz[..., None], upper=False)[..., 0]
+    logdet = torch.log(torch.diagonal(Lg, dim1=-2, dim2=-1)).sum(-1)
+    return torch.softmax(-0.5 * (sol ** 2).sum(-1) - logdet[:, None] + logpi[:, None], 0)
+
+
+def _chol(raw_c, eps: float = 0.0):
+    """Unconstrained square tensor(s) -> lower-triangular factor with a positive diagonal."""
+    return torch.tril(raw_c, -1) + torch.diag_embed(torch.exp(torch.diagonal(raw_c, dim1=-2, dim2=-1)) + eps)
+
+
+def _gating_raw(D: Demos, K: int, on_velocity: bool) -> dict:
+    """GMM (EM) initial gating; with ``on_velocity`` the GMM is fitted on [x, xdot] (SEDS) and
+    the gating is its position marginal."""
+    d = D.x.shape[1]
+    pri, mu, cov = fit_gmm(np.hstack([D.x, D.xdot]) if on_velocity else D.x, D.demo_id, K)
+    return {"mu": torch.from_numpy(mu[:, :d].copy()),
+            "Cg": torch.from_numpy(_diag_embed_log(np.linalg.cholesky(cov[:, :d, :d]))),
+            "logpi": torch.from_numpy(np.log(pri))}
+
+
+def _lbfgs(raw: dict, learn: list, loss_of, iters: int) -> None:
+    """Minimise loss_of() over raw[learn] with L-BFGS (strong Wolfe), single-threaded."""
+    if iters <= 0:
+        return
+    for k in learn:
+        raw[k].requires_grad_(True)
+    opt = torch.optim.LBFGS([raw[k] for k in learn], lr=1.0, max_iter=iters, history_size=20,
+                            line_search_fn="strong_wolfe", tolerance_grad=1e-9, tolerance_change=1e-12)
+
+    def closure():
+        opt.zero_grad()
+        loss = loss_of()
+        loss.backward()
+        return loss
+
+    with _one_thread():
+        opt.step(closure)
+    for k in learn:
+        raw[k].requires_grad_(False)
+
+
+def _velocity_loss(f, v, cos_weight: float):
+    """Velocity MSE (relative to the mean squared speed) + cos_weight * mean(1 - cos)."""
+    vn = v.norm(dim=1)
+    loss = ((f - v) ** 2).sum(1).mean() / (vn ** 2).mean()
+    if cos_weight > 0:
+        m = vn > 1e-3 * vn.max()
+        cos = (f * v).sum(1)[m] / (f.norm(dim=1)[m] * vn[m] + 1e-12)
+        loss = loss + cos_weight * (1 - cos).mean()
+    return loss
+
+
+@contextlib.contextmanager
+def _one_thread():
+    """Tiny tensors: torch's intra-op threads only add overhead, and on busy cores a thread
+    hand-off costs milliseconds (softmax of a 7x20 tensor: 2.6 ms vs 4 us single-threaded)."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(n)
+
+
+def _check_shapes(params: dict, want: dict) -> None:
+    for k, s in want.items():
+        if k not in params or params[k].shape != s:
+            got = params[k].shape if k in params else "missing"
+            raise ValueError(f"parameter {k} has shape {got}, expected {s}")
+
+
+# ----------------------------------------------------------------------------------------------
 # LPV-DS (and its SEDS / linear special cases)
 # ----------------------------------------------------------------------------------------------
 
@@ -409,36 +487,17 @@ def _lpv_matrices(raw: dict, eps: float, learn_lyapunov: bool):
     S = raw["W"] - raw["W"].transpose(-1, -2)
     N = raw["B"] @ raw["B"].transpose(-1, -2) + eps * I
     A = torch.linalg.solve(P, S - N)
-    Lg = torch.tril(raw["Cg"], -1) + torch.diag_embed(torch.exp(torch.diagonal(raw["Cg"], dim1=-2, dim2=-1)))
-    return P, A, raw["mu"], Lg, torch.log_softmax(raw["logpi"], 0)
+    return P, A, raw["mu"], _chol(raw["Cg"]), torch.log_softmax(raw["logpi"], 0)
 
 
 def _lpv_forward(P, A, mu, Lg, logpi, x):
     """f(x) = sum_k gamma_k(x) A_k x and V(x) = x^T P x for x (N, d) tensors."""
-    dz = x[None] - mu[:, None]                                                    # (K, N, d)
-    sol = torch.linalg.solve_triangular(Lg[:, None], dz[..., None], upper=False)[..., 0]
-    logdet = torch.log(torch.diagonal(Lg, dim1=-2, dim2=-1)).sum(-1)
-    logp = -0.5 * (sol ** 2).sum(-1) - logdet[:, None] + logpi[:, None]           # (K, N)
-    gamma = torch.softmax(logp, 0)
-    f = torch.einsum("kn,kij,nj->ni", gamma, A, x)
-    V = torch.einsum("ni,ij,nj->n", x, P, x)
-    return f, V
-
-
-@contextlib.contextmanager
-def _one_thread():
-    """Tiny tensors: torch's intra-op threads only add overhead, and on busy cores a thread
-    hand-off costs milliseconds (softmax of a 7x20 tensor: 2.6 ms vs 4 us single-threaded)."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(n)
+    f = torch.einsum("kn,kij,nj->ni", _gating(mu, Lg, logpi, x), A, x)
+    return f, torch.einsum("ni,ij,nj->n", x, P, x)
 
 
 class LPVDS(StableDS):
-    """f(x) = sum_k gamma_k(x) A_k x with a learned P; ``SEDS``/``LinearDS`` are configs of it."""
+    """f(x) = sum_k gamma_k(x) A_k x with a learned P; SEDS / linear baselines are configs of it."""
 
     kind = "lpv"
     config_cls = LPVDSConfig
@@ -446,10 +505,8 @@ class LPVDS(StableDS):
 
     def _check_params(self) -> None:
         K, d = self.params["mu"].shape
-        want = {"P": (d, d), "A": (K, d, d), "mu": (K, d), "Lg": (K, d, d), "logpi": (K,)}
-        for k, s in want.items():
-            if self.params[k].shape != s:
-                raise ValueError(f"parameter {k} has shape {self.params[k].shape}, expected {s}")
+        _check_shapes(self.params, {"P": (d, d), "A": (K, d, d), "mu": (K, d), "Lg": (K, d, d),
+                                    "logpi": (K,)})
 
     def _tensors(self):
         if not hasattr(self, "_t"):
@@ -461,8 +518,7 @@ class LPVDS(StableDS):
             return _lpv_forward(*self._tensors(), torch.from_numpy(np.ascontiguousarray(z)))[0].numpy()
 
     def _v(self, z):
-        P = self.params["P"]
-        return np.einsum("ni,ij,nj->n", z, P, z)
+        return np.einsum("ni,ij,nj->n", z, self.params["P"], z)
 
     @classmethod
     def fit(cls, demos: Sequence[np.ndarray], dt, config: LPVDSConfig = LPVDSConfig()) -> "LPVDS":
@@ -470,51 +526,172 @@ class LPVDS(StableDS):
             raise ValueError(f"config: expected an LPVDSConfig, got {type(config).__name__}")
         t0, c0 = time.perf_counter(), time.process_time()
         D = prepare_demos(demos, dt, config.prep)
-        x, xd = D.x, D.xdot
-        n, d = x.shape
-        K = config.K
-        zg = np.hstack([x, xd]) if config.gating_on_velocity else x
-        pri, mu, cov = fit_gmm(zg, D.demo_id, K)
-        mu, cov = mu[:, :d], cov[:, :d, :d]   # the gating is the position marginal
+        d, K = D.x.shape[1], config.K
         g = torch.Generator().manual_seed(config.seed)
-        Lc = np.linalg.cholesky(cov)
-        raw = {
-            "L": torch.eye(d, dtype=torch.float64),
-            "B": torch.eye(d, dtype=torch.float64).repeat(K, 1, 1) + 0.01 * torch.randn(K, d, d, generator=g, dtype=torch.float64),
-            "W": 0.01 * torch.randn(K, d, d, generator=g, dtype=torch.float64),
-            "mu": torch.from_numpy(mu.copy()),
-            "Cg": torch.from_numpy(_diag_embed_log(Lc)),
-            "logpi": torch.from_numpy(np.log(pri)),
-        }
+        raw = {"L": torch.eye(d, dtype=torch.float64),
+               "B": torch.eye(d, dtype=torch.float64).repeat(K, 1, 1)
+               + 0.01 * torch.randn(K, d, d, generator=g, dtype=torch.float64),
+               "W": 0.01 * torch.randn(K, d, d, generator=g, dtype=torch.float64),
+               **_gating_raw(D, K, config.gating_on_velocity)}
         learn = ["B", "W"] + (["L"] if config.learn_lyapunov else []) + \
                 (["mu", "Cg", "logpi"] if config.learn_gating else [])
-        for k in learn:
-            raw[k].requires_grad_(True)
-        xt, vt = torch.from_numpy(x), torch.from_numpy(xd)
-        vnorm = vt.norm(dim=1)
-        scale = (vnorm ** 2).mean()
-        moving = vnorm > 1e-3 * vnorm.max()
-        opt = torch.optim.LBFGS([raw[k] for k in learn], lr=1.0, max_iter=config.iters,
-                                history_size=20, line_search_fn="strong_wolfe",
-                                tolerance_grad=1e-9, tolerance_change=1e-12)
-
-        def loss_fn():
-            opt.zero_grad()
-            f, _ = _lpv_forward(*_lpv_matrices(raw, config.eps, config.learn_lyapunov), xt)
-            loss = ((f - vt) ** 2).sum(1).mean() / scale
-            if config.cos_weight > 0:
-                cos = (f * vt).sum(1)[moving] / (f.norm(dim=1)[moving] * vnorm[moving] + 1e-12)
-                loss = loss + config.cos_weight * (1 - cos).mean()
-            loss.backward()
-            return loss
-
-        if config.iters > 0:
-            with _one_thread():
-                opt.step(loss_fn)
+        xt, vt = torch.from_numpy(D.x), torch.from_numpy(D.xdot)
+        _lbfgs(raw, learn, lambda: _velocity_loss(
+            _lpv_forward(*_lpv_matrices(raw, config.eps, config.learn_lyapunov), xt)[0], vt,
+            config.cos_weight), config.iters)
         with torch.no_grad():
-            P, A, mu_t, Lg, logpi = _lpv_matrices(raw, config.eps, config.learn_lyapunov)
-        params = {"P": P.numpy(), "A": A.numpy(), "mu": mu_t.detach().numpy(), "Lg": Lg.numpy(),
+            P, A, mu, Lg, logpi = _lpv_matrices(raw, config.eps, config.learn_lyapunov)
+        params = {"P": P.numpy(), "A": A.numpy(), "mu": mu.numpy(), "Lg": Lg.numpy(),
                   "logpi": logpi.numpy()}
+        ds = cls(config, params, D.pos_scale, D.time_scale, config.step.speed_cap_factor * D.max_speed)
+        ds.fit_seconds, ds.fit_cpu_seconds = time.perf_counter() - t0, time.process_time() - c0
+        return ds
+
+
+# ----------------------------------------------------------------------------------------------
+# CLF-DS: an unconstrained regression made stable by a learned control Lyapunov function
+# ----------------------------------------------------------------------------------------------
+
+def _wsaqf(P0, Pl, ml, x, grad: bool):
+    """V(x) = x^T P0 x + sum_l relu(x^T P_l (x - m_l))^2 (a weighted sum of asymmetric
+    quadratic functions, Khansari & Billard 2014) and its gradient. Works on numpy or torch.
+    For P0, P_l positive definite: V > 0 and grad V . x > 0 for every x != 0 (see docs/ds.md),
+    so V is radially unbounded with its only critical point at the target."""
+    xp = torch if isinstance(x, torch.Tensor) else np
+    g = xp.einsum("ni,lij,nlj->nl", x, Pl, x[:, None] - ml[None])
+    r = g.clip(min=0)
+    V = xp.einsum("ni,ij,nj->n", x, P0, x) + (r ** 2).sum(1)
+    if not grad:
+        return V, None
+    # d g_l / dx = P_l (x - m_l) + P_l^T x
+    dg = xp.einsum("lij,nlj->nli", Pl, x[:, None] - ml[None]) + xp.einsum("lji,nj->nli", Pl, x)
+    G = 2 * xp.einsum("ij,nj->ni", P0, x) + 2 * (r[..., None] * dg).sum(1)
+    return V, G
+
+
+@dataclass(frozen=True)
+class CLFDSConfig:
+    """CLF-DS: f(x) = fh(x) - relu(grad V . fh + rho(x)) grad V / |grad V|^2 (Khansari & Billard
+    2014, CLF-DM), fh an unconstrained GMM-gated regression, V a learned WSAQF."""
+
+    K: int = 7                      # GMM components of the regression fh
+    iters: int = 60                 # L-BFGS iterations for fh
+    v_iters: int = 60               # L-BFGS iterations for V
+    n_asym: int = 3                 # asymmetric quadratic terms in V
+    margin: float = 0.2             # V is fitted so that cos(grad V, xdot_demo) <= -margin
+    rho0: float = 0.05              # required decrease: grad V . f <= -|grad V| (rho0 |fh| + v_floor |x|)
+    v_floor: float = 0.5            # (normalised units): a floor on the rate of approach
+    bias_radius: float = 0.1        # fh's affine terms fade out inside this radius (normalised)
+    cos_weight: float = 0.5
+    eps: float = 1e-3
+    seed: int = 0
+    step: StepConfig = StepConfig()
+    prep: PrepConfig = PrepConfig()
+
+    def __post_init__(self) -> None:
+        n = type(self).__name__
+        for f, lo, hi in (("K", 1, 64), ("iters", 0, 10**6), ("v_iters", 0, 10**6), ("n_asym", 0, 16)):
+            v = getattr(self, f)
+            _require(isinstance(v, int) and lo <= v <= hi, n, f, v, f"must be an int in [{lo}, {hi}]")
+        for f in ("margin", "bias_radius", "cos_weight"):
+            v = getattr(self, f)
+            _require(isinstance(v, (int, float)) and math.isfinite(v) and v >= 0, n, f, v,
+                     "must be a finite number >= 0")
+        _require(0 < self.rho0 < 1, n, "rho0", self.rho0, "must be in (0, 1)")
+        _require(self.v_floor > 0, n, "v_floor", self.v_floor, "must be > 0")
+        _check_common(self)
+
+
+def _clf_regression(A, b, mu, Lg, logpi, x, radius: float):
+    """fh(x) = sum_k gamma_k(x) (A_k x + s(x) b_k), s = |x|^2 / (|x|^2 + radius^2): fh(0) = 0."""
+    gam = _gating(mu, Lg, logpi, x)
+    n2 = (x ** 2).sum(1, keepdim=True)
+    return torch.einsum("kn,kij,nj->ni", gam, A, x) + n2 / (n2 + radius ** 2) * (gam.T @ b)
+
+
+class CLFDS(StableDS):
+    """Stable by construction for any fitted parameters: V is a WSAQF (positive, radially
+    unbounded, grad V != 0 off the target) and the correction enforces grad V . f <= -rho < 0."""
+
+    kind = "clf"
+    config_cls = CLFDSConfig
+    _dim_key = "mu"
+
+    def _check_params(self) -> None:
+        K, d = self.params["mu"].shape
+        L = self.params["ml"].shape[0]
+        _check_shapes(self.params, {"A": (K, d, d), "b": (K, d), "mu": (K, d), "Lg": (K, d, d),
+                                    "logpi": (K,), "P0": (d, d), "Pl": (L, d, d), "ml": (L, d)})
+        for k in ("P0",):
+            if np.linalg.eigvalsh(self.params[k]).min() <= 0:
+                raise ValueError(f"parameter {k} is not positive definite")
+        if L and np.linalg.eigvalsh(0.5 * (self.params["Pl"] + self.params["Pl"].transpose(0, 2, 1))).min() <= 0:
+            raise ValueError("parameter Pl is not positive definite")
+
+    def _tensors(self):
+        if not hasattr(self, "_t"):
+            self._t = [torch.from_numpy(self.params[k]) for k in ("A", "b", "mu", "Lg", "logpi")]
+        return self._t
+
+    def _v(self, z):
+        p = self.params
+        return _wsaqf(p["P0"], p["Pl"], p["ml"], z, False)[0]
+
+    def _f(self, z):
+        with torch.no_grad(), _one_thread():
+            fh = _clf_regression(*self._tensors(), torch.from_numpy(np.ascontiguousarray(z)),
+                                 self.config.bias_radius).numpy()
+        p, c = self.params, self.config
+        _, G = _wsaqf(p["P0"], p["Pl"], p["ml"], z, True)
+        g2 = np.einsum("ni,ni->n", G, G)
+        rho = np.sqrt(g2) * (c.rho0 * np.linalg.norm(fh, axis=1) + c.v_floor * np.linalg.norm(z, axis=1))
+        viol = np.maximum(0.0, np.einsum("ni,ni->n", G, fh) + rho)
+        return fh - (viol / np.where(g2 > 0, g2, 1.0))[:, None] * G
+
+    @classmethod
+    def fit(cls, demos: Sequence[np.ndarray], dt, config: CLFDSConfig = CLFDSConfig()) -> "CLFDS":
+        if not isinstance(config, CLFDSConfig):
+            raise ValueError(f"config: expected a CLFDSConfig, got {type(config).__name__}")
+        t0, c0 = time.perf_counter(), time.process_time()
+        D = prepare_demos(demos, dt, config.prep)
+        d, K, L = D.x.shape[1], config.K, config.n_asym
+        g = torch.Generator().manual_seed(config.seed)
+        f64 = dict(dtype=torch.float64)
+        xt, vt = torch.from_numpy(D.x), torch.from_numpy(D.xdot)
+        # 1) the Lyapunov function, fitted to decrease along the demos
+        starts = np.array([p[0] for p in D.paths]).mean(0)
+        raw = {"L0": torch.eye(d, **f64), "Ll": 0.3 * torch.eye(d, **f64).repeat(L, 1, 1),
+               "ml": torch.from_numpy(np.outer(np.linspace(0.2, 0.8, L), starts)) if L else torch.zeros(0, d, **f64)}
+        vn = vt.norm(dim=1)
+        mov = vn > 1e-2 * vn.max()
+        I = torch.eye(d, **f64)
+
+        def lyap(r):
+            L0 = torch.tril(r["L0"])
+            Ll = torch.tril(r["Ll"])
+            return L0 @ L0.T + config.eps * I, Ll @ Ll.transpose(-1, -2) + config.eps * I, r["ml"]
+
+        def v_loss():
+            _, G = _wsaqf(*lyap(raw), xt[mov], True)
+            cos = (G * vt[mov]).sum(1) / (G.norm(dim=1) * vn[mov] + 1e-12)
+            return (torch.relu(cos + config.margin) ** 2).mean()
+
+        _lbfgs(raw, ["L0", "Ll", "ml"] if L else ["L0"], v_loss, config.v_iters)
+        with torch.no_grad():
+            P0, Pl, ml = lyap(raw)
+        # 2) the unconstrained regression
+        rf = {"A": -torch.eye(d, **f64).repeat(K, 1, 1) + 0.01 * torch.randn(K, d, d, generator=g, **f64),
+              "b": torch.zeros(K, d, **f64), **_gating_raw(D, K, False)}
+
+        def parts():
+            return rf["A"], rf["b"], rf["mu"], _chol(rf["Cg"]), torch.log_softmax(rf["logpi"], 0)
+
+        _lbfgs(rf, ["A", "b", "mu", "Cg", "logpi"], lambda: _velocity_loss(
+            _clf_regression(*parts(), xt, config.bias_radius), vt, config.cos_weight), config.iters)
+        with torch.no_grad():
+            A, b, mu, Lg, logpi = parts()
+        params = {"A": A.numpy(), "b": b.numpy(), "mu": mu.numpy(), "Lg": Lg.numpy(),
+                  "logpi": logpi.numpy(), "P0": P0.numpy(), "Pl": Pl.numpy(), "ml": ml.numpy()}
         ds = cls(config, params, D.pos_scale, D.time_scale, config.step.speed_cap_factor * D.max_speed)
         ds.fit_seconds, ds.fit_cpu_seconds = time.perf_counter() - t0, time.process_time() - c0
         return ds
@@ -601,6 +778,7 @@ LEARNERS = {
     "lpv": (LPVDS, LPVDSConfig),
     "seds": (LPVDS, seds_config),
     "linear": (LPVDS, linear_config),
+    "clf": (CLFDS, CLFDSConfig),
 }
 
 

@@ -28,7 +28,7 @@ from .ds import LEARNERS, StableDS, fit_ds
 SINGLE_PATTERN = ("Angle", "CShape", "DoubleBendedLine", "GShape", "Khamesh", "LShape", "NShape",
                   "PShape", "Sine", "Snake", "Spoon", "Sshape", "Worm", "heee")
 TRAIN, TEST = (0, 1, 2, 3, 4), (5, 6)
-MAIN = "lpv"
+MAIN = "clf"   # the best learner here (docs/ds.md); "lpv" is the quadratic-Lyapunov LPV-DS
 
 
 def all_shapes() -> list[str]:
@@ -281,7 +281,7 @@ def write_markdown(table: dict, summary: dict, shapes: list[str], path: Path, cm
 
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--methods", default=f"{MAIN},seds,linear",
+    ap.add_argument("--methods", default=f"{MAIN},lpv,seds,linear",
                     help=f"comma-separated, from {sorted(LEARNERS)}; the first is the main method")
     ap.add_argument("--shapes", default="all", help="comma-separated LASA names, 'all' or 'single'")
     ap.add_argument("--out", default="results/lasa")
@@ -339,7 +339,10 @@ def main(argv=None) -> dict:
             "fit_s": round(head["fit_s"], 4), "fit_s_max": round(head["fit_s_max"], 4),
             "fit_cpu_s": round(head["fit_cpu_s"], 4),
             "diverged": summary[methods[0]]["all"]["diverged"],
-            "diverged_baselines": {m: summary[m]["all"]["diverged"] for m in methods[1:]}}
+            "diverged_others": {m: summary[m]["all"]["diverged"] for m in methods[1:]},
+            "others_single14": {m: {k: round(summary[m]["single14"][k], 3) for k in
+                                    ("sea_mm2", "dtw_mm", "vel_rmse_mm_s", "fit_s")}
+                                for m in methods[1:] if "single14" in summary[m]}}
     print(json.dumps(line))
     return line
 
