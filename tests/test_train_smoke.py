@@ -102,6 +102,12 @@ def test_train_all_then_offline_eval_end_to_end(tmp_path):
     assert set(meta["metrics"]) == {"C", "ABC"} and meta["data"]["seed"] == 0
     assert 0 <= summary["models"]["embedding_manip"]["test_frame_accuracy"] <= 1
     assert list((tmp_path / "cache").rglob("*.npz"))          # embeddings cached once
+    # Resuming keeps every finished model file untouched.
+    stamps = {p: p.stat().st_mtime_ns for p in (tmp_path / "models").rglob("*.pt")}
+    again = train.train_all(ds, tmp_path / "models", cfg, tmp_path / "cache", resume=True)
+    assert {p: p.stat().st_mtime_ns for p in stamps} == stamps
+    assert again["models"]["C/seq2seq_sl4"]["C"]["edit_distance"] == \
+        summary["models"]["C/seq2seq_sl4"]["C"]["edit_distance"]
 
     res = eval_offline.evaluate_all(ds, tmp_path / "models", FlickerConfig(), tmp_path / "cache")
     c = res["cells"]["C"]

@@ -73,7 +73,8 @@ def _model_files(models: Path) -> list[tuple[str, str, int, int, Path]]:
             if kind not in SEQ_KINDS:
                 continue
             family = "multitask" if group == MULTI else kind
-            out.append((group, family, int(rest[0]), int(rest[1]) if len(rest) > 1 else 0, p))
+            # The file without a seed suffix is the shipped model (seed None in the tables).
+            out.append((group, family, int(rest[0]), int(rest[1]) if len(rest) > 1 else None, p))
     return out
 
 
@@ -131,13 +132,14 @@ def evaluate_all(dataset, models: Path, flicker: FlickerConfig, cache: Path | No
             table = symbol_table_for(task)
             for filt, fc in (("raw", None), ("filtered", flicker)):
                 m = stream_metrics(model, eps, table, task_index, fc)
-                if seed == 0:
+                if seed is None:
                     res["cells"].setdefault(task, {}).setdefault(family, {}).setdefault(
                         filt, {})[w] = m
                 if (task, w) == HEADLINE and family == "seq2seq" and filt == "raw":
-                    res["seeds"][seed] = m
+                    res["seeds"][meta.get("fit", {}).get("seed", seed)] = m
     # Latency at batch 1 on real test frames (headline model, or whichever exists).
-    head = next((p for g, f, w, s, p in files if (g, w) == HEADLINE and f == "seq2seq" and s == 0),
+    head = next((p for g, f, w, s, p in files if (g, w) == HEADLINE and f == "seq2seq" and
+                 s is None),
                 files[0][4])
     if timing_ref is not None:
         res["timing"] = _timing(cnns[domain_of(timing_ref.task)], load_checkpoint(head)[0],

@@ -24,7 +24,7 @@ from tqdm import tqdm
 from sil_common.contract import ALL_TASKS, MANIP_TASKS, symbol_table_for
 
 from . import metrics
-from .checkpoint import save_checkpoint
+from .checkpoint import load_checkpoint, save_checkpoint
 from .data import DOMAINS, Episode, Windows, domain_of, embed_episodes, episodes_of, \
     frame_accuracy, frame_samples, save_json
 from .models import SEQ_KINDS, EmbeddingConfig, EmbeddingNet, build, resize_frames
@@ -38,12 +38,12 @@ MULTI = "MULTI"
 class FitConfig:
     """Optimisation of one model (shared by the CNN and the sequence models)."""
 
-    epochs: int = 12
+    epochs: int = 8
     batch: int = 256
     lr: float = 2e-3
     weight_decay: float = 1e-4
     seed: int = 0
-    max_steps_per_epoch: int = 0    # 0: whole epoch
+    max_steps_per_epoch: int = 40   # 0: whole epoch (the default keeps `make train` ~1 h)
     # Sequence models: window stride; decoder-input lag range and corruption (exposure bias:
     # at run time the decoder reads its own, late and sometimes wrong, predictions).
     window_stride: int = 2
@@ -78,7 +78,8 @@ class TrainConfig:
     kinds: tuple[str, ...] = SEQ_KINDS
     multitask: bool = True
     headline_seeds: tuple[int, ...] = (0, 1, 2)
-    cnn: FitConfig = FitConfig(epochs=6, batch=128, lr=3e-3)
+    cnn: FitConfig = FitConfig(epochs=5, batch=128, lr=3e-3, max_steps_per_epoch=0,
+                               frame_stride=4)
     seq: FitConfig = FitConfig()
     embedding: dict = field(default_factory=dict)      # EmbeddingConfig overrides
     seq_model: dict = field(default_factory=dict)      # SeqConfig overrides (e.g. hidden)
@@ -215,8 +216,10 @@ def dataset_meta(dataset) -> dict:
                                       "code_commit") if k in meta}
 
 
-def train_all(dataset, out: Path, cfg: TrainConfig = TrainConfig(), cache: Path | None = None
-              ) -> dict:
+def train_all(dataset, out: Path, cfg: TrainConfig = TrainConfig(), cache: Path | None = None,
+              resume: bool = False) -> dict:
+    """Train every model of ``cfg`` into ``out``; ``resume`` keeps model files already there
+    (a killed run picks up where it stopped)."""
     out = Path(out)
     t_start = time.time()
     dmeta = dataset_meta(dataset)
@@ -232,31 +235,38 @@ def train_all(dataset, out: Path, cfg: TrainConfig = TrainConfig(), cache: Path 
         refs = {sp: episodes_of(dataset, sp, cnn_tasks) for sp in ("train", "val", "test")}
         if not refs["train"] or not refs["val"]:
             raise ValueError(f"data set has no train/val episodes for {dom} tasks {cnn_tasks}")
-        ecfg = EmbeddingConfig(n_classes=len(table), **cfg.embedding)
-        torch.manual_seed(cfg.cnn.seed)
-        cnn = EmbeddingNet(ecfg)
-        t0 = time.time()
-        resize = lambda f: resize_frames(f, ecfg.input_size)  # noqa: E731
-        tr = frame_samples(refs["train"], table, resize, cfg.cnn.frame_stride,
-                           f"frames {dom}/train")
-        va = frame_samples(refs["val"], table, resize, cfg.cnn.frame_stride, f"frames {dom}/val")
-        hist = fit_cnn(cnn, tr, va, cfg.cnn, f"cnn {dom}")
-        n_train = len(tr[0])
-        del tr, va
-        train_s = round(time.time() - t0, 1)
-        embedded = {sp: embed_episodes(cnn, rs, table, cache, f"embed {dom}/{sp}")
-                    for sp, rs in refs.items()}
-        meta = {"data": dmeta, "domain": dom, "symbols": "".join(table.symbols),
-                "fit": asdict(cfg.cnn), "history": hist, "train_frames": n_train,
-                "train_s": train_s,
-                "metrics": {"val_frame_accuracy": 1 - min(hist["val_score"]),
-                            "test_frame_accuracy": frame_accuracy(cnn, embedded["test"])}}
-        save_checkpoint(out / f"embedding_{dom}.pt", cnn, meta)
-        plot_curves(out / "curves" / f"embedding_{dom}.png", f"embedding CNN ({dom})", hist)
+        path = out / f"embedding_{dom}.pt"
+        if resume and path.is_file():
+            cnn, meta = load_checkpoint(path, "embedding")
+            embedded = {sp: embed_episodes(cnn, rs, table, cache, f"embed {dom}/{sp}")
+                        for sp, rs in refs.items()}
+        else:
+            ecfg = EmbeddingConfig(n_classes=len(table), **cfg.embedding)
+            torch.manual_seed(cfg.cnn.seed)
+            cnn = EmbeddingNet(ecfg)
+            t0 = time.time()
+            resize = lambda f: resize_frames(f, ecfg.input_size)  # noqa: E731
+            tr = frame_samples(refs["train"], table, resize, cfg.cnn.frame_stride,
+                               f"frames {dom}/train")
+            va = frame_samples(refs["val"], table, resize, cfg.cnn.frame_stride,
+                               f"frames {dom}/val")
+            hist = fit_cnn(cnn, tr, va, cfg.cnn, f"cnn {dom}")
+            n_train = len(tr[0])
+            del tr, va
+            train_s = round(time.time() - t0, 1)
+            embedded = {sp: embed_episodes(cnn, rs, table, cache, f"embed {dom}/{sp}")
+                        for sp, rs in refs.items()}
+            meta = {"data": dmeta, "domain": dom, "symbols": "".join(table.symbols),
+                    "fit": asdict(cfg.cnn), "history": hist, "train_frames": n_train,
+                    "train_s": train_s,
+                    "metrics": {"val_frame_accuracy": 1 - min(hist["val_score"]),
+                                "test_frame_accuracy": frame_accuracy(cnn, embedded["test"])}}
+            save_checkpoint(path, cnn, meta)
+            plot_curves(out / "curves" / f"embedding_{dom}.png", f"embedding CNN ({dom})", hist)
         summary["models"][f"embedding_{dom}"] = meta["metrics"]
         tqdm.write(f"embedding {dom}: val acc {meta['metrics']['val_frame_accuracy']:.4f} "
                    f"test acc {meta['metrics']['test_frame_accuracy']:.4f} "
-                   f"({meta['train_s']} s, {n_train} frames)")
+                   f"({meta['train_s']} s, {meta['train_frames']} frames)")
         for sp, eps in embedded.items():
             for e in eps:
                 split_eps.setdefault(e.task, {}).setdefault(sp, []).append(e)
@@ -278,12 +288,16 @@ def train_all(dataset, out: Path, cfg: TrainConfig = TrainConfig(), cache: Path 
                for sp in ("train", "val", "test")}
         if not eps["train"] or not eps["val"]:
             raise ValueError(f"no train/val episodes for {group}")
+        name = f"{kind}_sl{w}" + (f"_seed{seed}" if seed != cfg.headline_seeds[0] else "")
+        path = out / group / f"{name}.pt"
+        if resume and path.is_file():
+            summary["models"][f"{group}/{name}"] = load_checkpoint(path, kind)[1]["metrics"]
+            continue
         torch.manual_seed(seed)
         model = build(kind, n_symbols=len(table), window=w,
                       n_tasks=len(MANIP_TASKS) if group == MULTI else 0, **cfg.seq_model)
         fcfg = replace(cfg.seq, seed=seed)
         t0 = time.time()
-        name = f"{kind}_sl{w}" + (f"_seed{seed}" if seed != cfg.headline_seeds[0] else "")
         hist = fit_sequence(model, eps["train"], eps["val"], fcfg, table, task_index,
                             f"{group}/{name}")
         test = {t: stream_metrics(model, [e for e in eps["test"] if e.task == t], table,
@@ -292,7 +306,7 @@ def train_all(dataset, out: Path, cfg: TrainConfig = TrainConfig(), cache: Path 
         meta = {"data": dmeta, "task": group, "tasks": list(tasks), "symbols":
                 "".join(table.symbols), "task_index": task_index, "fit": asdict(fcfg),
                 "history": hist, "train_s": round(time.time() - t0, 1), "metrics": test}
-        save_checkpoint(out / group / f"{name}.pt", model, meta)
+        save_checkpoint(path, model, meta)
         plot_curves(out / "curves" / f"{group}_{name}.png", f"{group} {name}", hist)
         summary["models"][f"{group}/{name}"] = test
         first = next(iter(test.values()), {})
@@ -315,6 +329,7 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2],
                     help="training seeds of the headline model (ABCDEF SL20 seq2seq)")
     ap.add_argument("--no-multitask", action="store_true")
+    ap.add_argument("--resume", action="store_true", help="keep model files already in --out")
     ap.add_argument("--epochs", type=int, default=FitConfig.epochs,
                     help="epochs of each sequence model")
     ap.add_argument("--steps", type=int, default=FitConfig.max_steps_per_epoch,
@@ -334,7 +349,7 @@ def main(argv=None) -> int:
     except (ValueError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    s = train_all(ds, Path(a.out), cfg, Path(a.cache) if a.cache else None)
+    s = train_all(ds, Path(a.out), cfg, Path(a.cache) if a.cache else None, a.resume)
     line = {"train_s": s["train_s"], "models": len(s["models"])}
     for dom in DOMAINS:
         if f"embedding_{dom}" in s["models"]:
