@@ -76,7 +76,8 @@ class PerceptionConfig:
     #: Largest position standard deviation a fit may have (for 1 mm point noise): beyond it the
     #: visible faces do not pin the pose down (e.g. the handle bar without its end face).
     max_pos_sigma: float = 0.004
-    #: The handle bar must show at least this fraction of its length (else mostly hidden).
+    #: The handle bar must show at least this fraction of its length (else mostly hidden); a
+    #: cup showing less of its height must show free space above its highest point.
     min_extent: float = 0.6
     #: The bar's tip must show free space this far beyond it (m): an arm in front of the tip
     #: would otherwise pass for the tip.
@@ -153,8 +154,8 @@ class ObjectEstimate:
 
 
 #: Why an object is reported not visible, in the order the gates are checked.
-REASONS = ("few pixels", "small area", "bar end hidden", "top face hidden", "poor fit",
-           "pose unconstrained")
+REASONS = ("few pixels", "small area", "bar end hidden", "rim hidden", "top face hidden",
+           "poor fit", "pose unconstrained")
 
 
 def _occluded(point: np.ndarray, depth: np.ndarray, K: np.ndarray, T: np.ndarray,
@@ -290,6 +291,11 @@ class Detector:
         if name == "cup":
             xy, yaw, _ = geo.fit_square_xy(pts[:, :2], (c.cup_outer - c.cup_wall) / 2, scale)
             x0, period = (xy[0], xy[1], z_top - c.cup_height, yaw), math.pi / 2
+            # Its height rests on the rim: seen whole from rim to foot, or with free space
+            # above the highest point seen (else that point may be where an occluder begins).
+            if (z_top - np.percentile(pts[:, 2], 2) < c.min_extent * c.cup_height
+                    and _occluded(np.array([*xy, z_top + c.tip_clearance]), *view)):
+                why = "rim hidden"
         elif name == "handle":
             # The bar's faces along its length leave it free to slide along itself; its tip
             # (the end toward the robot, the panel holds the other) pins that down.
@@ -306,7 +312,7 @@ class Detector:
             # Seen whole (extent = length, to a pixel), or its tip has free space beyond it.
             extent = np.ptp(along)
             if extent < c.min_extent * c.handle_size[0] or (
-                    extent < c.handle_size[0] - 1.5 * pixel_m
+                    extent < c.handle_size[0] - 0.8 * pixel_m
                     and _occluded(tip - c.tip_clearance * axis, *view)):
                 why = "bar end hidden"
         else:
