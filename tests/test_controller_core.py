@@ -380,3 +380,27 @@ def test_cup_held_at_its_rim_is_not_lost_while_carried(ctrl):
     out, outs = run(ctrl, arm, arm.seen, t0=10.0, max_s=40.0)
     assert out.status is Status.DONE, out.message
     assert "lower" in [o.phase for o in outs]
+
+
+def test_reaching_into_the_cabinet_enters_through_the_opening(kin):
+    prims = {name: LinearDS() for name in all_ds_names()}
+    front = 0.56
+    ctrl = Controller(prims, places_from_layout(), ControllerConfig(cabinet_front_x=front),
+                      kinematics=kin)
+    inside, outside = np.array([0.68, -0.1, 0.0]), np.array([0.42, 0.1, 0.0])
+    for cup, entered in ((inside, True), (outside, False)):
+        arm = KinematicArm()
+        ctrl.reset()
+        ctrl.start("G")
+        out, outs = run(ctrl, arm, lambda t: {"cup": obs(cup, t)})
+        assert out.status is Status.DONE
+        assert ("enter" in [o.phase for o in outs]) is entered
+    # inside: the hand was level with the cup in front of the opening before going in
+    ctrl.reset()
+    arm = KinematicArm()
+    ctrl.start("G")
+    xs = []
+    run(ctrl, arm, lambda t: {"cup": obs(inside, t)},
+        on_tick=lambda t, a, o: xs.append((o.phase, kin.fk(a.q)[0])))
+    last_enter = [p for ph, p in xs if ph == "enter"][-1]
+    assert last_enter[0] < front - 0.1 and abs(last_enter[1] - inside[1]) < 0.04

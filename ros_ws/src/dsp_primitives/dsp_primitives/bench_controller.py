@@ -128,8 +128,9 @@ def main(argv=None) -> dict:
     rng = np.random.default_rng(args.seed)
     world = World()
     # '#' returns to the world's rest pose, as the demonstrator does.
-    ctrls = {t.name: Controller(prims, places_from_layout(), ControllerConfig(home_q=assets.HOME_Q),
-                                table=t.name) for t in (contract.MANIP_TABLE, contract.BLOCK_TABLE)}
+    cfg = ControllerConfig(home_q=assets.HOME_Q, cabinet_front_x=assets.CAB_FRONT)
+    ctrls = {t.name: Controller(prims, places_from_layout(), cfg, table=t.name)
+             for t in (contract.MANIP_TABLE, contract.BLOCK_TABLE)}
     per_sym = defaultdict(lambda: {"n": 0, "ok": 0, "err": [], "fail": defaultdict(int)})
     goal_ok, step_times, step_cpu = defaultdict(list), [], []
     jobs = [t for t in tasks for _ in range(args.episodes)]

@@ -95,6 +95,7 @@ class ControllerConfig:
     lost_distance: float = 0.05       # held object seen this far from its grasp point: lost
     max_tool_speed: float = 0.5       # m/s cap on the commanded tool motion, whatever the DS says
     place_clearance: float = 0.12     # m a chosen place spot keeps from other objects
+    cabinet_front_x: float | None = None  # the cabinet opening's plane (x); None: no cabinet
     home_q: tuple[float, ...] = HOME_Q  # where '#' takes the arm (e.g. the world's rest pose)
     ik: IKConfig = IKConfig()
 
@@ -113,6 +114,9 @@ class ControllerConfig:
         if not self.close_width < self.min_grasp_width < self.open_width:
             raise ValueError("ControllerConfig: need close_width < min_grasp_width < open_width, "
                              f"got {self.close_width}, {self.min_grasp_width}, {self.open_width}")
+        if self.cabinet_front_x is not None and not np.isfinite(self.cabinet_front_x):
+            raise ValueError(f"ControllerConfig.cabinet_front_x must be finite or None, got "
+                             f"{self.cabinet_front_x!r}")
         home = np.asarray(self.home_q, dtype=float)
         if home.shape != (N_ARM,) or not np.all(np.isfinite(home)):
             raise ValueError(f"ControllerConfig.home_q must be {N_ARM} finite angles, got "
@@ -306,6 +310,10 @@ class Controller:
         width = float(q[N_ARM] + q[N_ARM + 1])
         gripper = None
         frame = self._target_frame(ps, now, tool_pos)
+        while frame is not None and ps.t0 is None and self._skipped(ps.spec, frame[0]):
+            self._phases.pop(0)               # an only-inside phase for a target outside
+            ps = self._phases[0]              # (never the last phase of a primitive)
+            frame = self._target_frame(ps, now, tool_pos)
         if frame is None:
             return self._hold(now, f"no recent pose of {ps.spec.target!r}")
         if ps.t0 is None:                     # the phase begins
@@ -363,6 +371,10 @@ class Controller:
     def orientation_error(R, R_goal) -> np.ndarray:
         from pinocchio import log3
         return log3(np.asarray(R_goal).T @ R)
+
+    def _skipped(self, spec: Phase, target_pos) -> bool:
+        front = self.config.cabinet_front_x
+        return spec.only_inside and (front is None or target_pos[0] < front)
 
     def _ds(self, ps: _PhaseState) -> Primitive:
         return self.primitives[ps.spec.ds]

@@ -13,6 +13,8 @@ frame and may fire a gripper event at its start or end (``Phase`` below).
   approach axis for a pre-grasp). An object target is tracked every tick (a moved object moves
   the attractor, no re-planning) unless ``latch`` freezes it when the phase starts; ``follow``
   keeps the frame the previous phase ended with (lowering onto the spot the carry chose).
+- ``only_inside``: the phase runs only for a target beyond ``ControllerConfig.cabinet_front_x``
+  (reaching into the cabinet goes through the opening, not through its walls).
 - ``style``: the tool orientation at the goal: ``top`` (tool z down, turned by ``yaw`` in the
   target frame), ``keep`` (the orientation when the phase starts: carry what you hold as you
   grasped it) or ``home``. A parallel gripper is symmetric, so a grasp may be taken turned by
@@ -82,6 +84,7 @@ class Phase:
     pregrasp: bool = False            # stop PREGRASP short of offset along the approach axis
     latch: bool = False               # freeze the target frame when the phase starts
     follow: bool = False              # keep the previous phase's (final) target frame
+    only_inside: bool = False         # skipped unless the target stands in the cabinet
     on_start: str | None = None       # gripper event: "open" | "close" | None
     on_end: str | None = None
     tol: float | None = None          # convergence radius (m); None: the controller's default
@@ -107,6 +110,9 @@ class Phase:
             if getattr(self, k) not in GRIPPER_EVENTS:
                 raise ValueError(f"Phase {self.name!r}: {k} {getattr(self, k)!r} not in "
                                  f"{GRIPPER_EVENTS}")
+        if self.only_inside and self.on_end:
+            raise ValueError(f"Phase {self.name!r}: a phase that may be skipped cannot end with "
+                             f"a gripper event")
         if self.tol is not None and not (np.isfinite(self.tol) and self.tol > 0):
             raise ValueError(f"Phase {self.name!r}: tol must be > 0, got {self.tol!r}")
         if not (np.isfinite(self.timeout_s) and self.timeout_s > 0):
@@ -142,6 +148,10 @@ class PrimitiveSpec:
     meaning: str
     phases: tuple[Phase, ...]
 
+    def __post_init__(self) -> None:
+        if self.phases and self.phases[-1].only_inside:
+            raise ValueError(f"primitive {self.symbol!r}: its last phase cannot be skippable")
+
     def ds_names(self) -> set[str]:
         return {p.ds for p in self.phases}
 
@@ -160,7 +170,8 @@ LIFT = 0.10          # straight up after a grasp, before carrying
 ABOVE_CUP = 0.15     # ball release height above the cup's bottom
 PLACE_ABOVE = 0.08   # a carry ends this far above the place, then lowers the object onto it
 CABINET_EXIT = 0.20  # after placing in the cabinet, back the hand out through the opening (-x)
-DOOR_RETREAT = (-0.12, 0.0, 0.06)  # off the handle: up and back, clear of the cabinet's side
+CABINET_ENTRY = 0.25  # reaching into the cabinet: first this far in front of the pre-grasp (-x)
+DOOR_RETREAT = (-0.20, 0.0, 0.06)  # off the handle: up and back, clear of the cabinet's side
 BLOCK_HEIGHT = 0.035  # sim_bridge.assets.BLOCK_HEIGHT (tests check they agree)
 #: Per block: grasp point in the block frame and finger-axis yaw there (sim_bridge.assets
 #: BLOCK_SHAPES: grasp cell, closing axis y -> 0, x -> pi/2; tests check they agree).
@@ -173,11 +184,19 @@ BLOCK_GRASPS = MappingProxyType({
 })
 
 
-def _approach(target, grasp, frame="position", yaw=0.0):
+def _approach(target, grasp, frame="position", yaw=0.0, cabinet=False):
+    """Open the hand and reach the pre-grasp. For an object that may stand in the cabinet, first
+    come level with it in front of the opening (a phase skipped for objects outside), as the
+    demonstrator enters."""
     # A pre-grasp needs no precision (the grasp phase has its own), and reaching deep into the
     # cabinet the elbow may meet the roof's edge a centimetre short of it.
-    return Phase("reach", f"approach_{target.split('_')[0]}", target, grasp, "top", frame, yaw,
-                 pregrasp=True, on_start="open", tol=0.025)
+    reach = Phase("reach", f"approach_{target.split('_')[0]}", target, grasp, "top", frame, yaw,
+                  pregrasp=True, on_start="open", tol=0.025)
+    if not cabinet:
+        return (reach,)
+    front = (grasp[0] - CABINET_ENTRY, grasp[1], grasp[2])
+    return (Phase("enter", "enter", target, front, "top", frame, yaw, pregrasp=True,
+                  on_start="open", tol=0.03, only_inside=True), reach)
 
 
 def _pick(target, grasp, frame="position", yaw=0.0, lift=LIFT):
@@ -222,10 +241,10 @@ _MANIP = (
                            tol=0.02),)),
     PrimitiveSpec("E", "open door", _door("handle_open")),
     PrimitiveSpec("F", "close door", _door("handle_closed")),
-    PrimitiveSpec("G", "approach cup", (_approach("cup", CUP_GRASP),)),
-    PrimitiveSpec("H", "approach ball", (_approach("ball", BALL_GRASP),)),
-    PrimitiveSpec("I", "approach to open", (_approach("handle", HANDLE_GRASP),)),
-    PrimitiveSpec("J", "approach to close", (_approach("handle", HANDLE_GRASP),)),
+    PrimitiveSpec("G", "approach cup", _approach("cup", CUP_GRASP, cabinet=True)),
+    PrimitiveSpec("H", "approach ball", _approach("ball", BALL_GRASP, cabinet=True)),
+    PrimitiveSpec("I", "approach to open", _approach("handle", HANDLE_GRASP)),
+    PrimitiveSpec("J", "approach to close", _approach("handle", HANDLE_GRASP)),
     PrimitiveSpec("_", "no action", ()),
     PrimitiveSpec("#", "terminal / done", _HOME),
 )
@@ -244,7 +263,7 @@ def _block(sym: str) -> PrimitiveSpec:
     # Carry so the held block's frame lands on its target (the grasp point rides along).
     place = (grasp[0], grasp[1], grasp[2] + lift + 0.004)
     return PrimitiveSpec(sym, contract.BLOCK_MEANING[sym],
-                         (_approach(name, grasp, "yaw", yaw),) + _pick(name, grasp, "yaw", yaw)
+                         _approach(name, grasp, "yaw", yaw) + _pick(name, grasp, "yaw", yaw)
                          + _place(on or _BLOCK_SPOT[sym], place, (0.0, 0.0, 0.08)))
 
 
