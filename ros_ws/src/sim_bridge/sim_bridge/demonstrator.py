@@ -30,12 +30,13 @@ from .world import World, WorldConfig
 SAFE_Z = 0.22          # tool height for moves over the table (a carried cup clears the ball)
 ENTER_Z = 0.13         # tool height of the empty hand passing the opening (clears a cup rim)
 PRE_GRASP = 0.06       # the hand stops this far above the grasp point before going down
+BLOCK_Z = 0.12         # tool height over the table when moving blocks (a held block clears a stack)
 
 
 @dataclass(frozen=True)
 class DemoConfig:
     control_hz: float = 60.0
-    speed: tuple[float, float] = (0.20, 0.32)        # mean tool speed (m/s), drawn per motion
+    speed: tuple[float, float] = (0.25, 0.38)        # mean tool speed (m/s), drawn per motion
     pause: tuple[float, float] = (0.0, 0.5)          # s of stillness between actions ('_')
     start_idle: tuple[float, float] = (0.7, 1.4)     # s of '_' first (IMU calibration rest)
     tail: tuple[float, float] = (1.0, 1.8)           # s of '#' rest after the arm is home
@@ -299,13 +300,35 @@ class Demonstrator:
         self.route(np.asarray(target_g) + (0, 0, 0.03), R, z_in=z_in, z_out=z_out)
         self.check_held(name)
 
+    def tool_goal(self, name: str, target, R_goal=None, block_yaw: float | None = None):
+        """Tool pose that puts the held object at ``target`` (its frame's position).
+
+        Uses the hand-object relation as actually grasped (the object may have shifted while
+        the fingers closed), not as planned. Keeps the tool rotation ``R_goal``, or with
+        ``block_yaw`` turns the tool so the object ends at that yaw (modulo pi: top_rotation
+        folds the wrist)."""
+        tool, Rt = self.w.ee_pose()
+        Rt = np.array(p.getMatrixFromQuaternion(Rt)).reshape(3, 3)
+        pos, quat = self.w.object_pose(name)
+        yaw_t = np.arctan2(Rt[1, 1], Rt[0, 1])
+        c, s = np.cos(-yaw_t), np.sin(-yaw_t)
+        d = pos - tool
+        d_local = np.array([c * d[0] - s * d[1], s * d[0] + c * d[1], d[2]])
+        if block_yaw is not None:
+            dyaw = p.getEulerFromQuaternion(quat)[2] - yaw_t
+            R_goal = top_rotation(block_yaw - dyaw)
+        yaw_g = np.arctan2(R_goal[1, 1], R_goal[0, 1])
+        c, s = np.cos(yaw_g), np.sin(yaw_g)
+        d_goal = np.array([c * d_local[0] - s * d_local[1], s * d_local[0] + c * d_local[1],
+                           d_local[2]])
+        return np.asarray(target, float) - d_goal, R_goal
+
     def act_move(self, name: str, region: str) -> None:
         target = self.free_spot(name, region)
         g, R = self.approach(name)
         self.label = self.action
         self.pick(name, g, R)
-        pos, _ = self.w.object_pose(name)
-        goal_g = np.array([target.x, target.y, assets.REST_Z[name] + 0.003]) + (g - pos)
+        goal_g, _ = self.tool_goal(name, (target.x, target.y, assets.REST_Z[name] + 0.003), R)
         self.carry_to(name, g, R, goal_g, z_in=goal_g[2] + 0.045)
         self.move([goal_g], R, speed=0.06, settle=0.2)
         self.release()
@@ -337,29 +360,19 @@ class Demonstrator:
         g, R = self.grasp_pose(name)
         self.label = contract.NO_ACTION       # blocks: the symbol marks the block's own motion
         self.w.set_gripper(contract.GRIPPER_MAX_WIDTH)
-        above = g + (0, 0, 0.08)
-        self.route(above, R, z_out=0.15)
+        self.route(g + (0, 0, 0.05), R, z_out=BLOCK_Z)
         self.pick(name, g, R)
         self.label = letter
-        pos, _ = self.w.object_pose(name)
-        off = g - pos
         tx, ty, tz, tyaw = targets[letter]()
-        shape = assets.BLOCK_SHAPES[contract.BLOCK_COLOURS[letter]]
-        R_goal = top_rotation(tyaw + (np.pi / 2 if shape.grasp_axis == "y" else 0.0))
-        # The block turns with the hand, whose yaw top_rotation may have folded by pi.
-        turn = np.arctan2(R_goal[1, 1], R_goal[0, 1]) - np.arctan2(R[1, 1], R[0, 1])
-        c, s = np.cos(turn), np.sin(turn)
-        off_t = np.array([c * off[0] - s * off[1], s * off[0] + c * off[1], off[2]])
-        goal_g = np.array([tx, ty, tz + 0.003]) + off_t
-        up = g + (0, 0, 0.08)
-        self.move([up], R, speed=0.12)
+        goal_g, R_goal = self.tool_goal(name, (tx, ty, tz + 0.003), block_yaw=tyaw)
+        self.move([g + (0, 0, 0.05)], R, speed=0.12, settle=0.05)
         self.check_held(name)
-        self.route(goal_g + (0, 0, 0.07), R_goal, z_out=0.15)
+        self.route(goal_g + (0, 0, 0.05), R_goal, z_out=BLOCK_Z)
         self.move([goal_g], R_goal, speed=0.06, settle=0.2)
         self.w.set_gripper(contract.GRIPPER_MAX_WIDTH)
         self.wait(0.25)
         self.label = contract.NO_ACTION
-        self.move([goal_g + (0, 0, 0.08)], R_goal, speed=0.15, settle=0.05)
+        self.move([goal_g + (0, 0, 0.05)], R_goal, speed=0.15, settle=0.0)
 
     # -- episodes --------------------------------------------------------------------------------
 
