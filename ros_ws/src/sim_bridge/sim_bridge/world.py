@@ -57,35 +57,13 @@ class WorldConfig:
 
 
 class World:
-    """One PyBullet client (p.DIRECT). Build once, reset(scenario) per episode."""
+    """One PyBullet client (p.DIRECT); reset(scenario) per episode rebuilds the scene."""
 
     def __init__(self, config: WorldConfig | None = None):
         self.config = config or WorldConfig()
         self.cid = p.connect(p.DIRECT)
-        p.setTimeStep(1.0 / self.config.physics_hz, physicsClientId=self.cid)
-        p.setGravity(0, 0, -9.81, physicsClientId=self.cid)
-        p.setPhysicsEngineParameter(numSolverIterations=self.config.solver_iterations,
-                                    physicsClientId=self.cid)
         self.camera = Camera(self.config.camera, self.cid)
-        self.table = assets.build_table(self.cid)
-        self.robot = p.loadURDF(assets.fast_panda_urdf(self.config.cache_dir), (0, 0, 0),
-                                useFixedBase=True,
-                                physicsClientId=self.cid)
-        names = {p.getJointInfo(self.robot, j, physicsClientId=self.cid)[1].decode(): j
-                 for j in range(p.getNumJoints(self.robot, physicsClientId=self.cid))}
-        links = {p.getJointInfo(self.robot, j, physicsClientId=self.cid)[12].decode(): j
-                 for j in range(p.getNumJoints(self.robot, physicsClientId=self.cid))}
-        self._arm = [names[n] for n in contract.ARM_JOINTS]
-        self._fingers = [names[n] for n in contract.FINGER_JOINTS]
-        self._finger_links = [links[n] for n in _FINGER_LINKS]
-        self._hand = links["panda_hand"]
-        self._ee = links[contract.EE_FRAME]
-        for j in range(-1, p.getNumJoints(self.robot, physicsClientId=self.cid)):
-            dark = j in (self._hand, *self._finger_links)
-            p.changeVisualShape(self.robot, j, rgbaColor=assets.COLOURS[
-                "robot_dark" if dark else "robot"], physicsClientId=self.cid)
-        for fl in self._finger_links:
-            p.changeDynamics(self.robot, fl, lateralFriction=1.2, physicsClientId=self.cid)
+        self._urdf = assets.fast_panda_urdf(self.config.cache_dir)
         self.family: str | None = None
         self.bodies: dict[str, int] = {}
         self.cabinet: int | None = None
@@ -94,30 +72,48 @@ class World:
         self._events: list[Event] = []
         self._step_count = 0
         self.scenario: Scenario | None = None
+        self._build(None)
 
     # -- scene -----------------------------------------------------------------------------------
 
-    def _build(self, family: str) -> None:
-        for b in self.bodies.values():
-            p.removeBody(b, physicsClientId=self.cid)
-        if self.cabinet is not None:
-            p.removeBody(self.cabinet, physicsClientId=self.cid)
-        self.bodies, self.cabinet = {}, None
+    def _build(self, family: str | None) -> None:
+        """Build the whole simulation from scratch. Done at every reset (~20 ms): a reused
+        simulation keeps solver caches, so an episode would depend on the ones before it."""
+        cid = self.cid
+        p.resetSimulation(physicsClientId=cid)
+        p.setTimeStep(1.0 / self.config.physics_hz, physicsClientId=cid)
+        p.setGravity(0, 0, -9.81, physicsClientId=cid)
+        p.setPhysicsEngineParameter(numSolverIterations=self.config.solver_iterations,
+                                    deterministicOverlappingPairs=1, physicsClientId=cid)
+        self.table = assets.build_table(cid)
+        self.robot = p.loadURDF(self._urdf, (0, 0, 0), useFixedBase=True, physicsClientId=cid)
+        info = [p.getJointInfo(self.robot, j, physicsClientId=cid)
+                for j in range(p.getNumJoints(self.robot, physicsClientId=cid))]
+        names = {i[1].decode(): i[0] for i in info}
+        links = {i[12].decode(): i[0] for i in info}
+        self._arm = [names[n] for n in contract.ARM_JOINTS]
+        self._fingers = [names[n] for n in contract.FINGER_JOINTS]
+        self._finger_links = [links[n] for n in _FINGER_LINKS]
+        self._hand = links["panda_hand"]
+        self._ee = links[contract.EE_FRAME]
+        for j in range(-1, len(info)):
+            dark = j in (self._hand, *self._finger_links)
+            p.changeVisualShape(self.robot, j, rgbaColor=assets.COLOURS[
+                "robot_dark" if dark else "robot"], physicsClientId=cid)
+        for fl in self._finger_links:
+            p.changeDynamics(self.robot, fl, lateralFriction=1.2, physicsClientId=cid)
+        self.bodies, self.cabinet, self._grasp = {}, None, None
         if family == "manipulation":
-            self.cabinet = assets.build_cabinet(self.cid)
-            self.bodies = {"cup": assets.build_cup(self.cid), "ball": assets.build_ball(self.cid)}
-        else:
-            self.bodies = {f"block_{c}": assets.build_block(self.cid, c)
-                           for c in assets.BLOCK_SHAPES}
+            self.cabinet = assets.build_cabinet(cid)
+            self.bodies = {"cup": assets.build_cup(cid), "ball": assets.build_ball(cid)}
+        elif family == "blocks":
+            self.bodies = {f"block_{c}": assets.build_block(cid, c) for c in assets.BLOCK_SHAPES}
         self.family = family
 
     def reset(self, scenario: Scenario) -> None:
         if not isinstance(scenario, Scenario):
             raise ValueError(f"World.reset needs a Scenario, got {type(scenario).__name__}")
-        family = scene_family(scenario.task)
-        if family != self.family:
-            self._build(family)
-        self._release()
+        self._build(scene_family(scenario.task))
         for j, q in zip(self._arm, assets.HOME_Q):
             p.resetJointState(self.robot, j, q, 0.0, physicsClientId=self.cid)
         for j in self._fingers:
