@@ -33,9 +33,12 @@ def test_c_episode_is_recorded_with_consistent_labels_and_arrays():
     assert np.linalg.norm(ball[-1, :2] - cup[-1, :2]) < 0.02
     moved = np.linalg.norm(np.diff(ball[:, :3], axis=0), axis=1) > 1e-3
     assert set(np.array(list(rec.labels[1:]))[moved]) <= {"C"}
-    # Different seeds give different (human-like) timing.
+    # Different seeds give different (human-like) timing; the same seed the same episode,
+    # whatever ran before in this process (resumable data generation relies on it).
     rec2 = record_episode(c_scene(), ["C"], seed=4)
     assert rec2 is not None and rec2.labels != rec.labels
+    rec3 = record_episode(c_scene(), ["C"], seed=3)
+    assert rec3.labels == rec.labels and np.array_equal(rec3.rgb, rec.rgb)
     assert rec.meta["success"] and rec.meta["seed"] == 3
 
 
