@@ -2,7 +2,7 @@ dsp_controller:
   ros__parameters:
     primitives_dir: models/primitives
     primitives: learned
-    max_input_age_s: 0.5
+    max_input_age_s: 1.0
     # '#' returns to the simulated world's rest pose (sim_bridge.assets.HOME_Q), where the
     # demonstrations start and end.
     controller.home_q: [1.0, -1.0, 0.0, -2.7, 0.0, 1.75, 0.785]

@@ -10,9 +10,10 @@ arguments:
   primitives_dir: models/primitives
   queue_rule: paper
   queue_min_repeats: 2
-  max_input_age_s: 0.5
+  max_input_age_s: 1.0
+  sim_time: true              # false for a driver that publishes no /clock (--driver external)
 global_parameters:
-  use_sim_time: true
+  use_sim_time: "$(arg sim_time)"
 nodes:
   - name: sim_bridge
     module: sim_bridge.sim_bridge_node

@@ -41,7 +41,7 @@ class ControllerNodeConfig:
     #: "learned": the DS models in primitives_dir; "linear_baseline": x_dot = -k x for every
     #: primitive (dsp_primitives.bench_controller.LinearDS), to test the graph without models
     primitives: str = "learned"
-    max_input_age_s: float = 0.5     # joint state or object poses older than this: hold
+    max_input_age_s: float = 1.0     # joint state or object poses older than this: hold
     poll_period_s: float = 0.25      # how often an idle controller asks the queue again
 
     def __post_init__(self) -> None:

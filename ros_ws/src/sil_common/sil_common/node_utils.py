@@ -91,14 +91,23 @@ def declare_params_from_dataclass(node, config_cls, prefix: str = ""):
         else:
             raise TypeError(f"{config_cls.__name__}.{f.name} has no default; every config "
                             f"field needs one to be a ROS parameter")
+        # `X | None`: a typed parameter, left unset (None) unless given.
+        args = typing.get_args(hint)
+        optional = type(None) in args and len(args) == 2
+        if optional:
+            hint = next(a for a in args if a is not type(None))
         ptype, elem, is_array = _param_type(config_cls, f.name, hint)
-        if is_array:
+        if default is None and optional:
+            pass
+        elif is_array:
             default = [elem(v) for v in default]
         else:
             default = elem(default)  # a float field with default 2 must still declare a double
         try:
-            # An empty list cannot carry its element type, so declare it typed-but-unset.
-            node.declare_parameter(name, ptype if is_array and not default else default)
+            # An empty list cannot carry its element type (nor None any), so declare it
+            # typed-but-unset.
+            unset = default is None or (is_array and not default)
+            node.declare_parameter(name, ptype if unset else default)
             try:
                 value = node.get_parameter(name).value
             except ParameterUninitializedException:
@@ -107,7 +116,7 @@ def declare_params_from_dataclass(node, config_cls, prefix: str = ""):
             hint_txt = " (a float parameter needs a decimal point: 2.0, not 2)" \
                 if ptype in (Parameter.Type.DOUBLE, Parameter.Type.DOUBLE_ARRAY) else ""
             _fail(node, f"parameter {name!r}: {e}{hint_txt}")
-        values[f.name] = tuple(value) if is_array else value
+        values[f.name] = tuple(value) if is_array and value is not None else value
     try:
         return config_cls(**values)
     except (ValueError, TypeError) as e:
@@ -324,6 +333,10 @@ def run_node(node_cls, args=None, executor: str | None = None, **node_kwargs) ->
     except SystemExit as e:
         code = e.code if isinstance(e.code, int) else (0 if e.code is None else 1)
     except Exception:  # noqa: BLE001 -- the one place a node's crash is reported
+        if not rclpy.ok():
+            # A signal shut the context down while the executor was taking a message: rclpy
+            # then raises from inside spin_once (measured); that is a clean stop, not a crash.
+            return _finish(node, 0)
         import traceback
         text = traceback.format_exc()
         if node is not None:
@@ -331,11 +344,14 @@ def run_node(node_cls, args=None, executor: str | None = None, **node_kwargs) ->
         else:
             print(text, file=sys.stderr)
         code = 1
-    finally:
-        if node is not None:
-            try:
-                node.destroy_node()
-            except Exception:  # noqa: BLE001 -- shutting down anyway
-                pass
-        rclpy.try_shutdown()
+    return _finish(node, code)
+
+
+def _finish(node, code: int) -> int:
+    if node is not None:
+        try:
+            node.destroy_node()
+        except Exception:  # noqa: BLE001 -- shutting down anyway
+            pass
+    rclpy.try_shutdown()
     return code
