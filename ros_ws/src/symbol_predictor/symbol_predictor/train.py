@@ -113,18 +113,22 @@ def plot_curves(path: Path, title: str, history: dict) -> None:
     ax.set_ylabel("cross-entropy")
     ax2 = ax.twinx()
     ax2.plot(ep, history["val_score"], "s--", color="tab:red", label="val error")
-    ax2.set_ylabel("val error (lower is better)", color="tab:red")
+    ax2.set_xlim(ax.get_xlim())
+    ax2.set_ylabel("val error (streaming)", color="tab:red")
     ax.set_title(title, fontsize=9)
-    fig.legend(loc="upper right", fontsize=7)
+    fig.legend(loc="center right", fontsize=7)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path)
     plt.close(fig)
 
 
-def train_loop(model, n: int, loss_fn, val_fn, cfg: FitConfig, desc: str) -> dict:
-    """Mini-batch AdamW with a cosine schedule over all epochs; keeps the weights of the epoch
-    with the lowest validation error. loss_fn(rows, gen) -> scalar loss; val_fn() -> error."""
+def train_loop(model, n: int, loss_fn, val_fn, cfg: FitConfig, desc: str, val_from: int = 1
+               ) -> dict:
+    """Mini-batch AdamW with a one-cycle schedule over all epochs; keeps the weights of the
+    epoch with the lowest validation error, validating from epoch ``val_from`` on (streaming
+    validation is serial in time, and early epochs are never the best).
+    loss_fn(rows, gen) -> scalar loss; val_fn() -> error."""
     gen = torch.Generator().manual_seed(cfg.seed)
     torch.manual_seed(cfg.seed)
     steps = -(-n // cfg.batch)
@@ -135,8 +139,8 @@ def train_loop(model, n: int, loss_fn, val_fn, cfg: FitConfig, desc: str) -> dic
                                                 pct_start=0.15)
     hist = {"loss": [], "val_score": []}
     best, best_state = float("inf"), None
-    bar = tqdm(range(cfg.epochs), desc=desc, unit="ep", leave=False)
-    for _ in bar:
+    bar = tqdm(total=cfg.epochs, desc=desc, unit="ep", leave=False)
+    for epoch in range(1, cfg.epochs + 1):
         model.train()
         perm = torch.randperm(n, generator=gen)
         total = 0.0
@@ -149,15 +153,17 @@ def train_loop(model, n: int, loss_fn, val_fn, cfg: FitConfig, desc: str) -> dic
             sched.step()
             total += float(loss.detach())
         model.eval()
-        score = float(val_fn())
+        score = float(val_fn()) if epoch >= min(val_from, cfg.epochs) else float("nan")
         hist["loss"].append(total / steps)
         hist["val_score"].append(score)
+        bar.update()
         bar.set_postfix(loss=f"{total / steps:.3f}", val=f"{score:.3f}")
         if score < best:
             best, best_state = score, {k: v.clone() for k, v in model.state_dict().items()}
+    bar.close()
     model.load_state_dict(best_state)
     model.eval()
-    hist["best_epoch"] = int(np.argmin(hist["val_score"])) + 1
+    hist["best_epoch"] = int(np.nanargmin(hist["val_score"])) + 1
     return hist
 
 
@@ -206,7 +212,7 @@ def fit_sequence(model, train_eps: list[Episode], val_eps: list[Episode], cfg: F
         m = stream_metrics(model, val_sub, table, task_index)
         return m["symbol_error"] + m["edit_distance"]
 
-    return train_loop(model, len(win), loss_fn, val_fn, cfg, desc)
+    return train_loop(model, len(win), loss_fn, val_fn, cfg, desc, val_from=cfg.epochs // 2 + 1)
 
 
 def dataset_meta(dataset) -> dict:
@@ -259,7 +265,7 @@ def train_all(dataset, out: Path, cfg: TrainConfig = TrainConfig(), cache: Path 
             meta = {"data": dmeta, "domain": dom, "symbols": "".join(table.symbols),
                     "fit": asdict(cfg.cnn), "history": hist, "train_frames": n_train,
                     "train_s": train_s,
-                    "metrics": {"val_frame_accuracy": 1 - min(hist["val_score"]),
+                    "metrics": {"val_frame_accuracy": 1 - float(np.nanmin(hist["val_score"])),
                                 "test_frame_accuracy": frame_accuracy(cnn, embedded["test"])}}
             save_checkpoint(path, cnn, meta)
             plot_curves(out / "curves" / f"embedding_{dom}.png", f"embedding CNN ({dom})", hist)
