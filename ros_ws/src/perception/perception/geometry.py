@@ -55,25 +55,32 @@ def backproject(u, v, d, K: np.ndarray, T_base_camera: np.ndarray) -> np.ndarray
     return pc @ T_base_camera[:3, :3].T + T_base_camera[:3, 3]
 
 
-def robust_fit(resid, x0, scale: float, iters: int = 15, tol: float = 2e-6):
+def _jacobian(resid, x: np.ndarray, r: np.ndarray, jac) -> np.ndarray:
+    if jac is not None:
+        return jac(x)
+    J = np.empty((len(r), len(x)))
+    for j in range(len(x)):
+        dx = np.zeros_like(x)
+        dx[j] = 1e-6
+        J[:, j] = (resid(x + dx) - r) / 1e-6
+    return J
+
+
+def robust_fit(resid, x0, scale: float, iters: int = 15, tol: float = 2e-6, jac=None):
     """Minimise sum rho(resid(x)) by Gauss-Newton with IRLS weights of the soft-L1 loss
-    (numerical Jacobian). A hand-rolled loop: scipy's least_squares costs ~5 ms per call of
-    overhead, which the 10 Hz perception loop cannot afford for three-parameter fits.
-    Returns (x, residuals at x)."""
+    (``jac(x)`` gives the Jacobian, else it is numerical). A hand-rolled loop: scipy's
+    least_squares costs ~5 ms per call of overhead, which the 10 Hz perception loop cannot
+    afford for three- and four-parameter fits. Returns (x, residuals at x)."""
     x = np.asarray(x0, float).copy()
     r = resid(x)
+    rho = lambda q: np.sum(np.sqrt(1.0 + (q / scale) ** 2))  # noqa: E731
     for _ in range(iters):
         w = 1.0 / np.sqrt(1.0 + (r / scale) ** 2)
-        J = np.empty((len(r), len(x)))
-        for j in range(len(x)):
-            dx = np.zeros_like(x)
-            dx[j] = 1e-6
-            J[:, j] = (resid(x + dx) - r) / 1e-6
+        J = _jacobian(resid, x, r, jac)
         Jw = J * w[:, None]
         step = np.linalg.lstsq(Jw.T @ J + 1e-9 * np.eye(len(x)), -(Jw.T @ r), rcond=None)[0]
         x_new = x + step
         r_new = resid(x_new)
-        rho = lambda q: np.sum(np.sqrt(1.0 + (q / scale) ** 2))  # noqa: E731
         if rho(r_new) > rho(r):      # no descent: halve once, else stop
             x_new = x + 0.5 * step
             r_new = resid(x_new)
@@ -85,18 +92,14 @@ def robust_fit(resid, x0, scale: float, iters: int = 15, tol: float = 2e-6):
     return x, r
 
 
-def position_sigma(resid, x, noise: float, scale: float, n_pos: int = 3) -> float:
+def position_sigma(resid, x, noise: float, scale: float, n_pos: int = 3, jac=None) -> float:
     """Largest standard deviation (m) of the first n_pos parameters at the fit x, for points
     with ``noise`` m of independent error: large when the visible faces leave a direction
     unconstrained (a bar seen without its end face slides along itself)."""
     x = np.asarray(x, float)
     r = resid(x)
     w = 1.0 / np.sqrt(1.0 + (r / scale) ** 2)
-    J = np.empty((len(r), len(x)))
-    for j in range(len(x)):
-        dx = np.zeros_like(x)
-        dx[j] = 1e-6
-        J[:, j] = (resid(x + dx) - r) / 1e-6
+    J = _jacobian(resid, x, r, jac)
     H = (J * w[:, None]).T @ J
     try:
         cov = np.linalg.inv(H + 1e-12 * np.eye(len(x)))[:n_pos, :n_pos]
@@ -116,8 +119,13 @@ def fit_sphere(points: np.ndarray, radius: float, eye: np.ndarray,
     ray = mean - eye
     x0 = mean + radius * ray / np.linalg.norm(ray)
     resid = lambda c: np.linalg.norm(points - c, axis=1) - radius  # noqa: E731
-    x, r = robust_fit(resid, x0, scale)
-    return x, _rms(r), position_sigma(resid, x, noise, scale)
+
+    def jac(c):
+        v = c - points
+        return v / np.maximum(np.linalg.norm(v, axis=1), 1e-12)[:, None]
+
+    x, r = robust_fit(resid, x0, scale, jac=jac)
+    return x, _rms(r), position_sigma(resid, x, noise, scale, jac=jac)
 
 
 def _rot2(yaw: float) -> np.ndarray:
@@ -152,13 +160,37 @@ def fit_square_xy(xy: np.ndarray, half: float, scale: float = 0.002
 
 
 def boxes_sdf(points: np.ndarray, centres: np.ndarray, halves: np.ndarray,
-              T: np.ndarray) -> np.ndarray:
+              T: np.ndarray, grad: bool = False):
     """Signed distance (negative inside) of base-frame points to a union of boxes given in a
-    body frame with pose T (4x4): the exact shape of the cup, the blocks and the handle."""
+    body frame with pose T (4x4): the exact shape of the cup, the blocks and the handle.
+    With ``grad`` also the gradient of the distance w.r.t. the points in the body frame."""
     loc = (points - T[:3, 3]) @ T[:3, :3]
-    q = np.abs(loc[:, None, :] - centres[None]) - halves[None]
-    d = np.linalg.norm(np.maximum(q, 0.0), axis=2) + np.minimum(q.max(axis=2), 0.0)
-    return d.min(axis=1)
+    rel = loc[:, None, :] - centres[None]
+    q = np.abs(rel) - halves[None]
+    out = np.maximum(q, 0.0)
+    n_out = np.linalg.norm(out, axis=2)
+    d = n_out + np.minimum(q.max(axis=2), 0.0)
+    k = d.argmin(axis=1)
+    i = np.arange(len(points))
+    if not grad:
+        return d[i, k]
+    qk, sk, ok, nk = q[i, k], np.sign(rel[i, k]), out[i, k], n_out[i, k]
+    # Outside: along the excess vector; inside: the normal of the nearest face.
+    g = np.where((nk > 0)[:, None], ok / np.maximum(nk, 1e-12)[:, None],
+                 np.eye(3)[qk.argmax(axis=1)])
+    return d[i, k], g * sk, loc
+
+
+def upright_sdf_jac(points, centres, halves, pose) -> tuple[np.ndarray, np.ndarray]:
+    """boxes_sdf at an upright pose (x, y, z, yaw) and its Jacobian w.r.t. the pose (N, 4):
+    moving the body by dt moves points by -dt in its frame; turning it by dyaw moves a point's
+    body coordinates by (y, -x, 0) dyaw."""
+    T = upright_pose(*pose)
+    d, g, loc = boxes_sdf(points, centres, halves, T, grad=True)
+    J = np.empty((len(d), 4))
+    J[:, :3] = -g @ T[:3, :3].T
+    J[:, 3] = g[:, 0] * loc[:, 1] - g[:, 1] * loc[:, 0]
+    return d, J
 
 
 def upright_pose(x, y, z, yaw) -> np.ndarray:
@@ -189,11 +221,14 @@ def fit_boxes(points: np.ndarray, centres: np.ndarray, halves: np.ndarray, x0,
     def resid_at(base):
         return lambda sub: boxes_sdf(points, centres, halves, upright_pose(*full(sub, base)))
 
+    def jac_at(base):
+        return lambda sub: upright_sdf_jac(points, centres, halves, full(sub, base))[1][:, free]
+
     def cost(r):
         return float(np.sum(np.sqrt(1.0 + (r / scale) ** 2)))
 
     def fit(start):
-        sub, r = robust_fit(resid_at(start), start[free], scale)
+        sub, r = robust_fit(resid_at(start), start[free], scale, jac=jac_at(start))
         return full(sub, start), r
 
     x, r = fit(x0)
@@ -207,7 +242,8 @@ def fit_boxes(points: np.ndarray, centres: np.ndarray, halves: np.ndarray, x0,
                 if cost(r2) < cost(r):
                     x, r = x2, r2
     # Sigma over the free parameters, position ones first (yaw, if free, is last).
-    sigma = position_sigma(resid_at(x), x[free], noise, scale, n_pos=int(free[:3].sum()))
+    sigma = position_sigma(resid_at(x), x[free], noise, scale, n_pos=int(free[:3].sum()),
+                           jac=jac_at(x))
     return x, _rms(r), sigma
 
 
