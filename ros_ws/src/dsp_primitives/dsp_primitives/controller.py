@@ -328,7 +328,9 @@ class Controller:
         x = ps.spec.ds_state(tool_pos, p_f, R_f, ps.goal_R)
         err = float(np.linalg.norm(x))
         out = dict(symbol=sym, phase=ps.spec.name, goal_pos=goal, error=err, gripper=gripper)
-        if ps.gripper_since is not None:       # waiting for the fingers
+        if ps.gripper_since is not None:       # waiting for the fingers, still converging
+            if (failed := self._command(ps, q, x, tool_R, R_f, goal, out)) is not None:
+                return failed
             return self._gripper_wait(ps, now, width, out)
         ang = float(np.linalg.norm(self.orientation_error(tool_R, ps.goal_R)))
         tol = ps.spec.tol or self.config.pos_tol
@@ -336,7 +338,8 @@ class Controller:
             if ps.spec.on_end:
                 ps.gripper_since, ps.widths = now, [(now, width)]
                 out["gripper"] = self._gripper_event(ps.spec.on_end)
-                return ControlOutput(Status.RUNNING, self._last_cmd, **out)
+                return self._command(ps, q, x, tool_R, R_f, goal, out) or \
+                    ControlOutput(Status.RUNNING, self._last_cmd, **out)
             return self._next_phase(out)
         measure = err + self.config.rot_weight * ang
         if measure < ps.best - self.config.progress_eps:
@@ -348,6 +351,13 @@ class Controller:
         if now - ps.t0 > ps.spec.timeout_s:
             return self._finish(Status.FAILED_TIMEOUT, f"phase {ps.spec.name!r} took longer "
                                 f"than {ps.spec.timeout_s} s", **out)
+        return self._command(ps, q, x, tool_R, R_f, goal, out) or \
+            ControlOutput(Status.RUNNING, self._last_cmd, **out)
+
+    # -- pieces of the tick -------------------------------------------------------------------
+    def _command(self, ps, q, x, tool_R, R_f, goal, out) -> ControlOutput | None:
+        """The DS and orientation step -> joint targets in ``self._last_cmd``; a failure
+        output if the model misbehaves, else None."""
         dt = self.config.dt
         try:
             x_next = np.asarray(self._ds(ps).step(x, dt), dtype=float)
@@ -364,9 +374,8 @@ class Controller:
             x_next = x + dx * (self.config.max_tool_speed * dt / n)
         ik = self._ik_home if ps.spec.style == "home" else self.config.ik
         self._last_cmd = self.kin.diff_ik_step(q, goal + R_f @ x_next, R_next, dt, ik)
-        return ControlOutput(Status.RUNNING, self._last_cmd, **out)
+        return None
 
-    # -- pieces of the tick -------------------------------------------------------------------
     @staticmethod
     def orientation_error(R, R_goal) -> np.ndarray:
         from pinocchio import log3

@@ -170,6 +170,7 @@ LIFT = 0.10          # straight up after a grasp, before carrying
 ABOVE_CUP = 0.15     # ball release height above the cup's bottom
 PLACE_ABOVE = 0.08   # a carry ends this far above the place, then lowers the object onto it
 CABINET_EXIT = 0.20  # after placing in the cabinet, back the hand out through the opening (-x)
+GRASP_TOL = 0.015    # convergence radius of a grasp (m)
 CABINET_ENTRY = 0.25  # reaching into the cabinet: first this far in front of the pre-grasp (-x)
 DOOR_RETREAT = (-0.20, 0.0, 0.06)  # off the handle: up and back, clear of the cabinet's side
 BLOCK_HEIGHT = 0.035  # sim_bridge.assets.BLOCK_HEIGHT (tests check they agree)
@@ -201,8 +202,10 @@ def _approach(target, grasp, frame="position", yaw=0.0, cabinet=False):
 
 def _pick(target, grasp, frame="position", yaw=0.0, lift=LIFT):
     """From the pre-grasp pose: down to the grasp, close, lift straight up."""
+    # The open fingers leave ~2 cm of slack around the ball and the cup's walls, so 1.5 cm is
+    # precise enough, and deep in the cabinet the elbow may stop the hand ~1 cm short.
     grasp_phase = Phase("grasp", "grasp", target, grasp, "top", frame, yaw, on_end="close",
-                        tol=0.006)
+                        tol=GRASP_TOL)
     if not lift:
         return (grasp_phase,)
     return grasp_phase, Phase("lift", "lift", "tool", (0.0, 0.0, lift), latch=True, tol=0.015)
