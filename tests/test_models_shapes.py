@@ -58,7 +58,8 @@ def test_resnet50_loads_a_local_torchvision_layout_file(tmp_path):
     net.eval()
     assert net.embedding(torch.zeros(2, 32, 32, 3, dtype=torch.uint8)).shape == (2, 16)
     with pytest.raises(FileNotFoundError, match="nope.pth"):
-        EmbeddingNet(EmbeddingConfig(backbone="resnet50", resnet_weights=str(tmp_path / "nope.pth")))
+        EmbeddingNet(EmbeddingConfig(backbone="resnet50",
+                                     resnet_weights=str(tmp_path / "nope.pth")))
     bad = tmp_path / "bad.pth"
     torch.save({"conv1.weight": torch.zeros(3)}, bad)
     with pytest.raises(ValueError, match="does not match a resnet50"):

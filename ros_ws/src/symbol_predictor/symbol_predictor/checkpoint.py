@@ -70,8 +70,8 @@ def load_checkpoint(path: str | Path, kind: str | tuple[str, ...] | None = None
     try:
         blob = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as e:  # noqa: BLE001 - truncated zip, random bytes, pickle of code: all bad
-        raise ValueError(f"model file {path} is corrupt or not a torch file ({e.__class__.__name__}:"
-                         f" {str(e)[:200]}); expected {want}") from None
+        raise ValueError(f"model file {path} is corrupt or not a torch file "
+                         f"({e.__class__.__name__}: {str(e)[:200]}); expected {want}") from None
     if not isinstance(blob, dict) or blob.get("format") != FORMAT:
         raise ValueError(f"model file {path} is not a symbol-predictor checkpoint; expected {want}")
     if blob.get("version") != VERSION:

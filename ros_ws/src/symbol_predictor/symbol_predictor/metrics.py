@@ -21,7 +21,8 @@ F1_THRESHOLDS: tuple[float, ...] = (0.10, 0.25, 0.50)
 
 def _check_pair(pred: str, true: str) -> None:
     if len(pred) != len(true):
-        raise ValueError(f"predicted and true sequences differ in length: {len(pred)} != {len(true)}")
+        raise ValueError(f"predicted and true sequences differ in length: "
+                         f"{len(pred)} != {len(true)}")
     if not true:
         raise ValueError("empty true sequence: nothing to score")
 
@@ -142,7 +143,8 @@ def over_segmentation(preds: Sequence[str], trues: Sequence[str]) -> float:
     return sum(len(compact(p)) for p in preds) / sum(len(compact(t)) for t in trues)
 
 
-def switch_delay(preds: Sequence[str], trues: Sequence[str], stable: int = 3) -> tuple[float, float]:
+def switch_delay(preds: Sequence[str], trues: Sequence[str], stable: int = 3
+                 ) -> tuple[float, float]:
     """(mean delay in frames, fraction of true switches missed).
 
     For every true boundary at frame b (symbol changes to s), the search runs from the start of the
