@@ -113,7 +113,9 @@ def test_killed_node_respawns_and_controller_holds_meanwhile(graph, tmp_path):
     n_resume = len(graph.wait_for(r"\[dsp_controller\] .*inputs fresh again"))
     resume = graph.wait_for(r"\[dsp_controller\] .*inputs fresh again", count=n_resume + 1,
                             timeout=60)[-1]
-    p.wait(60)
+    time.sleep(1.0)
+    p.send_signal(signal.SIGINT)
+    p.wait(30)
     times = json.loads(out.read_text())["trajectory"]
     t_hold, t_resume = log_time(hold.string), log_time(resume.string)
     assert t_kill < t_hold < t_resume

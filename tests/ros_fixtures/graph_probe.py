@@ -2,7 +2,8 @@
 
   graph_probe.py record OUT.json DURATION [--force SYM ...]
       records the wall time of every /arm_controller/joint_trajectory and gripper command,
-      after forcing the given symbols into the action queue (once a subscriber is there)
+      after forcing the given symbols into the action queue (once a subscriber is there),
+      for DURATION s or until SIGINT
   graph_probe.py malformed
       publishes malformed messages on every topic a node of the graph subscribes to
 """
@@ -14,6 +15,7 @@ import sys
 import time
 
 import rclpy
+from rclpy.executors import ExternalShutdownException
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import Pose, PoseArray
 from sensor_msgs.msg import CameraInfo, Image, JointState
@@ -52,7 +54,10 @@ def record(out: str, duration: float, force: list[str]) -> None:
         for s in force:
             pub.publish(String(data=s))
         print(f"probe forced {' '.join(force)}", flush=True)
-    _spin_for(node, duration)
+    try:
+        _spin_for(node, duration)
+    except (KeyboardInterrupt, ExternalShutdownException):   # SIGINT: stop early, still write
+        pass
     with open(out, "w") as f:
         json.dump(times, f)
     node.destroy_node()
