@@ -3,3 +3,5 @@ sim_bridge:
     clock_steps: 2          # 120 Hz sim clock: the 20 Hz control period is exactly 6 ticks
     joint_state_steps: 4    # 60 Hz /joint_states
     goal_period_s: 1.0
+    # Sim time waits for the slowest starters (torch / pinocchio imports take seconds).
+    start_after: [/dsp_controller/state, /symbol_predictor/symbol_stamped, /perception/object_poses]

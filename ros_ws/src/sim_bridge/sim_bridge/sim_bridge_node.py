@@ -29,7 +29,7 @@ from std_srvs.srv import Trigger
 from sil_common import contract
 from sil_common.msg_convert import (MessageError, K_to_camera_info, array_to_image,
                                     arrays_to_joint_state, ns_to_stamp)
-from sil_common.node_utils import (Diagnostics, NodeConfigError, ThrottledLog,
+from sil_common.node_utils import (OK, WARN, Diagnostics, NodeConfigError, ThrottledLog,
                                    contract_publisher, contract_service, contract_subscription,
                                    declare_params_from_dataclass, run_node)
 
@@ -46,6 +46,9 @@ class SimBridgeConfig:
     clock_steps: int = 2        # physics steps per /clock tick (2 at 240 Hz: 120 Hz sim clock)
     joint_state_steps: int = 4  # physics steps per /joint_states (4 at 240 Hz: 60 Hz)
     goal_period_s: float = 1.0  # sim seconds between /sim/goal_status messages
+    #: topics that must each have a publisher before sim time starts (the graph's slow
+    #: starters, e.g. the controller's state): an episode must not run ahead of its robot
+    start_after: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         contract.task_spec(self.task)
@@ -107,9 +110,13 @@ class SimBridgeNode(Node):
         self._reached_at = None
         self._wall0, self._sim0 = time.monotonic(), 0.0
         period = self.cfg.clock_steps / self.world.config.physics_hz / self.cfg.rtf
+        self._running = not self.cfg.start_after
         self.create_timer(period, self.tick, clock=self._wall_clock())
+        if not self._running:
+            self.get_logger().info(f"sim time starts once these have publishers: "
+                                   f"{', '.join(self.cfg.start_after)}")
+            self._wait_timer = self.create_timer(0.5, self.check_start, clock=self._wall_clock())
         self.publish_clock()
-        self.publish_camera()
         self.get_logger().info(
             f"sim_bridge: task {self.cfg.task}, scenario "
             f"{self.cfg.scenario or f'sampled (seed {self.cfg.seed})'}, door {self.scenario.door}, "
@@ -127,7 +134,22 @@ class SimBridgeNode(Node):
     def publish_clock(self) -> None:
         self.pub_clock.publish(Clock(clock=self._stamp()))
 
+    def check_start(self) -> None:
+        missing = [t for t in self.cfg.start_after if self.count_publishers(t) == 0]
+        self.publish_clock()
+        if missing:
+            self.diag.set_status(WARN, f"waiting for publishers on {', '.join(missing)}")
+            return
+        self._wait_timer.cancel()
+        self.diag.set_status(OK)
+        self._running = True
+        self._wall0 = time.monotonic()
+        self.publish_camera()
+        self.get_logger().info("all awaited publishers are up: sim time starts")
+
     def tick(self) -> None:
+        if not self._running:
+            return
         w = self.world
         w.step(self.cfg.clock_steps)
         self.publish_clock()

@@ -1,0 +1,182 @@
+#!/usr/bin/env python3
+"""The main job: one closed-loop episode of the whole graph on a scenario, with run outputs.
+
+    .venv/bin/python scripts/run_episode.py --task C --seed 0 --rtf 2.0 [--scenario FILE]
+
+Launches launch/graph.yaml (recording to runs/<id>/run.mcap; node output in runs/<id>/logs/),
+shows progress (sim time, current prediction, queue, action being executed), stops when the
+simulator's goal check holds (and the arm has settled) or the sim-time limit passes, writes the
+run outputs (sil_common.report: camera.mp4, timeline.png, summary.json), prints a short summary
+and then ONE JSON line with goal_reached, duration_s, symbols, run_dir.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from datetime import datetime, timezone
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def parse(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--task", default="C")
+    ap.add_argument("--scenario", default="", help="scenario file; default: sampled from --seed")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--rtf", type=float, default=2.0, help="target real-time factor")
+    ap.add_argument("--time-limit", type=float, default=180.0, help="sim seconds")
+    ap.add_argument("--settle", type=float, default=2.0,
+                    help="sim seconds the goal must hold before the episode ends")
+    ap.add_argument("--models", default="models", help="directory of the shipped models")
+    ap.add_argument("--embedding", default="", help="default: MODELS/embedding_manip.pt")
+    ap.add_argument("--predictor", default="", help="default: MODELS/<task>/seq2seq_sl20.pt")
+    ap.add_argument("--primitives", default="learned", choices=("learned", "linear_baseline"))
+    ap.add_argument("--run-dir", default="")
+    ap.add_argument("--domain-id", type=int, default=None)
+    ap.add_argument("--startup-timeout", type=float, default=180.0, help="wall seconds")
+    a = ap.parse_args(argv)
+    from sil_common import contract
+    try:
+        contract.task_spec(a.task)
+    except ValueError as e:
+        ap.error(str(e))
+    if a.rtf <= 0 or a.time_limit <= 0:
+        ap.error(f"--rtf and --time-limit must be > 0, got {a.rtf}, {a.time_limit}")
+    if a.scenario and not Path(a.scenario).is_file():
+        ap.error(f"scenario file {a.scenario} does not exist")
+    table = "blocks" if a.task == "BLOCKS" else "manip"
+    a.embedding = a.embedding or f"{a.models}/embedding_{table}.pt"
+    a.predictor = a.predictor or f"{a.models}/{a.task}/seq2seq_sl20.pt"
+    need = [a.embedding, a.predictor] + ([f"{a.models}/primitives"] if a.primitives == "learned"
+                                         else [])
+    missing = [p for p in need if not Path(p).exists()]
+    if missing:
+        ap.error(f"missing model files: {', '.join(missing)} (train them with `make train`, or "
+                 f"pass --embedding/--predictor/--primitives linear_baseline)")
+    a.run_dir = Path(a.run_dir or REPO / "runs" / datetime.now(timezone.utc).strftime(
+        f"%Y%m%d-%H%M%S-{a.task}-s{a.seed}"))
+    return a
+
+
+class Monitor:
+    """A small rclpy node that follows the run's progress topics."""
+
+    def __init__(self):
+        import rclpy
+        from rclpy.parameter import Parameter
+
+        from sil_common.node_utils import contract_subscription
+        rclpy.init(args=[])
+        self.rclpy = rclpy
+        self.node = rclpy.create_node("run_episode", parameter_overrides=[
+            Parameter("use_sim_time", Parameter.Type.BOOL, True)])
+        self.goal, self.pred, self.queue, self.ctrl = {}, "-", {}, {}
+        contract_subscription(self.node, "sim_goal_status",
+                              lambda m: setattr(self, "goal", json.loads(m.data)))
+        contract_subscription(self.node, "symbol", lambda m: setattr(self, "pred", m.data))
+        contract_subscription(self.node, "queue_state",
+                              lambda m: setattr(self, "queue", json.loads(m.data)))
+        contract_subscription(self.node, "controller_state",
+                              lambda m: setattr(self, "ctrl", json.loads(m.data)))
+
+    def spin(self, seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.rclpy.spin_once(self.node, timeout_sec=0.05)
+
+    def sim_time(self) -> float:
+        return self.node.get_clock().now().nanoseconds * 1e-9
+
+    def line(self) -> str:
+        c = self.ctrl
+        return (f"pred {self.pred} | queue [{' '.join(self.queue.get('pending', []))}] | exec "
+                f"{c.get('symbol') or '-'} {c.get('phase') or ''} {c.get('status', '')}")
+
+    def close(self) -> None:
+        self.node.destroy_node()
+        self.rclpy.try_shutdown()
+
+
+def main(argv=None) -> int:
+    a = parse(argv)
+    from tqdm import tqdm
+
+    from sil_common.launcher import default_domain_id
+    from sil_common.report import make_report
+
+    a.run_dir.mkdir(parents=True, exist_ok=True)
+    domain = a.domain_id if a.domain_id is not None else default_domain_id()
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain),
+               ROS_AUTOMATIC_DISCOVERY_RANGE=os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE",
+                                                            "LOCALHOST"))
+    os.environ.update(env)
+    cmd = [sys.executable, str(REPO / "scripts" / "launch.py"), str(REPO / "launch" / "graph.yaml"),
+           "--task", a.task, "--seed", str(a.seed), "--rtf", str(a.rtf), "--record",
+           "--run-dir", str(a.run_dir), "--log-dir", str(a.run_dir / "logs"), "--no-color",
+           "--domain-id", str(domain), f"embedding:={a.embedding}", f"predictor:={a.predictor}",
+           f"primitives:={a.primitives}"] + (["--scenario", a.scenario] if a.scenario else [])
+    print(f"run_episode: task {a.task}, seed {a.seed}, rtf {a.rtf}, run dir {a.run_dir}")
+    with open(a.run_dir / "launch.log", "w") as log:
+        launcher = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env, cwd=REPO,
+                                    start_new_session=True)
+    mon = Monitor()
+    reached_since, t0_wall, why = None, time.monotonic(), "time limit"
+    try:
+        while mon.sim_time() <= 0.0:            # the graph is starting (model loading)
+            mon.spin(0.5)
+            if launcher.poll() is not None:
+                raise SystemExit(f"the launcher ended early (code {launcher.returncode}); see "
+                                 f"{a.run_dir / 'launch.log'}")
+            if time.monotonic() - t0_wall > a.startup_timeout:
+                raise SystemExit(f"no /clock after {a.startup_timeout} s; see "
+                                 f"{a.run_dir / 'launch.log'}")
+        with tqdm(total=round(a.time_limit), unit="sim s", dynamic_ncols=True) as bar:
+            while True:
+                mon.spin(0.5)
+                t = mon.sim_time()
+                bar.n = min(round(t), bar.total)
+                bar.set_postfix_str(mon.line())
+                if mon.goal.get("goal_reached"):
+                    reached_since = reached_since if reached_since is not None else t
+                    if t - reached_since >= a.settle:
+                        why = "goal reached"
+                        break
+                else:
+                    reached_since = None
+                if t >= a.time_limit:
+                    break
+                if launcher.poll() is not None:
+                    why = f"the launcher ended (code {launcher.returncode})"
+                    break
+    finally:
+        mon.close()
+        if launcher.poll() is None:
+            launcher.send_signal(signal.SIGINT)
+        try:
+            launcher.wait(60)
+        except subprocess.TimeoutExpired:
+            os.killpg(launcher.pid, signal.SIGKILL)
+            launcher.wait()
+    wall = time.monotonic() - t0_wall
+    summary = make_report(a.run_dir)
+    summary.update(stop_reason=why, wall_s=round(wall, 1))
+    (a.run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    print(f"episode ended: {why}")
+    print(f"  goal reached : {summary['goal_reached']} "
+          f"(first at {summary['goal_first_reached_s']} s sim)")
+    print(f"  duration     : {summary['duration_s']:.1f} s sim, {wall:.0f} s wall")
+    print(f"  executed     : {summary['symbols'] or '-'}")
+    print(f"  predicted    : {summary['predicted_compact'] or '-'}")
+    print(f"  run files    : {a.run_dir}/(run.mcap, camera.mp4, timeline.png, summary.json, logs/)")
+    print(json.dumps({k: summary[k] for k in ("goal_reached", "duration_s", "symbols", "run_dir")}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
