@@ -12,6 +12,7 @@ from symbol_predictor.checkpoint import load_checkpoint
 from symbol_predictor.data import Episode, Windows
 from symbol_predictor.models import build
 from symbol_predictor.postprocess import FlickerConfig
+from symbol_predictor.streaming import SymbolPipeline, predict_episodes
 from symbol_predictor.synthetic import SyntheticDataset
 
 
@@ -116,6 +117,15 @@ def test_train_all_then_offline_eval_end_to_end(tmp_path):
     _, meta = load_checkpoint(tmp_path / "models/C/seq2seq_sl4.pt")
     assert c["seq2seq"]["raw"][4]["symbol_error"] == pytest.approx(meta["metrics"]["C"]
                                                                    ["symbol_error"])
+    # The run-time pipeline from the same files gives the offline predictions frame by frame.
+    ep = ds.episodes("test")[0]
+    pipe = SymbolPipeline(tmp_path / "models", ep.task, window=4)
+    online = [pipe.step(f)[0] for f in ep.load_rgb()[:-1]]
+    model, _ = load_checkpoint(tmp_path / f"models/{ep.task}/seq2seq_sl4.pt")
+    emb = pipe.cnn.embed_frames(ep.load_rgb())
+    assert "".join(online) == MANIP_TABLE.decode(predict_episodes(model, [emb])[0])
+    multi = SymbolPipeline(tmp_path / "models", "ABC", window=4, multitask=True)
+    assert multi.predictor.task.tolist() == [1]
     md = eval_offline.render_markdown(res, "synthetic")
     assert "Manipulation - C" in md and "Multi-task" in md
     line = eval_offline.headline(res)

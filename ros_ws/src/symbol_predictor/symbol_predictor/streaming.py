@@ -9,6 +9,8 @@ j-1, BOS where none exists (frame 0 and padding) -- exactly the inputs it was tr
 """
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import torch
 from torch import nn
@@ -81,3 +83,36 @@ def predict_episodes(model: nn.Module, embeddings: list[np.ndarray],
         preds = np.stack([sp.step(pad[:, t]) for t in range(T - 1)], axis=1)   # (B, T-1)
         out += [p[:len(e) - 1] for p, e in zip(preds, chunk)]
     return out
+
+
+class SymbolPipeline:
+    """Camera frame -> embedding -> next-symbol prediction, from the shipped model files.
+
+    Feed EVERY camera frame (10 Hz): the models were trained on windows of consecutive 10 Hz
+    frames. A 2 Hz symbol loop publishes the latest ``step`` result; it must not subsample the
+    frames it feeds."""
+
+    def __init__(self, models: str | Path, task: str, window: int = 20, kind: str = "seq2seq",
+                 flicker: FlickerConfig | None = None, multitask: bool = False):
+        from sil_common.contract import symbol_table_for
+
+        from .checkpoint import load_checkpoint
+        from .data import domain_of
+
+        models = Path(models)
+        self.task, self.table = task, symbol_table_for(task)
+        self.cnn, _ = load_checkpoint(models / f"embedding_{domain_of(task)}.pt", "embedding")
+        path = models / ("MULTI" if multitask else task) / f"{kind}_sl{window}.pt"
+        model, self.meta = load_checkpoint(path, kind)
+        index = self.meta.get("task_index") or {}
+        if multitask and task not in index:
+            raise ValueError(f"{path} is not conditioned on task {task!r} (knows {list(index)})")
+        self.predictor = StreamingPredictor(model, 1, index.get(task), flicker)
+
+    def reset(self) -> None:
+        self.predictor.reset()
+
+    def step(self, frame: np.ndarray) -> tuple[str, np.ndarray]:
+        """(H, W, 3) uint8 camera frame -> (symbol predicted for the next frame, (16,) embedding)."""
+        emb = self.cnn.embed_frames(np.asarray(frame)[None])
+        return self.table.symbol(int(self.predictor.step(emb)[0])), emb[0]
