@@ -52,6 +52,9 @@ def test_configs_reject_bad_values():
                       ({"cos_weight": -1.0}, "cos_weight")):
         with pytest.raises(ValueError, match=field):
             ds.LPVDSConfig(**kw)
+    for kw, field in (({"n_asym": -1}, "n_asym"), ({"rho0": 1.5}, "rho0"), ({"v_floor": 0.0}, "v_floor")):
+        with pytest.raises(ValueError, match=field):
+            ds.CLFDSConfig(**kw)
     with pytest.raises(ValueError, match="substeps"):
         ds.StepConfig(substeps=0)
     with pytest.raises(ValueError, match="smooth_window"):

@@ -580,7 +580,7 @@ class CLFDSConfig:
     n_asym: int = 3                 # asymmetric quadratic terms in V
     margin: float = 0.2             # V is fitted so that cos(grad V, xdot_demo) <= -margin
     rho0: float = 0.05              # required decrease: grad V . f <= -|grad V| (rho0 |fh| + v_floor |x|)
-    v_floor: float = 0.5            # (normalised units): a floor on the rate of approach
+    v_floor: float = 1.0            # floor on the approach rate: V decays at least like exp(-2 t / T_demo)
     bias_radius: float = 0.1        # fh's affine terms fade out inside this radius (normalised)
     cos_weight: float = 0.5
     eps: float = 1e-3

@@ -94,7 +94,8 @@ class BenchConfig:
     stop_frac: float = 0.01     # a reproduction ends within this fraction of its start distance
     n_random: int = 16          # random starts per shape for the convergence check
     start_margin: float = 0.5   # random starts: training bounding box grown by this fraction
-    horizon: float = 6.0        # rollouts last at most horizon x the mean demo duration
+    repro_horizon: float = 6.0  # a reproduction lasts at most this many held-out demo durations
+    horizon: float = 10.0       # convergence rollouts last at most this many mean demo durations
     conv_tol_mm: float = 1.0    # converged: within this distance of the target at the end
     seed: int = 0
 
@@ -105,7 +106,8 @@ class BenchConfig:
                       ("stop_frac", 0 < self.stop_frac < 1),
                       ("n_random", isinstance(self.n_random, int) and self.n_random >= 0),
                       ("start_margin", self.start_margin >= 0),
-                      ("horizon", self.horizon > 1), ("conv_tol_mm", self.conv_tol_mm > 0)):
+                      ("repro_horizon", self.repro_horizon > 1), ("horizon", self.horizon > 1),
+                      ("conv_tol_mm", self.conv_tol_mm > 0)):
             if not ok:
                 raise ValueError(f"{n}.{f}={getattr(self, f)!r} is out of range")
 
@@ -118,7 +120,7 @@ def reproduce(ds: StableDS, pos: np.ndarray, dt: float, cfg: BenchConfig):
     stop = cfg.stop_frac * np.linalg.norm(x0)
     T = (len(pos) - 1) * dt
     xs = [x0]
-    for _ in range(int(math.ceil(cfg.horizon * T / h))):
+    for _ in range(int(math.ceil(cfg.repro_horizon * T / h))):
         xs.append(ds.step(xs[-1], h))
         if len(xs) * h > T and np.linalg.norm(xs[-1]) <= stop:
             break
@@ -157,6 +159,8 @@ def evaluate_shape(ds: StableDS, demos, cfg: BenchConfig, rng: np.random.Generat
         Vn = ds.lyapunov(x)
         increases += int(np.sum(Vn > V))
         V = Vn
+        if np.linalg.norm(x, axis=1).max() <= cfg.conv_tol_mm:
+            break
     final = np.linalg.norm(x, axis=1)
     return {"sea_mm2": float(np.mean(sea)), "dtw_mm": float(np.mean(dtw)),
             "sea_norm_time_mm2": float(np.mean(sea_norm)),
