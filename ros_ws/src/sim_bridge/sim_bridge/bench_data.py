@@ -32,7 +32,8 @@ def _one(job: tuple[str, int]) -> dict:
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     d = next(iter(demonstrator._CACHE.values()))
     return {"task": task, "ok": rec is not None, "frames": rec.length if rec else len(d.rec),
-            "wall_s": wall, "cpu_s": cpu, "error": None if rec else d.last_error, "plan": "".join(plan)}
+            "wall_s": wall, "cpu_s": cpu, "error": None if rec else d.last_error,
+            "plan": "".join(plan)}
 
 
 def main(argv=None) -> dict:

@@ -12,7 +12,7 @@ passes the cabinet opening low, between the cup rims and the roof.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import pybullet as p
@@ -226,7 +226,8 @@ class Demonstrator:
         shape = assets.BLOCK_SHAPES[name.removeprefix("block_")]
         c, s = np.cos(yaw), np.sin(yaw)
         off = shape.grasp_offset()
-        g = pos + (c * off[0] - s * off[1], s * off[0] + c * off[1], assets.BLOCK_HEIGHT / 2 - 0.015)
+        g = pos + (c * off[0] - s * off[1], s * off[0] + c * off[1],
+                   assets.BLOCK_HEIGHT / 2 - 0.015)
         return g, top_rotation(yaw + (np.pi / 2 if shape.grasp_axis == "y" else 0.0))
 
     # -- routes ----------------------------------------------------------------------------------
@@ -450,15 +451,17 @@ class Demonstrator:
         def on(base):
             def f():
                 pos, quat = self.w.object_pose(f"block_{contract.BLOCK_COLOURS[base]}")
-                return pos[0], pos[1], pos[2] + assets.BLOCK_HEIGHT, p.getEulerFromQuaternion(quat)[2]
+                yaw = p.getEulerFromQuaternion(quat)[2]
+                return pos[0], pos[1], pos[2] + assets.BLOCK_HEIGHT, yaw
             return f
         return {"Y": fresh("Y"), "R": fresh("R"), "B": fresh("B"), "G": on("Y"), "P": on("R")}
+
 
 _CACHE: dict[str, Demonstrator] = {}
 
 
 def _demonstrator(config: DemoConfig, world_config: WorldConfig | None) -> Demonstrator:
-    """One world per process and world config: building it costs far more than a reset."""
+    """One World (pybullet client) and kinematics model per process and world config."""
     key = repr(world_config)
     d = _CACHE.get(key)
     if d is None:
