@@ -76,8 +76,7 @@ class PerceptionConfig:
     #: Largest position standard deviation a fit may have (for 1 mm point noise): beyond it the
     #: visible faces do not pin the pose down (e.g. the handle bar without its end face).
     max_pos_sigma: float = 0.004
-    #: The handle bar must show at least this fraction of its length (else mostly hidden); a
-    #: cup showing less of its height must show free space above its highest point.
+    #: The handle bar must show at least this fraction of its length (else mostly hidden).
     min_extent: float = 0.6
     #: The bar's tip must show free space this far beyond it (m): an arm in front of the tip
     #: would otherwise pass for the tip.
@@ -293,7 +292,7 @@ class Detector:
             x0, period = (xy[0], xy[1], z_top - c.cup_height, yaw), math.pi / 2
             # Its height rests on the rim: seen whole from rim to foot, or with free space
             # above the highest point seen (else that point may be where an occluder begins).
-            if (z_top - np.percentile(pts[:, 2], 2) < c.min_extent * c.cup_height
+            if (z_top - pts[:, 2].min() < c.cup_height - pixel_m
                     and _occluded(np.array([*xy, z_top + c.tip_clearance]), *view)):
                 why = "rim hidden"
         elif name == "handle":
