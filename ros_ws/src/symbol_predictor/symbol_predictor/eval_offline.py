@@ -145,6 +145,7 @@ def evaluate_all(dataset, models: Path, flicker: FlickerConfig, cache: Path | No
         res["timing"] = _timing(cnns[domain_of(timing_ref.task)], load_checkpoint(head)[0],
                                 timing_ref.load_rgb()[:30])
     res["flicker"] = {"threshold": flicker.threshold, "min_len": flicker.min_len}
+    res["test_episodes"] = {t: len(e) for t, e in test_eps.items()}
     return res
 
 
@@ -175,10 +176,10 @@ def render_markdown(res: dict, title: str) -> str:
     for dom, e in res["embedding"].items():
         L.append(f"- Embedding CNN ({dom}): per-frame test accuracy "
                  f"{100 * e['test_frame_accuracy']:.2f}% over {e['test_frames']} frames")
-    if "timing" in res:
-        t = res["timing"]
-        L.append(f"- Latency at batch 1: embedding {t['embedding_ms_per_frame']:.2f} ms/frame, "
-                 f"seq2seq SL20 prediction {t['predict_ms_per_step']:.2f} ms/step")
+    # Latency is left out on purpose: re-running the evaluation must reproduce this file
+    # exactly; timings go to table1.json and the printed JSON line.
+    L.append("- Test episodes: " + ", ".join(f"{ROW_NAME[t]} {n}" for t, n in
+                                             res.get("test_episodes", {}).items()))
     f = res["flicker"]
     L += [f"- `+filter`: flicker filter, threshold {f['threshold']}, min segment "
           f"{f['min_len']} frames (causal)", ""]
@@ -277,6 +278,10 @@ def main(argv=None) -> int:
     res["headline"] = headline(res)
     save_json(out / "table1.json", res)
     print(md)
+    if "timing" in res:
+        t = res["timing"]
+        print(f"latency at batch 1: embedding {t['embedding_ms_per_frame']:.2f} ms/frame, "
+              f"seq2seq SL20 prediction {t['predict_ms_per_step']:.2f} ms/step")
     print(json.dumps(res["headline"]))
     return 0
 
