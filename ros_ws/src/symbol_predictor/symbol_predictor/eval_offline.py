@@ -123,6 +123,7 @@ def evaluate_all(dataset, models: Path, flicker: FlickerConfig, cache: Path | No
         timing_ref = timing_ref or (refs[0] if refs else None)
     for group, family, w, seed, path in files:
         model, meta = load_checkpoint(path, SEQ_KINDS)
+        w = model.cfg.window            # the model's own SL, whatever the file is called
         tasks = meta.get("tasks") or [group]
         task_index = meta.get("task_index") or None
         for task in tasks:
