@@ -292,7 +292,8 @@ def main(argv=None) -> int:
         for n, d in demo.items():
             print(f"{n:8s} {d['frames']:6d} {100 * d['reported_visible']:8.1f} "
                   f"{d['err_cm_median']:7.2f} {d['err_cm_p90']:7.2f} {d['err_cm_p99']:7.2f} "
-                  f"{100 * d['within_1cm']:7.1f} {d['n_hidden']:7d} {100 * d['false_visible']:7.1f}")
+                  f"{100 * d['within_1cm']:7.1f} {d['n_hidden']:7d} "
+                  f"{100 * d['false_visible']:7.1f}")
     plot(rows, samples, Path(a.png))
     print(f"figure: {a.png}")
     headline = {"scenes": a.scenes, "depth_noise": a.depth_noise,

@@ -33,7 +33,8 @@ def colour_range(obj: np.ndarray, others: np.ndarray) -> tuple[ColourRange, floa
 
     Other pixels of exactly one of the object's own colours are label noise (where two faces
     meet, the renderer may take colour from one and depth from the other), not a conflict."""
-    key = lambda a: a[:, 0].astype(np.int32) << 16 | a[:, 1].astype(np.int32) << 8 | a[:, 2]  # noqa: E731
+    def key(a):
+        return a[:, 0].astype(np.int32) << 16 | a[:, 1].astype(np.int32) << 8 | a[:, 2]
     others = others[~np.isin(key(others), np.unique(key(obj)))]
     h = obj[:, 0].astype(float)
     ang = h * np.pi / 90
@@ -43,16 +44,18 @@ def colour_range(obj: np.ndarray, others: np.ndarray) -> tuple[ColourRange, floa
     s_lo, s_hi = np.percentile(obj[:, 1], (0.1, 99.9))
     v_lo, v_hi = np.percentile(obj[:, 2], (0.1, 99.9))
     for shrink in (1.0, 0.5, 0.25, 0.0):
+        ms, mv = shrink * MARGIN_S, shrink * MARGIN_V
         r = ColourRange(centre, min(90.0, dev + shrink * MARGIN_H),
-                        (max(0, int(s_lo - shrink * MARGIN_S)), min(255, int(s_hi + shrink * MARGIN_S))),
-                        (max(0, int(v_lo - shrink * MARGIN_V)), min(255, int(v_hi + shrink * MARGIN_V))))
+                        (max(0, int(s_lo - ms)), min(255, int(s_hi + ms))),
+                        (max(0, int(v_lo - mv)), min(255, int(v_hi + mv))))
         leak = float(r.mask(others[None])[0].mean()) if len(others) else 0.0
         if leak < 1e-5:
             break
     return r, leak
 
 
-def geometric_calibration(targets, max_pixels: int = 300) -> tuple[float, tuple[float, float], dict[str, float]]:
+def geometric_calibration(targets, max_pixels: int = 300
+                          ) -> tuple[float, tuple[float, float], dict[str, float]]:
     """Fit the inverse-depth offset and the principal point's offset (du, dv) in pixels so that
     back-projected target pixels land on their known surfaces (the table plane alone cannot
     tell a cy shift from a depth offset: the box-made cup and blocks can; the ball cannot be a
@@ -162,9 +165,11 @@ def main(argv=None) -> int:
         print(f"{n:13s} hue {r.hue:5.1f}+-{r.hue_tol:4.1f} sat {r.sat} val {r.val} "
               f"leak {notes['leak'][n]:.2e} ({notes['pixels'][n]} px)")
     print(f"depth inverse offset {inv_offset:.6f} 1/m, principal point offset "
-          f"({pp[0]:+.3f}, {pp[1]:+.3f}) px, residual rms (mm) {({k: round(v * 1000, 2) for k, v in rms.items()})}; written to {a.out}")
+          f"({pp[0]:+.3f}, {pp[1]:+.3f}) px, residual rms (mm) "
+          f"{ {k: round(v * 1000, 2) for k, v in rms.items()} }; written to {a.out}")
     print(json.dumps({"objects": len(colours), "depth_inv_offset": inv_offset,
-                      "principal_offset_px": list(pp), "geometric_rms_mm": {k: v * 1000 for k, v in rms.items()},
+                      "principal_offset_px": list(pp),
+                      "geometric_rms_mm": {k: v * 1000 for k, v in rms.items()},
                       "max_leak": max(notes["leak"].values())}))
     return 0
 

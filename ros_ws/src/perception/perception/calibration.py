@@ -97,9 +97,10 @@ def load_calibration(path: str | Path = DEFAULT_PATH) -> Calibration:
         d = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError) as e:
         raise ValueError(f"perception calibration {path} is not valid JSON: {e}") from None
-    if not isinstance(d, dict) or d.get("version") != CALIBRATION_VERSION:
+    version = d.get("version") if isinstance(d, dict) else None
+    if version != CALIBRATION_VERSION:
         raise ValueError(f"perception calibration {path}: expected version "
-                         f"{CALIBRATION_VERSION}, got {d.get('version') if isinstance(d, dict) else d!r}")
+                         f"{CALIBRATION_VERSION}, got {version!r}")
     try:
         colours = {k: ColourRange(float(v["hue"]), float(v["hue_tol"]), tuple(v["sat"]),
                                   tuple(v["val"])) for k, v in d["colours"].items()}

@@ -276,8 +276,9 @@ class Detector:
         return np.nonzero((labels == best) & mask)
 
     def _estimate(self, name: str, pts: np.ndarray, view, pixel_m: float, scale: float):
-        """(pos, quat, fit rms, position sigma, reason not to trust it or "") from the blob's base-frame points: a closed-form or searched
-        start, then a robust fit of the object's exact shape to all its visible points."""
+        """(pos, quat, fit rms, position sigma, reason not to trust it or "") from the blob's
+        base-frame points: a closed-form or searched start, then a robust fit of the object's
+        exact shape to all its visible points."""
         c = self.config
         eye = view[2][:3, 3]
         if name == "ball":
