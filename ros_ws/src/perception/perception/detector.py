@@ -3,18 +3,21 @@
 Input is only what a real RGB-D camera driver plus its calibration gives: colour, aligned depth,
 intrinsics K and the extrinsics T_base_camera. Per object: colour segmentation in HSV with the
 calibrated ranges, morphological closing to group the pixels of one object, the best connected
-component, back-projection of its raw colour pixels, then a known-shape fit:
+component, back-projection of its raw colour pixels, then a fit of the object's exact shape:
 
-- ball: least-squares sphere of known radius -> its centre;
-- cup: upright square of known size fitted to the wall points in the xy plane + rim height ->
-  the bottom centre (the world's cup frame), yaw modulo 90 degrees (the cup is square);
-- handle: solid upright box of known size and (cabinet) yaw -> the bar's centre;
-- blocks: top-face points -> centroid (= body origin, cells are equal) and yaw by matching the
-  known footprint (two-sided chamfer), modulo the shape's rotational symmetry.
+- ball: sphere of known radius -> its centre;
+- cup: hollow square cup (bottom + four walls) -> the bottom centre (the world's cup frame),
+  yaw modulo 90 degrees (the cup is square); started from a square-outline fit in xy;
+- handle: the bar (a box of known size, the cabinet's yaw) -> its centre; along the bar from
+  its tip, which the faces along it cannot fix;
+- blocks: the exact one-layer model -> centre (body origin) and yaw modulo the shape's
+  rotational symmetry; started from the top face's centroid and a footprint chamfer match.
 
-Upright cup and handle are assumed (the cup is only ever carried upright). An object whose
-pixels are too few, whose visible area is too small, or whose shape fit is poor is reported
-NOT visible, with NaN pose: no guess (e.g. the ball behind the closed door, under the gripper).
+Upright cup and handle are assumed (the cup is only ever carried upright). An object is
+reported NOT visible, with NaN pose (no guess), when its pixels are too few, its visible area
+too small, its fit poor or unconstrained, or the part that fixes its pose hidden (the bar's
+tip, the cup's rim, part of a block's top): e.g. the ball behind the closed door or under the
+gripper. docs/perception.md has the details and the measured accuracy.
 """
 from __future__ import annotations
 
