@@ -70,5 +70,9 @@ eval-offline: setup
 	nice -n 10 $(PY) -m symbol_predictor.eval_offline --data $(DATA) --models $(MODELS) \
 		--threads $(THREADS)
 
+# The node graph's timing with both cores loaded (docs/interfaces.md); ~2.5 min.
+bench-graph: setup
+	$(PY) scripts/bench_graph.py
+
 clean-venv:
 	rm -rf $(VENV)

@@ -5,3 +5,4 @@ sim_bridge:
     goal_period_s: 1.0
     # Sim time waits for the slowest starters (torch / pinocchio imports take seconds).
     start_after: [/dsp_controller/state, /symbol_predictor/symbol_stamped, /perception/object_poses]
+    lockstep: true          # sim time waits for each 20 Hz controller tick (see SimBridgeConfig)

@@ -12,6 +12,7 @@ arguments:
   queue_min_repeats: 2
   max_input_age_s: 1.0
   sim_time: true              # false for a driver that publishes no /clock (--driver external)
+  lockstep: true              # the simulator waits for each controller tick (sim only)
 global_parameters:
   use_sim_time: "$(arg sim_time)"
 nodes:
@@ -20,7 +21,7 @@ nodes:
     if: "$(arg driver) == sim"
     parameters: [../config/sim_bridge.yaml]
     overrides: {use_sim_time: false, task: "$(arg task)", scenario: "$(arg scenario)",
-                seed: "$(arg seed)", rtf: "$(arg rtf)"}
+                seed: "$(arg seed)", rtf: "$(arg rtf)", lockstep: "$(arg lockstep)"}
     required: true
   - name: perception
     module: perception.perception_node

@@ -19,11 +19,12 @@ from dataclasses import dataclass
 import numpy as np
 from builtin_interfaces.msg import Duration
 from rclpy.node import Node
-from std_msgs.msg import Float64, String
+from std_msgs.msg import Float64, Header, String
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from sil_common import contract
-from sil_common.msg_convert import MessageError, joint_state_to_arrays, stamp_to_ns
+from sil_common.msg_convert import (MessageError, joint_state_to_arrays, ns_to_stamp,
+                                    stamp_to_ns)
 from sil_common.node_utils import (ERROR, OK, Diagnostics, NodeConfigError, ThrottledLog,
                                    contract_client, contract_publisher, contract_subscription,
                                    declare_params_from_dataclass, run_node)
@@ -95,6 +96,7 @@ class DspControllerNode(Node):
         self.pub_traj = contract_publisher(self, "joint_trajectory")
         self.pub_grip = contract_publisher(self, "gripper_command")
         self.pub_state = contract_publisher(self, "controller_state")
+        self.pub_tick = contract_publisher(self, "controller_tick")
         contract_subscription(self, "joint_states", self.on_joints)
         contract_subscription(self, "object_poses", self.on_poses)
         self.next_client, self._Req = contract_client(self, "next_action")
@@ -141,6 +143,12 @@ class DspControllerNode(Node):
 
     def tick(self) -> None:
         now_ns = self.get_clock().now().nanoseconds
+        try:
+            self._tick(now_ns)
+        finally:        # also after a hold: the simulator's lockstep waits for every tick
+            self.pub_tick.publish(Header(stamp=ns_to_stamp(now_ns), frame_id="dsp_controller"))
+
+    def _tick(self, now_ns: int) -> None:
         now = now_ns * 1e-9
         self.diag.tick()
         why = self._stale(now_ns)
@@ -160,7 +168,7 @@ class DspControllerNode(Node):
         out = self.ctrl.step(now, self.q9, self.objects, self.js_ns * 1e-9)
         if out.q_target is not None:
             traj = JointTrajectory(joint_names=list(contract.ARM_JOINTS))
-            traj.header.stamp = self.get_clock().now().to_msg()
+            traj.header.stamp = ns_to_stamp(now_ns)      # the tick's time: its period is measurable
             dt = self.ccfg.dt
             traj.points = [JointTrajectoryPoint(
                 positions=[float(v) for v in out.q_target],

@@ -248,6 +248,9 @@ TOPICS = MappingProxyType({
     "queue_state": Topic("/action_queue/state", "std_msgs/msg/String", QOS_LATCHED),
     "queue_force": Topic("/action_queue/force", "std_msgs/msg/String", QOS_RELIABLE),
     "controller_state": Topic("/dsp_controller/state", "std_msgs/msg/String", QOS_LATCHED),
+    # stamp = the tick's time, every tick; the simulator's lockstep waits for it (sim only)
+    "controller_tick": Topic("/dsp_controller/tick", "std_msgs/msg/Header", QOS_RELIABLE,
+                             CONTROL_HZ),
     "sim_goal_status": Topic("/sim/goal_status", "std_msgs/msg/String", QOS_LATCHED, 1.0),
 })
 

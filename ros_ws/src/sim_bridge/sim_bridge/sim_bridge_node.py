@@ -28,7 +28,7 @@ from std_srvs.srv import Trigger
 
 from sil_common import contract
 from sil_common.msg_convert import (MessageError, K_to_camera_info, array_to_image,
-                                    arrays_to_joint_state, ns_to_stamp)
+                                    arrays_to_joint_state, ns_to_stamp, stamp_to_ns)
 from sil_common.node_utils import (OK, WARN, Diagnostics, NodeConfigError, ThrottledLog,
                                    contract_publisher, contract_service, contract_subscription,
                                    declare_params_from_dataclass, run_node)
@@ -49,9 +49,18 @@ class SimBridgeConfig:
     #: topics that must each have a publisher before sim time starts (the graph's slow
     #: starters, e.g. the controller's state): an episode must not run ahead of its robot
     start_after: tuple[str, ...] = ()
+    #: Lockstep (sim only): sim time does not pass a 20 Hz control tick until the controller
+    #: has announced that tick on /dsp_controller/tick, as if the controller ran on a real-time
+    #: kernel; waits at most lockstep_timeout_s (wall) so a dead controller does not stop the
+    #: world. Off: the world runs free and a late controller tick is late in sim time too.
+    lockstep: bool = False
+    lockstep_timeout_s: float = 0.25
 
     def __post_init__(self) -> None:
         contract.task_spec(self.task)
+        if not self.lockstep_timeout_s > 0:
+            raise ValueError(f"SimBridgeConfig.lockstep_timeout_s must be > 0, got "
+                             f"{self.lockstep_timeout_s!r}")
         if not (math.isfinite(self.rtf) and 0.01 <= self.rtf <= 100.0):
             raise ValueError(f"SimBridgeConfig.rtf must be in 0.01..100, got {self.rtf!r}")
         for k in ("clock_steps", "joint_state_steps"):
@@ -101,6 +110,11 @@ class SimBridgeNode(Node):
         contract_subscription(self, "joint_trajectory", self.on_trajectory)
         contract_subscription(self, "gripper_command", self.on_gripper)
         contract_subscription(self, "controller_state", self.on_controller_state)
+        contract_subscription(self, "controller_tick", self.on_controller_tick)
+        self._tick_ns = -1          # the last control tick the controller announced
+        self._waiting_since = None
+        self._period_ns = int(round(1e9 / contract.CONTROL_HZ))
+        self.lockstep_waits = 0
         contract_service(self, "sim_reset", self.on_reset)
         # The bridge's own clock must be wall time: it is what /clock is made from.
         self.diag = Diagnostics(self, expected_rate_hz=None, period_s=1.0)
@@ -147,8 +161,31 @@ class SimBridgeNode(Node):
         self.publish_camera()
         self.get_logger().info("all awaited publishers are up: sim time starts")
 
+    def on_controller_tick(self, msg) -> None:
+        self._tick_ns = max(self._tick_ns, stamp_to_ns(msg.stamp))
+
+    def _lockstep_wait(self) -> bool:
+        """True while the controller's next tick (one period after its last) is due and not yet
+        announced. Before its first tick nothing is awaited."""
+        if not self.cfg.lockstep or self._tick_ns < 0:
+            return False
+        now_ns = int(round(self.world.sim_time * 1e9))
+        if now_ns < self._tick_ns + self._period_ns - 1000:
+            self._waiting_since = None
+            return False
+        if self._waiting_since is None:
+            self._waiting_since = time.monotonic()
+            self.lockstep_waits += 1
+        if time.monotonic() - self._waiting_since > self.cfg.lockstep_timeout_s:
+            self.log.warn("lockstep", f"no controller tick for sim time {now_ns * 1e-9:.3f} s "
+                                      f"after {self.cfg.lockstep_timeout_s} s: running on")
+            self._waiting_since = None
+            self._tick_ns = now_ns
+            return False
+        return True
+
     def tick(self) -> None:
-        if not self._running:
+        if not self._running or self._lockstep_wait():
             return
         w = self.world
         w.step(self.cfg.clock_steps)
@@ -165,6 +202,7 @@ class SimBridgeNode(Node):
         if wall > 1.0:
             self.diag.set_value("rtf", f"{(w.sim_time - self._sim0) / wall:.3f}")
         self.diag.set_value("sim_time_s", f"{w.sim_time:.3f}")
+        self.diag.set_value("lockstep_waits", self.lockstep_waits)
 
     def publish_camera(self) -> None:
         f = self.world.render()
@@ -226,6 +264,7 @@ class SimBridgeNode(Node):
     def on_reset(self, request, response):
         self.world.reset(self.scenario)
         self._reached_at, self._goal_t, self._last_action = None, -1e9, None
+        self._tick_ns, self._waiting_since = -1, None
         self._wall0, self._sim0 = time.monotonic(), 0.0
         self.publish_clock()
         response.success, response.message = True, "world reset to the scenario; sim time 0"

@@ -1,0 +1,249 @@
+#!/usr/bin/env python3
+"""`make bench-graph`: timing of the running node graph with both cores loaded.
+
+Launches launch/graph.yaml (task C, sim time) plus --load CPU hogs, keeps the arm moving by
+forcing a symbol sequence into the queue (predictions are kept out of it: with random model
+files they mean nothing), and measures for --duration wall seconds:
+
+- control period: the sim-time stamps of consecutive /dsp_controller/tick messages (the
+  controller's tick times, moving or not) against 1/20 s: p50/p99/max abs error, for the
+  lockstep simulator (the default) and the free-running one;
+- symbol loop rate (per sim second) and camera-frame-to-symbol latency: wall arrival here of a
+  /symbol_predictor/symbol_stamped minus the wall arrival here of the colour frame with that stamp
+  (embedding + transport + one model step);
+- real-time factor (sim seconds per wall second) and CPU per node (/proc, % of one core).
+
+Uses the shipped models when they exist (models/embedding_manip.pt, models/C/seq2seq_sl20.pt,
+models/primitives/), else small random ones through the checkpoint API and the linear DS
+baseline (said so in the output). Writes results/graph/bench_graph.{png,json}; the last line
+printed is one JSON object.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing as mp
+import os
+import re
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+FORCE = ("H", "C", "#", "G", "A", "#")
+
+
+def _hog(stop):
+    while not stop.is_set():
+        sum(i * i for i in range(10000))
+
+
+def cpu_seconds(pid: int) -> float | None:
+    try:
+        f = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
+    except (FileNotFoundError, ProcessLookupError, IndexError):
+        return None
+
+
+def models(tmp: Path) -> tuple[list[str], str]:
+    shipped = [REPO / "models/embedding_manip.pt", REPO / "models/C/seq2seq_sl20.pt"]
+    prims = "learned" if (REPO / "models/primitives").is_dir() else "linear_baseline"
+    if all(p.is_file() for p in shipped):
+        return [f"embedding:={shipped[0]}", f"predictor:={shipped[1]}",
+                f"primitives:={prims}"], f"shipped models, {prims} primitives"
+    sys.path.insert(0, str(REPO / "tests"))
+    from ros_fixtures.graph_models import write_random_models
+    m = write_random_models(tmp)
+    return [f"embedding:={m['embedding']}", f"predictor:={m['predictor']}",
+            f"primitives:={prims}"], f"RANDOM model files (no shipped models), {prims} primitives"
+
+
+def _ms(v) -> str:
+    return "n/a" if v is None else f"{v:.1f} ms"
+
+
+def run_once(a, lockstep: bool, model_args, domain):
+    from tqdm import tqdm
+    launcher = subprocess.Popen(
+        [sys.executable, str(REPO / "scripts/launch.py"), str(REPO / "launch/graph.yaml"),
+         "--task", "C", "--seed", "0", "--rtf", str(a.rtf), "--domain-id", str(domain),
+         "--no-color", "queue_rule:=debounce", "queue_min_repeats:=1000000",
+         f"lockstep:={'true' if lockstep else 'false'}", *model_args],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    pids: dict[str, int] = {}
+    lines: list[str] = []
+
+    def read():
+        for line in launcher.stdout:
+            lines.append(line.rstrip())
+            m = re.match(r"\[launcher\] started (\w+) pid (\d+)", line)
+            if m:
+                pids[m.group(1)] = int(m.group(2))
+    threading.Thread(target=read, daemon=True).start()
+
+    import rclpy
+    from rclpy.parameter import Parameter
+    from std_msgs.msg import String
+
+    from sil_common.msg_convert import stamp_to_ns
+    from sil_common.node_utils import contract_publisher, contract_subscription
+    rclpy.init(args=[])
+    node = rclpy.create_node("bench_graph", parameter_overrides=[
+        Parameter("use_sim_time", Parameter.Type.BOOL, True)])
+    rec = {"traj": [], "frames": {}, "symbols": [], "measuring": False, "moves": 0}
+
+    def on_tick(msg):
+        if rec["measuring"]:
+            rec["traj"].append((stamp_to_ns(msg.stamp), time.monotonic()))
+
+    def on_frame(msg):
+        if rec["measuring"]:
+            rec["frames"][stamp_to_ns(msg.header.stamp)] = time.monotonic()
+
+    def on_symbol(msg):
+        if rec["measuring"]:
+            rec["symbols"].append((stamp_to_ns(msg.stamp), time.monotonic()))
+    contract_subscription(node, "controller_tick", on_tick)
+    contract_subscription(node, "joint_trajectory",
+                          lambda m: rec.__setitem__("moves", rec["moves"] + rec["measuring"]))
+    contract_subscription(node, "color_image", on_frame)
+    contract_subscription(node, "symbol_stamped", on_symbol)
+    force = contract_publisher(node, "queue_force")
+    stop = mp.Event()
+    hogs = []
+    try:
+        t0 = time.monotonic()
+        while node.get_clock().now().nanoseconds == 0 or force.get_subscription_count() == 0:
+            rclpy.spin_once(node, timeout_sec=0.2)
+            if launcher.poll() is not None or time.monotonic() - t0 > 240:
+                print("\n".join(lines[-30:]))
+                raise SystemExit("the graph did not start")
+        for _ in range(10):
+            rclpy.spin_once(node, timeout_sec=0.1)
+        for s in FORCE:
+            force.publish(String(data=s))
+        hogs = [mp.Process(target=_hog, args=(stop,), daemon=True) for _ in range(a.load)]
+        for h in hogs:
+            h.start()
+        cpu0 = {n: cpu_seconds(p) for n, p in pids.items()}
+        sim0, wall0 = node.get_clock().now().nanoseconds, time.monotonic()
+        rec["measuring"] = True
+        with tqdm(total=int(a.duration), unit="s", desc="measuring") as bar:
+            while (el := time.monotonic() - wall0) < a.duration:
+                rclpy.spin_once(node, timeout_sec=0.05)
+                bar.n = int(el)
+                bar.refresh()
+        rec["measuring"] = False
+        wall = time.monotonic() - wall0
+        sim = (node.get_clock().now().nanoseconds - sim0) * 1e-9
+        cpu = {n: (cpu_seconds(p) - cpu0[n]) / wall * 100 for n, p in pids.items()
+               if cpu0.get(n) is not None and cpu_seconds(p) is not None}
+    finally:
+        stop.set()
+        for h in hogs:
+            h.join(5)
+        node.destroy_node()
+        rclpy.try_shutdown()
+        if launcher.poll() is None:
+            launcher.send_signal(signal.SIGINT)
+        try:
+            launcher.wait(60)
+        except subprocess.TimeoutExpired:
+            os.killpg(launcher.pid, signal.SIGKILL)
+
+    ts = np.array([t for t, _ in rec["traj"]], dtype=np.int64)
+    periods = np.diff(ts) * 1e-6 if len(ts) > 1 else np.zeros(0)
+    err = np.abs(periods - 50.0)
+    lat = np.array([(w - rec["frames"][s]) * 1e3 for s, w in rec["symbols"] if s in rec["frames"]])
+    return periods, lat, {
+        "lockstep": lockstep,
+        "control_periods": int(len(periods)), "trajectory_messages": rec["moves"],
+        "control_period_p50_abs_err_ms": float(np.percentile(err, 50)) if len(err) else None,
+        "control_period_p99_abs_err_ms": float(np.percentile(err, 99)) if len(err) else None,
+        "control_period_max_abs_err_ms": float(err.max()) if len(err) else None,
+        "symbol_rate_hz_sim": len(rec["symbols"]) / sim if sim > 0 else None,
+        "symbol_rate_hz_wall": len(rec["symbols"]) / wall,
+        "camera_to_symbol_ms_median": float(np.median(lat)) if len(lat) else None,
+        "camera_to_symbol_ms_p90": float(np.percentile(lat, 90)) if len(lat) else None,
+        "rtf": sim / wall, "cpu_percent_per_node": {k: round(v, 1) for k, v in cpu.items()},
+    }
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--duration", type=float, default=40.0, help="wall seconds measured")
+    ap.add_argument("--rtf", type=float, default=1.0)
+    ap.add_argument("--load", type=int, default=2, help="CPU hog processes during the run")
+    ap.add_argument("--domain-id", type=int, default=None)
+    ap.add_argument("--out", default=str(REPO / "results" / "graph"))
+    a = ap.parse_args(argv)
+    if a.duration <= 5 or a.rtf <= 0 or a.load < 0:
+        ap.error("need --duration > 5, --rtf > 0, --load >= 0")
+    from sil_common.launcher import default_domain_id
+    domain = a.domain_id if a.domain_id is not None else default_domain_id()
+    os.environ.update(ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    tmp = Path(tempfile.mkdtemp(prefix="bench_graph_"))
+    model_args, model_note = models(tmp)
+    print(f"bench-graph: {model_note}; rtf {a.rtf}; {a.load} CPU hogs; domain {domain}")
+    runs = {}
+    for lockstep in (True, False):
+        print(f"--- {'lockstep' if lockstep else 'free-running'} simulator")
+        runs[lockstep] = run_once(a, lockstep, model_args, domain)
+    periods, lat, res = runs[True]
+    res_free = runs[False][2]
+    res.update(models=model_note, rtf_target=a.rtf, cpu_hogs=a.load,
+               free_running=res_free,
+               control_period_p99_abs_err_ms_free=res_free["control_period_p99_abs_err_ms"])
+    fig_path = Path(a.out)
+    fig_path.mkdir(parents=True, exist_ok=True)
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(1, 2, figsize=(10, 3.4))
+    ax[0].hist([runs[True][0], runs[False][0]], bins=40, label=["lockstep", "free-running"],
+               color=["tab:blue", "tab:gray"])
+    ax[0].legend(fontsize=8)
+    ax[0].axvline(50, color="k", ls="--", lw=1)
+    ax[0].set(xlabel="control period, sim time (ms)", ylabel="ticks",
+              title=f"p99 |err| lockstep {_ms(res['control_period_p99_abs_err_ms'])}, free "
+                    f"{_ms(res_free['control_period_p99_abs_err_ms'])}")
+    ax[1].hist(lat, bins=30, color="tab:orange")
+    ax[1].set(xlabel="camera frame -> symbol, wall (ms)",
+              title=f"median {_ms(res['camera_to_symbol_ms_median'])}, "
+                    f"RTF {res['rtf']:.2f}")
+    fig.suptitle(f"bench-graph ({a.load} CPU hogs, target RTF {a.rtf}; {model_note})", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(fig_path / "bench_graph.png", dpi=110)
+    (fig_path / "bench_graph.json").write_text(json.dumps(res, indent=2) + "\n")
+    for r in (res, res_free):
+        print(f"[{'lockstep' if r['lockstep'] else 'free-running'}] control period (sim time): "
+              f"{r['control_periods']} periods, |err| p50 {r['control_period_p50_abs_err_ms']} ms, "
+              f"p99 {r['control_period_p99_abs_err_ms']} ms, max "
+              f"{r['control_period_max_abs_err_ms']} ms; RTF {r['rtf']:.2f}; camera->symbol "
+              f"median {r['camera_to_symbol_ms_median']} ms")
+    print(f"headline (lockstep, the default) control period: {res['control_periods']} periods, |err| p50 "
+          f"{res['control_period_p50_abs_err_ms']} ms, p99 {res['control_period_p99_abs_err_ms']}"
+          f" ms, max {res['control_period_max_abs_err_ms']} ms (target p99 <= 5 ms)")
+    print(f"symbol loop: {res['symbol_rate_hz_sim']} Hz per sim s, {res['symbol_rate_hz_wall']:.2f}"
+          f" Hz wall; camera->symbol median {res['camera_to_symbol_ms_median']} ms, p90 "
+          f"{res['camera_to_symbol_ms_p90']} ms (target median <= 30 ms)")
+    print(f"real-time factor {res['rtf']:.2f} (target {a.rtf})")
+    print("CPU per node (% of one core): " + ", ".join(
+        f"{k} {v:.0f}" for k, v in res["cpu_percent_per_node"].items()))
+    print(f"figures: {fig_path / 'bench_graph.png'}")
+    print(json.dumps({k: res[k] for k in ("control_period_p99_abs_err_ms",
+                                          "control_period_p99_abs_err_ms_free",
+                                          "camera_to_symbol_ms_median", "rtf",
+                                          "symbol_rate_hz_sim", "control_periods")}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
