@@ -18,7 +18,10 @@ from .detector import ObjectEstimate
 @dataclass(frozen=True)
 class SmoothingConfig:
     alpha: float = 0.5          # weight of the new estimate (1 = no smoothing)
-    max_jump: float = 0.03      # m between consecutive estimates beyond which we restart
+    #: m between consecutive estimates beyond which we restart. Small on purpose: an EMA lags a
+    #: moving object by (1 - alpha) / alpha of its per-frame motion, so only near-still objects
+    #: (sensor jitter, not motion: 1 cm per 0.1 s frame) are smoothed.
+    max_jump: float = 0.01
     max_gap_s: float = 0.5      # s without a sighting after which we restart
     #: Orientation change (deg) beyond which we restart: also where a symmetric block's yaw,
     #: reported modulo its symmetry, wraps, and averaging the two ends would be wrong.
