@@ -151,11 +151,51 @@ def run_demos(n: int, seed: int, det: Detector) -> tuple[list, list, int]:
                 e = est[name]
                 inside = name != "handle" and pose[0] > assets.CAB_FRONT
                 row = dict(obj=name, label=rec.labels[i], task=task, visible=e.visible,
-                           cls="hidden" if inside and shut else "any")
+                           cls="hidden" if inside and shut else "any", demo=k, frame=i)
                 if e.visible:
                     row["err_cm"] = float(np.linalg.norm(e.pos - pose[:3]) * 100)
                 rows.append(row)
     return rows, ms, failed
+
+
+def plot_demos(rows, png: Path) -> None:
+    """Per demonstration: the symbol bar and, per object, a strip over the frames: visible
+    within 1 cm (green), visible but off by more (red), not visible (grey)."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.colors import ListedColormap
+
+    demos = sorted({x["demo"] for x in rows})
+    if not demos:
+        return
+    fig, axes = plt.subplots(len(demos), 1, figsize=(14, 1.6 * len(demos) + 0.6), squeeze=False)
+    cmap = ListedColormap(["0.8", "tab:green", "tab:red"])
+    for ax, k in zip(axes[:, 0], demos):
+        r = [x for x in rows if x["demo"] == k]
+        n = max(x["frame"] for x in r) + 1
+        grid = np.zeros((len(contract.MANIP_OBJECTS), n))
+        labels = [""] * n
+        for x in r:
+            grid[contract.MANIP_OBJECTS.index(x["obj"]), x["frame"]] = (
+                0 if not x["visible"] else 1 if x["err_cm"] <= 1.0 else 2)
+            labels[x["frame"]] = x["label"]
+        ax.imshow(grid, aspect="auto", cmap=cmap, vmin=0, vmax=2, interpolation="nearest")
+        ax.set_yticks(range(len(contract.MANIP_OBJECTS)), contract.MANIP_OBJECTS)
+        start = 0
+        for i in range(1, n + 1):       # symbol runs as text above the strips
+            if i == n or labels[i] != labels[start]:
+                ax.text((start + i) / 2, -0.7, labels[start], ha="center", fontsize=7)
+                ax.axvline(start - 0.5, color="k", lw=0.3)
+                start = i
+        ax.set_ylim(len(contract.MANIP_OBJECTS) - 0.5, -1.0)
+        ax.set_title(f"demonstration {k}: task {r[0]['task']}", fontsize=9, loc="left")
+    axes[-1, 0].set_xlabel("frame (10 Hz); green: visible within 1 cm, red: visible > 1 cm "
+                           "off, grey: not visible")
+    fig.tight_layout()
+    png.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(png, dpi=110)
+    plt.close(fig)
 
 
 def summarise_demos(rows) -> dict:
@@ -260,7 +300,8 @@ def main(argv=None) -> int:
     ap.add_argument("--demos", type=int, default=4,
                     help="scripted demonstrations (one per manipulation task in turn) to run "
                          "the detector on every frame of")
-    ap.add_argument("--png", default="runs/bench_perception.png")
+    ap.add_argument("--png", default="results/perception/bench_perception.png",
+                    help="figure path; the demonstrations' figure and the JSON line go beside it")
     a = ap.parse_args(argv)
     if a.scenes < 1 or a.demos < 0 or not 0 <= a.arm_prob <= 1 or not 0 <= a.depth_noise < 0.05:
         ap.error("need --scenes >= 1, --demos >= 0, --arm-prob in [0, 1], "
@@ -285,6 +326,8 @@ def main(argv=None) -> int:
         drows, dms, failed = run_demos(a.demos, a.seed, Detector(PerceptionConfig(
             objects=contract.MANIP_OBJECTS)))
         demo = summarise_demos(drows)
+        demo_png = Path(a.png).with_name(Path(a.png).stem + "_demos.png")
+        plot_demos(drows, demo_png)
         print(f"demonstrations: {a.demos - failed} run ({failed} failed), {len(dms)} frames, "
               f"{_pct([m[0] for m in dms], 50):.1f} ms CPU/frame (manipulation objects only)")
         print(f"{'object':8s} {'frames':>6s} {'visible%':>8s} {'med cm':>7s} {'p90 cm':>7s} "
@@ -294,6 +337,7 @@ def main(argv=None) -> int:
                   f"{d['err_cm_median']:7.2f} {d['err_cm_p90']:7.2f} {d['err_cm_p99']:7.2f} "
                   f"{100 * d['within_1cm']:7.1f} {d['n_hidden']:7d} "
                   f"{100 * d['false_visible']:7.1f}")
+        print(f"figure: {demo_png}")
     plot(rows, samples, Path(a.png))
     print(f"figure: {a.png}")
     headline = {"scenes": a.scenes, "depth_noise": a.depth_noise,
@@ -304,7 +348,9 @@ def main(argv=None) -> int:
     for n, d in demo.items():
         for k in ("err_cm_p90", "within_1cm", "reported_visible", "false_visible"):
             headline[f"demo_{n}_{k}"] = _num(d[k])
-    print(json.dumps(headline))
+    line = json.dumps(headline)
+    Path(a.png).with_suffix(".json").write_text(line + "\n")
+    print(line)
     return 0
 
 
