@@ -3,6 +3,7 @@ camera model or an object colour changes, re-run `python -m perception.calibrate
 calibration procedure's pieces behave."""
 import colorsys
 
+import cv2
 import numpy as np
 import pytest
 
@@ -26,7 +27,6 @@ def test_shipped_colours_contain_the_world_colours():
         r, g, b = assets.COLOURS[scenery][:3]
         for shade in (0.3, 0.6, 1.0):
             rgb = np.array([[[r * shade * 255, g * shade * 255, b * shade * 255]]], np.uint8)
-            import cv2
             hsv = cv2.cvtColor(rgb, cv2.COLOR_RGB2HSV)
             hits = [n for n, c in cal.colours.items() if c.mask(hsv)[0, 0]]
             assert not hits, (scenery, shade, hits)
