@@ -243,7 +243,7 @@ def from_dict(d: Mapping[str, Any]) -> Scenario:
     rest = {n: pl["region"] for n, pl in objs.items() if n not in given}
     for n, region in rest.items():
         _placement(n, objs[n], rng)                    # validates the mapping itself
-    drawn = sample_placements(list(rest), rest, rng, taken=given) if rest else {}
+    drawn = draw_free(rest, rng, taken=given) if rest else {}
     return Scenario(task=d["task"], objects={n: given.get(n) or drawn[n] for n in objs},
                     door=d.get("door", "open"), seed=seed, events=tuple(events))
 
@@ -303,12 +303,16 @@ def sample_scenario(task: str, rng: np.random.Generator) -> Scenario:
         door = str(rng.choice(DOOR_STATES))
     else:
         regions = {n: "table" for n in contract.BLOCK_OBJECTS}
-    for _ in range(50):     # a crowded first pick can leave no room: redraw the whole scene
+    return Scenario(task=task, objects=draw_free(regions, rng), door=door, seed=seed)
+
+
+def draw_free(regions: Mapping[str, str], rng: np.random.Generator,
+              taken: Mapping[str, Placement | Spot] | None = None) -> dict[str, Placement]:
+    """sample_placements for several objects; a crowded first pick can leave no room for the
+    next, so the whole draw is repeated until all fit."""
+    for _ in range(50):
         try:
-            objs = sample_placements(list(regions), regions, rng, tries=100)
-            break
+            return sample_placements(list(regions), regions, rng, taken=taken, tries=100)
         except ValueError:
             continue
-    else:
-        raise ValueError(f"could not sample a scene for task {task} in 50 tries")
-    return Scenario(task=task, objects=objs, door=door, seed=seed)
+    raise ValueError(f"could not place {', '.join(regions)} without overlaps in 50 draws")
