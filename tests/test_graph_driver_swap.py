@@ -132,7 +132,7 @@ def test_graph_runs_on_a_driver_written_from_the_docs(tmp_path):
                       f"predictor:={models['predictor']}", "primitives:=linear_baseline",
                       "queue_rule:=debounce", "queue_min_repeats:=1000000", domain_id=domain)
     try:
-        g.wait_for(r"\[dsp_controller\] .*inputs fresh again", timeout=150)
+        g.wait_for(r"\[dsp_controller\] .*inputs fresh", timeout=150)
         # The ball is seen in the canned frame; the approach moves the (driver's) arm.
         r = subprocess.run([sys.executable, str(FIXTURES / "graph_probe.py"), "record",
                             str(tmp_path / "probe.json"), "6", "--force", "H"], env=env,

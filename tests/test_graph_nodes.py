@@ -37,7 +37,7 @@ def graph(tmp_path_factory):
     try:
         for node in NODES:     # each node logs "<name>: ..." once it is set up
             g.wait_for(rf"^\[{node}\] .*\[{node}\]: {node}: ", timeout=150)
-        g.wait_for(r"\[dsp_controller\] .*inputs fresh again", timeout=60)
+        g.wait_for(r"\[dsp_controller\] .*inputs fresh", timeout=60)
         yield g
     finally:
         g.kill_everything()
@@ -104,14 +104,17 @@ def test_killed_node_respawns_and_controller_holds_meanwhile(graph, tmp_path):
     graph.wait_for(r"\[dsp_controller\] .*executing H", timeout=30)
     time.sleep(1.5)                                    # motion under way
     pid = graph.started_pids()["perception"][-1]
+    holds = len([x for x in graph.lines if "HOLDING the arm" in x])
     t_kill = time.time()
     os.kill(pid, signal.SIGKILL)
-    hold = graph.wait_for(r"\[dsp_controller\] .*HOLDING the arm.*object poses", timeout=30)[-1]
+    hold = graph.wait_for(r"\[dsp_controller\] .*HOLDING the arm", count=holds + 1,
+                          timeout=30)[-1]
+    assert "object poses is" in hold.string, hold.string
     graph.wait_for(rf"\[launcher\] perception \(pid {pid}\) died with signal SIGKILL; "
                    r"respawning", timeout=10)
     graph.wait_for(r"\[launcher\] started perception pid \d+ \(restart 1\)", timeout=10)
-    n_resume = len(graph.wait_for(r"\[dsp_controller\] .*inputs fresh again"))
-    resume = graph.wait_for(r"\[dsp_controller\] .*inputs fresh again", count=n_resume + 1,
+    n_resume = len(graph.wait_for(r"\[dsp_controller\] .*inputs fresh"))
+    resume = graph.wait_for(r"\[dsp_controller\] .*inputs fresh", count=n_resume + 1,
                             timeout=60)[-1]
     time.sleep(1.0)
     p.send_signal(signal.SIGINT)

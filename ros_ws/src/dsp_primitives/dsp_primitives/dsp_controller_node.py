@@ -105,7 +105,7 @@ class DspControllerNode(Node):
         self._last_poll = -1e9
         self._state_key = None
         self.executed: list[str] = []
-        self.holding = False
+        self.holding = None
         self.create_timer(self.ccfg.dt, self.tick)
         self.publish_state("idle", "")
         self.get_logger().info(f"dsp_controller: task {self.ncfg.task}, primitives "
@@ -153,14 +153,15 @@ class DspControllerNode(Node):
         self.diag.tick()
         why = self._stale(now_ns)
         if why:
-            if not self.holding:
+            if self.holding is not True:
                 self.get_logger().warning(f"HOLDING the arm (no motion commands): {why}")
             self.holding = True
             self.diag.set_status(ERROR, f"holding: {why}")
             self.publish_state("hold_stale_input", why)
             return
-        if self.holding:
-            self.get_logger().info("inputs fresh again: resuming")
+        if self.holding is not False:      # None: the first fresh inputs since the start
+            self.get_logger().info("inputs fresh: controlling" if self.holding is None else
+                                   "inputs fresh again: resuming")
             self.holding = False
             self.diag.set_status(OK)
         if self.ctrl.status not in (Status.RUNNING, Status.HOLD):
