@@ -582,6 +582,8 @@ class CLFDSConfig:
     rho0: float = 0.05              # required decrease: grad V . f <= -|grad V| (rho0 |fh| + v_floor |x|)
     v_floor: float = 1.0            # floor on the approach rate: V decays at least like exp(-2 t / T_demo)
     bias_radius: float = 0.1        # fh's affine terms fade out inside this radius (normalised)
+    terminal_radius: float = 0.25   # inside ~this radius (normalised) f blends into -terminal_gain x
+    terminal_gain: float = 2.0
     cos_weight: float = 0.5
     eps: float = 1e-3
     seed: int = 0
@@ -593,6 +595,8 @@ class CLFDSConfig:
         for f, lo, hi in (("K", 1, 64), ("iters", 0, 10**6), ("v_iters", 0, 10**6), ("n_asym", 0, 16)):
             v = getattr(self, f)
             _require(isinstance(v, int) and lo <= v <= hi, n, f, v, f"must be an int in [{lo}, {hi}]")
+        _require(self.terminal_radius > 0, n, "terminal_radius", self.terminal_radius, "must be > 0")
+        _require(self.terminal_gain > 0, n, "terminal_gain", self.terminal_gain, "must be > 0")
         for f in ("margin", "bias_radius", "cos_weight"):
             v = getattr(self, f)
             _require(isinstance(v, (int, float)) and math.isfinite(v) and v >= 0, n, f, v,
@@ -646,7 +650,12 @@ class CLFDS(StableDS):
         g2 = np.einsum("ni,ni->n", G, G)
         rho = np.sqrt(g2) * (c.rho0 * np.linalg.norm(fh, axis=1) + c.v_floor * np.linalg.norm(z, axis=1))
         viol = np.maximum(0.0, np.einsum("ni,ni->n", G, fh) + rho)
-        return fh - (viol / np.where(g2 > 0, g2, 1.0))[:, None] * G
+        f = fh - (viol / np.where(g2 > 0, g2, 1.0))[:, None] * G
+        # Near the target the regression only extrapolates (every demo arrives from one side, at
+        # rest) and tends to circle it; blend into x_dot = -k x there. grad V . x > 0 for a WSAQF,
+        # so any convex blend of two descent directions still descends.
+        w = np.exp(-np.einsum("ni,ni->n", z, z) / c.terminal_radius ** 2)[:, None]
+        return (1 - w) * f - w * c.terminal_gain * z
 
     @classmethod
     def fit(cls, demos: Sequence[np.ndarray], dt, config: CLFDSConfig = CLFDSConfig()) -> "CLFDS":
