@@ -35,7 +35,7 @@ BLOCK_Z = 0.12         # tool height over the table when moving blocks (a held b
 
 @dataclass(frozen=True)
 class DemoConfig:
-    control_hz: float = 60.0
+    control_hz: float = 30.0
     speed: tuple[float, float] = (0.25, 0.38)        # mean tool speed (m/s), drawn per motion
     pause: tuple[float, float] = (0.0, 0.5)          # s of stillness between actions ('_')
     start_idle: tuple[float, float] = (0.7, 1.4)     # s of '_' first (IMU calibration rest)
