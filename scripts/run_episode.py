@@ -37,6 +37,10 @@ def parse(argv=None):
     ap.add_argument("--embedding", default="", help="default: MODELS/embedding_manip.pt")
     ap.add_argument("--predictor", default="", help="default: MODELS/<task>/seq2seq_sl20.pt")
     ap.add_argument("--primitives", default="learned", choices=("learned", "linear_baseline"))
+    ap.add_argument("--force", default="", help="evaluation only: symbols forced into the queue "
+                    "at the start, e.g. HC (a plan run through the real graph)")
+    ap.add_argument("--ignore-predictions", action="store_true",
+                    help="evaluation only: predictions never reach the queue (with --force)")
     ap.add_argument("--run-dir", default="")
     ap.add_argument("--domain-id", type=int, default=None)
     ap.add_argument("--startup-timeout", type=float, default=180.0, help="wall seconds")
@@ -48,6 +52,11 @@ def parse(argv=None):
         ap.error(str(e))
     if a.rtf <= 0 or a.time_limit <= 0:
         ap.error(f"--rtf and --time-limit must be > 0, got {a.rtf}, {a.time_limit}")
+    table_syms = contract.symbol_table_for(a.task)
+    try:
+        table_syms.encode(list(a.force))
+    except ValueError as e:
+        ap.error(f"--force: {e}")
     if a.scenario and not Path(a.scenario).is_file():
         ap.error(f"scenario file {a.scenario} does not exist")
     table = "blocks" if a.task == "BLOCKS" else "manip"
@@ -71,12 +80,13 @@ class Monitor:
         import rclpy
         from rclpy.parameter import Parameter
 
-        from sil_common.node_utils import contract_subscription
+        from sil_common.node_utils import contract_publisher, contract_subscription
         rclpy.init(args=[])
         self.rclpy = rclpy
         self.node = rclpy.create_node("run_episode", parameter_overrides=[
             Parameter("use_sim_time", Parameter.Type.BOOL, True)])
         self.goal, self.pred, self.queue, self.ctrl = {}, "-", {}, {}
+        self.force = contract_publisher(self.node, "queue_force")
         contract_subscription(self.node, "sim_goal_status",
                               lambda m: setattr(self, "goal", json.loads(m.data)))
         contract_subscription(self.node, "symbol", lambda m: setattr(self, "pred", m.data))
@@ -120,7 +130,9 @@ def main(argv=None) -> int:
            "--task", a.task, "--seed", str(a.seed), "--rtf", str(a.rtf), "--record",
            "--run-dir", str(a.run_dir), "--log-dir", str(a.run_dir / "logs"), "--no-color",
            "--domain-id", str(domain), f"embedding:={a.embedding}", f"predictor:={a.predictor}",
-           f"primitives:={a.primitives}"] + (["--scenario", a.scenario] if a.scenario else [])
+           f"primitives:={a.primitives}"] + (["--scenario", a.scenario] if a.scenario else []) + (
+               ["queue_rule:=debounce", "queue_min_repeats:=1000000"] if a.ignore_predictions
+               else [])
     print(f"run_episode: task {a.task}, seed {a.seed}, rtf {a.rtf}, run dir {a.run_dir}")
     with open(a.run_dir / "launch.log", "w") as log:
         launcher = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env, cwd=REPO,
@@ -136,6 +148,13 @@ def main(argv=None) -> int:
             if time.monotonic() - t0_wall > a.startup_timeout:
                 raise SystemExit(f"no /clock after {a.startup_timeout} s; see "
                                  f"{a.run_dir / 'launch.log'}")
+        if a.force:
+            from std_msgs.msg import String
+            while mon.force.get_subscription_count() == 0:
+                mon.spin(0.2)
+            for sym in a.force:
+                mon.force.publish(String(data=sym))
+            print(f"forced {' '.join(a.force)} into the queue (evaluation only)")
         with tqdm(total=round(a.time_limit), unit="sim s", dynamic_ncols=True) as bar:
             while True:
                 mon.spin(0.5)
