@@ -37,7 +37,7 @@ BLOCK_Z = 0.12         # tool height over the table when moving blocks (a held b
 class DemoConfig:
     control_hz: float = 30.0
     speed: tuple[float, float] = (0.25, 0.38)        # mean tool speed (m/s), drawn per motion
-    pause: tuple[float, float] = (0.0, 0.5)          # s of stillness between actions ('_')
+    pause: tuple[float, float] = (0.0, 0.5)          # s of stillness before each later action
     start_idle: tuple[float, float] = (0.7, 1.4)     # s of '_' first (IMU calibration rest)
     tail: tuple[float, float] = (1.0, 1.8)           # s of '#' rest after the arm is home
     via_jitter: float = 0.025                        # m of random offset on via-points
@@ -399,6 +399,12 @@ class Demonstrator:
                 self.label = contract.NO_ACTION if blocks else contract.APPROACH_OF[a]
                 if i == 0:   # leave the tucked rest pose for the ready pose
                     self.joint_move(READY_Q, float(self.rng.uniform(1.0, 1.5)))
+                else:
+                    # The operator hesitates before the next action. In manipulation the pause
+                    # belongs to the coming approach: a 0-5 frame `_` run between actions would
+                    # put a symbol in the compact form that no one-step-ahead model can foresee
+                    # (the paper's compact example EBACDF_ has none).
+                    self.wait(self.rng.uniform(*self.cfg.pause))
                 if blocks:
                     self.act_block(a, targets)
                 elif a in "AB":
@@ -411,7 +417,6 @@ class Demonstrator:
                     self.act_door(a == "E")
                 durations[a] = round(self.w.sim_time - ts, 3)
                 self.label = contract.NO_ACTION
-                self.wait(self.rng.uniform(*self.cfg.pause))
             ok = goals.goal_reached(scenario.task, self.w)
             if ok:
                 self.label = contract.NO_ACTION if blocks else contract.TERMINAL
