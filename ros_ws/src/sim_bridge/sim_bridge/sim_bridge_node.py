@@ -123,7 +123,11 @@ class SimBridgeNode(Node):
         self._goal_t = -1e9
         self._reached_at = None
         self._wall0, self._sim0 = time.monotonic(), 0.0
-        period = self.cfg.clock_steps / self.world.config.physics_hz / self.cfg.rtf
+        self._sim_base, self._wall_base = 0.0, time.monotonic()
+        self._chunk_s = self.cfg.clock_steps / self.world.config.physics_hz
+        # A callback steps as many chunks as the wall clock allows (catching up), so the timer
+        # itself need not run at the chunk rate: at high RTF that would be executor overhead.
+        period = min(self._chunk_s / self.cfg.rtf, 0.005)
         self._running = not self.cfg.start_after
         self.create_timer(period, self.tick, clock=self._wall_clock())
         if not self._running:
@@ -157,12 +161,14 @@ class SimBridgeNode(Node):
         self._wait_timer.cancel()
         self.diag.set_status(OK)
         self._running = True
-        self._wall0 = time.monotonic()
+        self._wall0 = self._wall_base = time.monotonic()
         self.publish_camera()
         self.get_logger().info("all awaited publishers are up: sim time starts")
 
     def on_controller_tick(self, msg) -> None:
         self._tick_ns = max(self._tick_ns, stamp_to_ns(msg.stamp))
+        if self._waiting_since is not None:     # the awaited tick: go on now, not next timer
+            self.tick()
 
     def _lockstep_wait(self) -> bool:
         """True while the controller's next tick (one period after its last) is due and not yet
@@ -185,8 +191,19 @@ class SimBridgeNode(Node):
         return True
 
     def tick(self) -> None:
-        if not self._running or self._lockstep_wait():
+        """Advance sim time to rtf x the wall time since the last (re)base, in chunks; at most
+        0.1 s of sim per call, and a run that fell behind is rebased rather than rushed."""
+        if not self._running:
             return
+        target = self._sim_base + self.cfg.rtf * (time.monotonic() - self._wall_base)
+        for _ in range(max(1, int(0.1 / self._chunk_s))):
+            if self.world.sim_time + self._chunk_s > target + 1e-9 or self._lockstep_wait():
+                break
+            self.step_chunk()
+        if target - self.world.sim_time > 0.1:
+            self._sim_base, self._wall_base = self.world.sim_time, time.monotonic()
+
+    def step_chunk(self) -> None:
         w = self.world
         w.step(self.cfg.clock_steps)
         self.publish_clock()
@@ -266,6 +283,7 @@ class SimBridgeNode(Node):
         self._reached_at, self._goal_t, self._last_action = None, -1e9, None
         self._tick_ns, self._waiting_since = -1, None
         self._wall0, self._sim0 = time.monotonic(), 0.0
+        self._sim_base, self._wall_base = 0.0, time.monotonic()
         self.publish_clock()
         response.success, response.message = True, "world reset to the scenario; sim time 0"
         self.get_logger().info(response.message)
