@@ -21,7 +21,7 @@ JOBS  ?= 2
 export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 export PYTHONUNBUFFERED := 1
 
-.PHONY: setup test run data train eval eval-offline bench bench-lasa bench-primitives \
+.PHONY: setup test run data train train-primitives eval eval-offline bench bench-lasa bench-primitives \
         bench-graph bench-perception eval-closed-loop clean-venv help
 
 help:
@@ -47,6 +47,7 @@ run: setup
 
 data: setup
 	$(PY) -m sim_bridge.datagen --scale $(SCALE) --seed $(SEED) --out $(DATA) --jobs $(JOBS)
+	nice -n 10 $(PY) -m dsp_primitives.demos --out data/primitive_demos --seed $(SEED)
 
 bench-data: setup
 	$(PY) -m sim_bridge.bench_data --seed $(SEED)
@@ -65,6 +66,11 @@ MODELS  ?= models
 THREADS ?= 1
 train: setup
 	nice -n 10 $(PY) -m symbol_predictor.train --data $(DATA) --out $(MODELS) --threads $(THREADS)
+	nice -n 10 $(PY) -m dsp_primitives.fit_primitives --demos data/primitive_demos --out $(MODELS)/primitives
+
+# Only the motion primitives (seconds): demos from `make data` -> models/primitives.
+train-primitives: setup
+	nice -n 10 $(PY) -m dsp_primitives.fit_primitives --demos data/primitive_demos --out $(MODELS)/primitives
 
 eval-offline: setup
 	nice -n 10 $(PY) -m symbol_predictor.eval_offline --data $(DATA) --models $(MODELS) \

@@ -7,9 +7,10 @@ p99 <= 5 ms). Object poses are the world's ground truth here: the benchmark meas
 controller and its primitives, not perception.
 
     python -m dsp_primitives.bench_controller [--episodes 4] [--tasks C,ABC,ABCDEF,BLOCKS]
-        [--models models/primitives] [--out results/controller]
+        [--models models/primitives | --baseline linear] [--out results/controller]
 
-Without learned primitives in ``--models`` it runs the linear stable DS baseline (and says so).
+It runs the learned primitives in ``--models`` (missing or corrupt files are an error naming the
+file); ``--baseline linear`` runs the linear stable DS stand-in instead.
 The last line printed is one JSON object of headline figures.
 """
 from __future__ import annotations
@@ -50,12 +51,13 @@ class LinearDS:
 
 
 def run_symbol(world, ctrl: Controller, symbol: str, max_s: float = 30.0,
-               step_times: list | None = None, step_cpu: list | None = None):
+               step_times: list | None = None, step_cpu: list | None = None, on_tick=None):
     """Run one symbol's primitive in ``world`` at the control rate until it ends.
 
     Returns (final ControlOutput, log of (phase, world.grasped_object(), error) per tick). Ground-truth
     object poses stand in for perception. ``step_times`` / ``step_cpu`` collect each step's
     wall-clock and thread-CPU compute time (the CPU time excludes preemption by other work).
+    ``on_tick(out, q)``, if given, sees every tick's output and the joint state it came from.
     """
     steps = int(round(contract.PHYSICS_HZ / ctrl.config.rate_hz))
     ctrl.start(symbol)
@@ -69,6 +71,8 @@ def run_symbol(world, ctrl: Controller, symbol: str, max_s: float = 30.0,
         if step_times is not None:
             step_times.append(time.perf_counter() - tic)
             step_cpu.append(time.thread_time() - cpu)
+        if on_tick is not None:
+            on_tick(out, q)
         if out.q_target is not None:
             world.set_arm_joint_targets(out.q_target)
         if out.gripper is not None:
@@ -104,6 +108,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--tasks", default="C,ABC,ABCDEF,BLOCKS")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--models", default="models/primitives")
+    ap.add_argument("--baseline", choices=["linear"], default=None,
+                    help="run the linear DS stand-in instead of the learned primitives")
     ap.add_argument("--out", default="results/controller")
     args = ap.parse_args(argv)
     tasks = [t for t in args.tasks.split(",") if t]
@@ -119,12 +125,14 @@ def main(argv=None) -> dict:
     from sim_bridge.scenario import sample_scenario
     from sim_bridge.world import World
 
-    models = Path(args.models)
-    if models.is_dir() and all((models / f"{n}.npz").exists() for n in all_ds_names()):
-        prims, kind = load_primitives(models), "learned"
-    else:
-        print(f"no learned primitives in {models}: running the linear DS baseline")
+    if args.baseline == "linear":
         prims, kind = {n: LinearDS() for n in all_ds_names()}, "linear-baseline"
+    else:
+        try:
+            prims, kind = load_primitives(args.models), "learned"
+        except (FileNotFoundError, ValueError) as e:
+            raise SystemExit(f"--models: {e} (fit them: make train-primitives; or pass "
+                             f"--baseline linear)") from None
     rng = np.random.default_rng(args.seed)
     world = World()
     # '#' returns to the world's rest pose, as the demonstrator does.
