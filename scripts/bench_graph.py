@@ -8,9 +8,9 @@ files they mean nothing), and measures for --duration wall seconds:
 - control period: the sim-time stamps of consecutive /dsp_controller/tick messages (the
   controller's tick times, moving or not) against 1/20 s: p50/p99/max abs error, for the
   lockstep simulator (the default) and the free-running one;
-- symbol loop rate (per sim second) and camera-frame-to-symbol latency: wall arrival here of a
-  /symbol_predictor/symbol_stamped minus the wall arrival here of the colour frame with that stamp
-  (embedding + transport + one model step);
+- symbol loop rate (per sim second) and camera-frame-to-symbol latency: the
+  /symbol_predictor/symbol_stamped's publication minus the colour frame's (DDS source
+  timestamps, wall clock): transport + embedding + one model step;
 - real-time factor (sim seconds per wall second) and CPU per node (/proc, % of one core).
 
 Uses the shipped models when they exist (models/embedding_manip.pt, models/C/seq2seq_sl20.pt,
@@ -103,13 +103,16 @@ def run_once(a, lockstep: bool, model_args, domain):
         if rec["measuring"]:
             rec["traj"].append((stamp_to_ns(msg.stamp), time.monotonic()))
 
-    def on_frame(msg):
+    # Latency from the DDS source timestamps (the publishers' system clock, one host): when the
+    # bridge published the frame and when the predictor published its symbol; this process's
+    # own scheduling does not enter.
+    def on_frame(msg, info):
         if rec["measuring"]:
-            rec["frames"][stamp_to_ns(msg.header.stamp)] = time.monotonic()
+            rec["frames"][stamp_to_ns(msg.header.stamp)] = info["source_timestamp"] * 1e-9
 
-    def on_symbol(msg):
+    def on_symbol(msg, info):
         if rec["measuring"]:
-            rec["symbols"].append((stamp_to_ns(msg.stamp), time.monotonic()))
+            rec["symbols"].append((stamp_to_ns(msg.stamp), info["source_timestamp"] * 1e-9))
     contract_subscription(node, "controller_tick", on_tick)
     contract_subscription(node, "joint_trajectory",
                           lambda m: rec.__setitem__("moves", rec["moves"] + rec["measuring"]))
