@@ -5,6 +5,7 @@ import math
 import numpy as np
 import pytest
 
+from ros_fixtures.graph import unique_domain_id
 from sil_common import contract
 
 
@@ -72,7 +73,7 @@ def test_optional_config_fields_become_unset_parameters():
 
     for args, want in (([], None), (["--ros-args", "-p", "limit:=2.5"], 2.5)):
         ctx = rclpy.Context()
-        rclpy.init(args=args, context=ctx, domain_id=77)
+        rclpy.init(args=args, context=ctx, domain_id=unique_domain_id("optional_params"))
         try:
             node = rclpy.create_node("cfg_test", context=ctx)
             assert declare_params_from_dataclass(node, Cfg) == Cfg(want, 3)
