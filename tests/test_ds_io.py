@@ -12,9 +12,9 @@ def model():
     return ds.fit_ds("lpv", curved_demos(), 0.02, K=3, iters=15)
 
 
-@pytest.mark.parametrize("method", ["lpv", "clf"])
-def test_save_load_round_trip(method, tmp_path):
-    model = ds.fit_ds(method, curved_demos(), 0.02, K=3, iters=15)
+@pytest.mark.parametrize("method,kw", [("lpv", {"K": 3}), ("clf", {"K": 3}), ("diffeo", {})])
+def test_save_load_round_trip(method, kw, tmp_path):
+    model = ds.fit_ds(method, curved_demos(), 0.02, iters=15, **kw)
     path = model.save(tmp_path / "m.npz")
     back = ds.load_ds(path, expect_kind=model.kind)
     x = np.random.default_rng(0).standard_normal((20, 3))
@@ -47,6 +47,15 @@ def test_bad_files_name_the_file(model, tmp_path):
     assert np.array_equal(ds.load_ds(good).params["A"], raw["A"])   # the good file is untouched
 
 
+def test_diffeo_file_breaking_the_diffeomorphism_bound_is_rejected(tmp_path):
+    good = ds.fit_ds("diffeo", curved_demos(), 0.02, iters=15).save(tmp_path / "d.npz")
+    r = dict(np.load(good, allow_pickle=False))
+    r["shifts"] = r["shifts"] * 10.0          # |v| max|grad k| >= 1: phi may fold over
+    np.savez(tmp_path / "fold.npz", **r)
+    with pytest.raises(ValueError, match="fold.npz.*diffeomorphism"):
+        ds.load_ds(tmp_path / "fold.npz")
+
+
 def test_configs_reject_bad_values():
     for kw, field in (({"K": 0}, "K"), ({"eps": 0.0}, "eps"), ({"iters": -1}, "iters"),
                       ({"cos_weight": -1.0}, "cos_weight")):
@@ -55,6 +64,10 @@ def test_configs_reject_bad_values():
     for kw, field in (({"n_asym": -1}, "n_asym"), ({"rho0": 1.5}, "rho0"), ({"v_floor": 0.0}, "v_floor")):
         with pytest.raises(ValueError, match=field):
             ds.CLFDSConfig(**kw)
+    for kw, field in (({"contraction": 1.0}, "contraction"), ({"radii": ()}, "radii"),
+                      ({"k_min": 0.0}, "k_min"), ({"points": 2}, "points")):
+        with pytest.raises(ValueError, match=field):
+            ds.DiffeoDSConfig(**kw)
     with pytest.raises(ValueError, match="substeps"):
         ds.StepConfig(substeps=0)
     with pytest.raises(ValueError, match="smooth_window"):

@@ -22,7 +22,7 @@ def curved_demos(d=3, n=5, T=120, seed=0):
     return out
 
 
-@pytest.fixture(scope="module", params=["lpv", "clf", "seds", "linear"])
+@pytest.fixture(scope="module", params=["lpv", "clf", "seds", "linear", "diffeo"])
 def fitted(request):
     return ds.fit_ds(request.param, curved_demos(), 0.02, iters=25)
 
@@ -79,6 +79,43 @@ def test_clf_with_random_parameters_is_stable():
             V = Vn
 
 
+def random_diffeo(d, n=40, seed=0, contraction=0.95):
+    """A DiffeoDS with random kernels at the largest shifts the diffeomorphism bound allows."""
+    rng = np.random.default_rng(seed)
+    radii = rng.uniform(0.05, 1.0, n)
+    v = rng.standard_normal((n, d))
+    v *= (contraction * radii / ds._GRAD_MAX / np.linalg.norm(v, axis=1))[:, None]
+    params = {"centers": rng.standard_normal((n, d)), "radii": radii, "shifts": v,
+              "origin": np.zeros(d), "k_r": np.array([0.0, 0.5, 1.0, 2.0]),
+              "k_val": rng.uniform(0.2, 5.0, 4)}
+    params["origin"] = ds._diffeo_apply(params["centers"], radii, v, np.zeros((1, d)), False)[0][0]
+    model = ds.DiffeoDS(ds.DiffeoDSConfig(), params, 1.0, 1.0, 10.0)
+    model._check_params()
+    return model
+
+
+def test_diffeo_with_random_parameters_is_stable():
+    for d in (2, 3):
+        model = random_diffeo(d, seed=d)
+        assert np.allclose(model._phi(np.zeros((1, d)))[0], 0)      # the target stays the target
+        x = random_starts(300, 2.0, d)
+        assert np.all(model.lyapunov_rate(x) < 0)
+        # the Jacobian is the derivative of phi (finite differences)
+        y, J = model._phi(x[:20], True)
+        for i in range(d):
+            e = np.zeros(d)
+            e[i] = 1e-6
+            fd = (model._phi(x[:20] + e)[0] - model._phi(x[:20] - e)[0]) / 2e-6
+            assert np.allclose(J[:, :, i], fd, atol=1e-5)
+        assert np.all(np.linalg.det(J) > 0)
+        V = model.lyapunov(x)
+        for _ in range(40):
+            x = model.step(x, 0.05)
+            Vn = model.lyapunov(x)
+            assert np.all(Vn < V)
+            V = Vn
+
+
 def test_continuous_time_lyapunov_decrease_along_rollouts(fitted):
     traj = fitted.rollout(random_starts(40, 0.5), DT, 80)
     pts = traj.reshape(-1, 3)
@@ -92,7 +129,8 @@ def test_discrete_20hz_lyapunov_decreases_every_step_and_converges(fitted):
     for _ in range(int(40 / DT)):
         x = fitted.step(x, DT)
         Vn = fitted.lyapunov(x)
-        assert np.all((Vn < V) | (V == 0)), "V must decrease every control step"
+        # below ~1e-24 (|x| ~ 1e-12 m) float rounding of V is the floor: the step holds there
+        assert np.all((Vn < V) | ((Vn <= V) & (V < 1e-24))), "V must decrease every control step"
         V = Vn
     assert np.linalg.norm(x, axis=1).max() < 0.02
 

@@ -279,8 +279,8 @@ class StableDS:
         z = z.copy()
         sc = self.config.step
         h = dt / sc.substeps
+        v0 = self._v(z / self.pos_scale)
         for _ in range(sc.substeps):
-            v0 = self._v(z / self.pos_scale)
             f = self.velocity(z, capped=False)
             f = self._cap(f, vmax)
             hh = np.full(len(z), h)
@@ -289,9 +289,11 @@ class StableDS:
                 if not todo.any():
                     break
                 cand = z[todo] + hh[todo, None] * f[todo]
-                ok = self._v(cand / self.pos_scale) < v0[todo]
+                vc = self._v(cand / self.pos_scale)
+                ok = vc < v0[todo]
                 idx = np.flatnonzero(todo)
                 z[idx[ok]] = cand[ok]
+                v0[idx[ok]] = vc[ok]
                 todo[idx[ok]] = False
                 hh[todo] *= 0.5
         return z[0] if one else z
@@ -714,6 +716,152 @@ def _diag_embed_log(Lc: np.ndarray) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------------------------
+# Diffeomorphic DS: the pull-back of x_dot = -x through a learned diffeomorphism
+# ----------------------------------------------------------------------------------------------
+
+_GRAD_MAX = math.sqrt(2 / math.e)   # max over x of |grad exp(-|x|^2)|, for rho = 1
+
+
+@dataclass(frozen=True)
+class DiffeoDSConfig:
+    """Perrin & Schlehuber-Caissier 2016: phi = a composition of locally weighted translations
+    x -> x + exp(-|x - c_j|^2 / rho_j^2) v_j, fitted greedily so that phi maps the (time-aligned)
+    mean demonstration onto the straight line from its start to the target; f is the pull-back of
+    y_dot = -k(|y|) y, k > 0 a fitted speed profile."""
+
+    iters: int = 150                # kernels (greedy iterations)
+    radii: tuple = (0.05, 0.08, 0.12, 0.2, 0.3, 0.5, 0.8)  # candidate rho (normalised units)
+    contraction: float = 0.5        # |v| max|grad k| <= this (< 1: a diffeomorphism; 0.9 stalled GShape rollouts)
+    points: int = 120               # points of the mean demonstration
+    speed_bins: int = 12            # speed profile k(r): knots uniform in latent radius r
+    k_min: float = 0.5              # floor of k (1 / normalised time): bounds the time to converge
+    k_max: float = 50.0
+    eps: float = 1e-3               # unused margin kept for the shared config checks
+    step: StepConfig = StepConfig()
+    prep: PrepConfig = PrepConfig()
+
+    def __post_init__(self) -> None:
+        n = type(self).__name__
+        for f, lo in (("iters", 0), ("points", 8), ("speed_bins", 2)):
+            v = getattr(self, f)
+            _require(isinstance(v, int) and v >= lo, n, f, v, f"must be an int >= {lo}")
+        r = tuple(self.radii)
+        _require(len(r) >= 1 and all(isinstance(x, (int, float)) and math.isfinite(x) and x > 0 for x in r),
+                 n, "radii", self.radii, "must be a non-empty tuple of finite numbers > 0")
+        object.__setattr__(self, "radii", tuple(float(x) for x in r))
+        _require(0 < self.contraction < 1, n, "contraction", self.contraction, "must be in (0, 1)")
+        _require(0 < self.k_min < self.k_max and math.isfinite(self.k_max), n, "k_min/k_max",
+                 (self.k_min, self.k_max), "need 0 < k_min < k_max < inf")
+        _check_common(self)
+
+
+def _diffeo_apply(C, R, Vt, x, jac: bool):
+    """psi(x) for (N, d) x and, with ``jac``, its Jacobian (N, d, d): composition of
+    x <- x + exp(-|x - c_j|^2 / rho_j^2) v_j, each step's Jacobian I + v_j grad k_j^T."""
+    x = x.copy()
+    J = np.broadcast_to(np.eye(x.shape[1]), (len(x),) + (x.shape[1],) * 2).copy() if jac else None
+    for c, a, v in zip(C, -1.0 / np.asarray(R) ** 2, Vt):
+        dx = x - c
+        k = np.exp(a * np.einsum("ni,ni->n", dx, dx))
+        if jac:   # grad k = 2 a k dx; J <- (I + v grad k^T) J
+            J += np.einsum("i,n,nk,nkj->nij", 2 * a * v, k, dx, J, optimize=False)
+        x += np.multiply.outer(k, v)
+    return x, J
+
+
+class DiffeoDS(StableDS):
+    """x_dot = -k(|phi(x)|) J_phi(x)^-1 phi(x); V = |phi(x)|^2 gives dV/dt = -2 k |phi|^2 < 0
+    for every x != 0 and ANY kernel parameters with |v_j| max|grad k_j| < 1 (each step then has
+    det(I + v grad k^T) = 1 + grad k . v > 0 and is a diffeomorphism, so phi is one, with
+    phi(0) = 0); far from the demos phi is the identity, V radially unbounded. phi^-1 is never
+    needed."""
+
+    kind = "diffeo"
+    config_cls = DiffeoDSConfig
+    _dim_key = "centers"
+
+    def _check_params(self) -> None:
+        n, d = self.params["centers"].shape
+        _check_shapes(self.params, {"centers": (n, d), "radii": (n,), "shifts": (n, d), "origin": (d,),
+                                    "k_r": (self.params["k_r"].shape[0],), "k_val": self.params["k_r"].shape})
+        p = self.params
+        if np.any(p["radii"] <= 0):
+            raise ValueError("parameter radii must be > 0")
+        if np.any(np.linalg.norm(p["shifts"], axis=1) * _GRAD_MAX / p["radii"] >= 1):
+            raise ValueError("parameter shifts break |v| max|grad k| < 1 (not a diffeomorphism)")
+        if np.any(p["k_val"] <= 0) or np.any(np.diff(p["k_r"]) <= 0):
+            raise ValueError("speed profile needs k_val > 0 and increasing k_r")
+
+    def _phi(self, z, jac=False):
+        p = self.params
+        y, J = _diffeo_apply(p["centers"], p["radii"], p["shifts"], z, jac)
+        return y - p["origin"], J
+
+    def _v(self, z):
+        y, _ = self._phi(z)
+        return np.einsum("ni,ni->n", y, y)
+
+    def _f(self, z):
+        y, J = self._phi(z, True)
+        k = np.interp(np.linalg.norm(y, axis=1), self.params["k_r"], self.params["k_val"])
+        return -k[:, None] * np.linalg.solve(J, y[..., None])[..., 0]
+
+    @classmethod
+    def fit(cls, demos: Sequence[np.ndarray], dt, config: DiffeoDSConfig = DiffeoDSConfig()) -> "DiffeoDS":
+        if not isinstance(config, DiffeoDSConfig):
+            raise ValueError(f"config: expected a DiffeoDSConfig, got {type(config).__name__}")
+        t0, c0 = time.perf_counter(), time.process_time()
+        D = prepare_demos(demos, dt, config.prep)
+        M = config.points
+        # time-aligned mean demonstration (every demo resampled uniformly in its own time)
+        u = np.linspace(0, 1, M)
+        X = np.mean([np.stack([np.interp(u, np.linspace(0, 1, len(p)), c) for c in p.T], 1)
+                     for p in D.paths], 0)
+        X -= X[-1]
+        # its straight-line image: same start, same arc-length fractions
+        s = np.concatenate([[0], np.cumsum(np.linalg.norm(np.diff(X, axis=0), axis=1))])
+        Y = X[0] * (1 - s / max(s[-1], 1e-12))[:, None]
+        P = X.copy()
+        C, R, Vt = [], [], []
+        radii = np.array(config.radii)
+        vmax = config.contraction / _GRAD_MAX * radii                # |v| bound per radius
+        for _ in range(config.iters):
+            E = Y - P
+            e2 = np.einsum("ni,ni->n", E, E)
+            i = int(e2.argmax())
+            if e2[i] < 1e-10:
+                break
+            d2 = np.einsum("ni,ni->n", P - P[i], P - P[i])
+            Kc = np.exp(-d2[None] / radii[:, None] ** 2)                # (n_radii, M)
+            v = (Kc @ E) / (Kc ** 2).sum(1)[:, None]                    # least-squares shift per radius
+            v *= np.minimum(1, vmax / np.maximum(np.linalg.norm(v, axis=1), 1e-300))[:, None]
+            gain = 2 * np.einsum("rn,ni,ri->r", Kc, E, v) - (Kc ** 2).sum(1) * (v ** 2).sum(1)
+            j = int(gain.argmax())
+            C.append(P[i].copy()), R.append(radii[j]), Vt.append(v[j])
+            P += Kc[j][:, None] * v[j]
+        d = X.shape[1]
+        C, R, Vt = (np.array(C).reshape(-1, d), np.array(R, float), np.array(Vt).reshape(-1, d))
+        origin = _diffeo_apply(C, R, Vt, np.zeros((1, d)), False)[0][0]
+        # speed profile: k at the mean demo's points so that |f| matches the mean demo speed
+        Xd = np.gradient(X, u, axis=0)           # normalised time runs 0..1 over a demo (ish)
+        y, J = _diffeo_apply(C, R, Vt, X, True)
+        y -= origin
+        pull = np.linalg.norm(np.linalg.solve(J, y[..., None])[..., 0], axis=1)
+        r = np.linalg.norm(y, axis=1)
+        ok = pull > 1e-9
+        kr = np.clip(np.linalg.norm(Xd, axis=1)[ok] / pull[ok], config.k_min, config.k_max)
+        knots = np.linspace(0, r.max(), config.speed_bins + 1)[1:]
+        w = np.exp(-((r[ok][None] - knots[:, None]) / (knots[0])) ** 2)  # smooth binned mean
+        k_val = (w @ kr) / np.maximum(w.sum(1), 1e-300)
+        k_val = np.where(w.sum(1) > 1e-6, k_val, config.k_min)
+        params = {"centers": C, "radii": R, "shifts": Vt, "origin": origin,
+                  "k_r": np.concatenate([[0.0], knots]), "k_val": np.concatenate([[k_val[0]], k_val])}
+        ds = cls(config, params, D.pos_scale, D.time_scale, config.step.speed_cap_factor * D.max_speed)
+        ds.fit_seconds, ds.fit_cpu_seconds = time.perf_counter() - t0, time.process_time() - c0
+        return ds
+
+
+# ----------------------------------------------------------------------------------------------
 # Orientation
 # ----------------------------------------------------------------------------------------------
 
@@ -788,6 +936,7 @@ LEARNERS = {
     "seds": (LPVDS, seds_config),
     "linear": (LPVDS, linear_config),
     "clf": (CLFDS, CLFDSConfig),
+    "diffeo": (DiffeoDS, DiffeoDSConfig),
 }
 
 
