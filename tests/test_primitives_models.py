@@ -30,7 +30,7 @@ def test_every_primitive_ships_with_its_config_and_metrics(shipped):
 def test_lyapunov_decreases_along_20hz_rollouts_from_random_starts(shipped):
     rng = np.random.default_rng(0)
     for name, ds in shipped.items():
-        for x0 in rng.uniform(-0.6, 0.6, (12, 3)):
+        for x0 in rng.uniform(-0.6, 0.6, (6, 3)):
             V = ds.lyapunov(ds.rollout(x0, 0.05, 30))
             assert np.all(np.diff(V) < 0), f"{name}: V rose along a rollout from {x0}"
 

@@ -7,7 +7,7 @@ p99 <= 5 ms). Object poses are the world's ground truth here: the benchmark meas
 controller and its primitives, not perception.
 
     python -m dsp_primitives.bench_controller [--episodes 4] [--tasks C,ABC,ABCDEF,BLOCKS]
-        [--models models/primitives | --baseline linear] [--out results/controller]
+        [--models models/primitives | --baseline linear] [--out results/primitives]
 
 It runs the learned primitives in ``--models`` (missing or corrupt files are an error naming the
 file); ``--baseline linear`` runs the linear stable DS stand-in instead.
@@ -110,7 +110,7 @@ def main(argv=None) -> dict:
     ap.add_argument("--models", default="models/primitives")
     ap.add_argument("--baseline", choices=["linear"], default=None,
                     help="run the linear DS stand-in instead of the learned primitives")
-    ap.add_argument("--out", default="results/controller")
+    ap.add_argument("--out", default="results/primitives")
     args = ap.parse_args(argv)
     tasks = [t for t in args.tasks.split(",") if t]
     for t in tasks:

@@ -35,13 +35,14 @@ from .trajectory import CartesianPath
 
 #: Per DS: (mean tool speed range m/s, via-point offset range as a fraction of the path length).
 #: Transit motions are faster and curve more than the short, careful ones near objects; the door
-#: handle is dragged nearly straight (the door resists sideways pulls).
+#: handle is dragged nearly straight (the door resists sideways pulls). Offsets stay moderate:
+#: with 20 % the learned reaches swung wide enough to end blocked short of the pre-grasp.
 TEACH_STYLE = MappingProxyType({
-    "approach": ((0.14, 0.24), (0.05, 0.20)), "enter": ((0.14, 0.22), (0.03, 0.12)),
-    "grasp": ((0.05, 0.08), (0.0, 0.08)), "lift": ((0.06, 0.10), (0.0, 0.08)),
-    "carry": ((0.12, 0.20), (0.05, 0.18)), "lower": ((0.04, 0.07), (0.0, 0.06)),
-    "retreat": ((0.08, 0.14), (0.0, 0.12)), "slide": ((0.08, 0.12), (0.0, 0.03)),
-    "home": ((0.14, 0.24), (0.05, 0.18)),
+    "approach": ((0.14, 0.24), (0.02, 0.10)), "enter": ((0.14, 0.22), (0.02, 0.08)),
+    "grasp": ((0.05, 0.08), (0.0, 0.06)), "lift": ((0.06, 0.10), (0.0, 0.06)),
+    "carry": ((0.12, 0.20), (0.03, 0.10)), "lower": ((0.04, 0.07), (0.0, 0.05)),
+    "retreat": ((0.08, 0.14), (0.0, 0.08)), "slide": ((0.08, 0.12), (0.0, 0.03)),
+    "home": ((0.14, 0.24), (0.03, 0.12)),
 })
 
 
@@ -89,10 +90,12 @@ class Demo(NamedTuple):
 
 
 class _Session:
-    """What the teachers share with the episode loop: the tick count and this episode's rng."""
+    """What the teachers share with the episode loop: the tick count, this episode's rng and
+    where the tool is (base frame)."""
 
-    def __init__(self):
-        self.tick, self.rng = 0, np.random.default_rng(0)
+    def __init__(self, cabinet_front_x: float):
+        self.tick, self.rng, self.tool_pos = 0, np.random.default_rng(0), np.zeros(3)
+        self.cabinet_front_x = cabinet_front_x
 
 
 class Teacher:
@@ -108,12 +111,14 @@ class Teacher:
         (v_lo, v_hi), (d_lo, d_hi) = teach_style(self.name)
         rng, dist = self.s.rng, float(np.linalg.norm(x0))
         u = rng.normal(size=3)
-        if abs(x0[2]) < 0.4 * dist:
-            # Level motions (into the cabinet, along the door) swing sideways, never up into
-            # the cabinet's roof; others arc upward (over the table, never through it).
+        # Near the cabinet (the target is where the tool will be: tool - x0, to within the
+        # frame's yaw) level motions swing sideways, never up toward its roof; elsewhere the
+        # teacher arcs upward, over what stands on the table, never through it.
+        near_cab = max(self.s.tool_pos[0], self.s.tool_pos[0] - x0[0]) > self.s.cabinet_front_x - 0.08
+        if near_cab and abs(x0[2]) < 0.4 * dist:
             u[2] = 0.0
         else:
-            u[2] = abs(u[2])
+            u[2] = abs(u[2]) + 1.0
         u -= x0 * (u @ x0) / max(dist ** 2, 1e-12)
         u /= max(np.linalg.norm(u), 1e-12)
         via = 0.5 * x0 + rng.uniform(d_lo, d_hi) * dist * u
@@ -163,7 +168,7 @@ def record_demos(config: TeachConfig = TeachConfig(), progress: bool = True) -> 
     from .library import places_from_layout
 
     cfg = ControllerConfig(home_q=assets.HOME_Q, cabinet_front_x=assets.CAB_FRONT)
-    session = _Session()
+    session = _Session(assets.CAB_FRONT)
     names = all_ds_names()
     teachers = {n: Teacher(n, session, cfg.dt) for n in names}
     ctrls = {t.name: Controller(teachers, places_from_layout(), cfg, table=t.name)
@@ -193,7 +198,9 @@ def record_demos(config: TeachConfig = TeachConfig(), progress: bool = True) -> 
                                 if p.name == out.phase)
                     R_f = (spec.frame_rotation(w.object_pose(spec.target)[1])
                            if spec.target in w.object_names() else np.eye(3))
-                    ticks[session.tick] = (out.symbol, out.phase, R_f.T @ ctrl.kin.fk(q)[1])
+                    tool_pos, tool_R = ctrl.kin.fk(q)
+                    ticks[session.tick] = (out.symbol, out.phase, R_f.T @ tool_R)
+                    session.tool_pos = tool_pos
                 session.tick += 1
 
             for sym in symbols_for(task, plan):
