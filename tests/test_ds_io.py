@@ -117,6 +117,6 @@ def test_tiny_lasa_fit_reduces_the_error():
     assert rmse(after_model) < 0.7 * before
     cfg = lasa_bench.BenchConfig(n_random=4, horizon=3.0)
     res = lasa_bench.evaluate_shape(after_model, demos, cfg, np.random.default_rng(0))
-    assert res["diverged"] == 0 and res["v_increases"] == 0
+    assert res["diverged"] == 0 and res["not_converged"] == 0 and res["v_increases"] == 0
     assert res["sea_mm2"] < lasa_bench.evaluate_shape(
         ds.fit_ds("linear", train, dts), demos, cfg, np.random.default_rng(0))["sea_mm2"]

@@ -162,11 +162,15 @@ def evaluate_shape(ds: StableDS, demos, cfg: BenchConfig, rng: np.random.Generat
         if np.linalg.norm(x, axis=1).max() <= cfg.conv_tol_mm:
             break
     final = np.linalg.norm(x, axis=1)
+    # not converged = farther than conv_tol at the end (slow ones included); diverged = no
+    # closer than its start (V+ = 0 makes that impossible for a learner that works as designed)
+    slow = final > cfg.conv_tol_mm
+    away = final >= np.linalg.norm(starts, axis=1)
     return {"sea_mm2": float(np.mean(sea)), "dtw_mm": float(np.mean(dtw)),
             "sea_norm_time_mm2": float(np.mean(sea_norm)),
             "vel_rmse_mm_s": float(np.mean(vrmse)), "fit_s": ds.fit_seconds,
             "fit_cpu_s": ds.fit_cpu_seconds,
-            "diverged": int(np.sum(final > cfg.conv_tol_mm)), "rollouts": len(starts),
+            "diverged": int(np.sum(away)), "not_converged": int(np.sum(slow)), "rollouts": len(starts),
             "v_increases": increases, "max_final_mm": float(final.max()),
             "_repro": repro}
 
@@ -255,6 +259,7 @@ def summarise(table: dict, shapes: list[str]) -> dict:
                 out[m][label] = {**{k: _mean(rows, sel, k) for k in keys},
                                  "fit_s_max": float(max(rows[s]["fit_s"] for s in sel)),
                                  "diverged": int(sum(rows[s]["diverged"] for s in sel)),
+                                 "not_converged": int(sum(rows[s]["not_converged"] for s in sel)),
                                  "v_increases": int(sum(rows[s]["v_increases"] for s in sel)),
                                  "shapes": len(sel)}
     return out
@@ -264,15 +269,15 @@ def write_markdown(table: dict, summary: dict, shapes: list[str], path: Path, cm
     lines = ["# LASA handwriting benchmark", "",
              f"Command: `{cmd}`. Train on demos 0-4, test on held-out demos 5-6; metrics as "
              "defined in docs/ds.md (SEA mm², DTW mean aligned distance mm, velocity RMSE mm/s). "
-             "`div` counts rollouts (held-out starts + random starts, 20 Hz `step`) that did not "
-             "end within the convergence radius; `V+` counts control steps where V increased.", "",
-             "## Means", "", "| method | shapes | SEA | DTW | SEA normalised-time | vel RMSE | fit s (mean / max) | div | V+ |",
+             "Of the rollouts (held-out starts + random starts, 20 Hz `step`), `not converged` "
+             "did not end within the convergence radius, `diverged` ended no closer than they started; `V+` counts control steps where V increased.", "",
+             "## Means", "", "| method | shapes | SEA | DTW | SEA normalised-time | vel RMSE | fit s (mean / max) | diverged / not converged | V+ |",
              "|---|---|---|---|---|---|---|---|---|"]
     for m, s in summary.items():
         for label, r in s.items():
             lines.append(f"| {m} | {label} ({r['shapes']}) | {r['sea_mm2']:.0f} | {r['dtw_mm']:.2f} | "
                          f"{r['sea_norm_time_mm2']:.0f} | {r['vel_rmse_mm_s']:.1f} | {r['fit_s']:.2f} / {r['fit_s_max']:.2f} (CPU {r['fit_cpu_s']:.2f}) | "
-                         f"{r['diverged']} | {r['v_increases']} |")
+                         f"{r['diverged']} / {r['not_converged']} | {r['v_increases']} |")
     lines += ["", "## Per shape (SEA mm² / DTW mm / vel RMSE mm/s / fit s / diverged)", "",
               "| shape | " + " | ".join(table) + " |", "|---|" + "---|" * len(table)]
     for s in shapes:
@@ -285,7 +290,7 @@ def write_markdown(table: dict, summary: dict, shapes: list[str], path: Path, cm
 
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--methods", default=f"{MAIN},lpv,seds,linear",
+    ap.add_argument("--methods", default=f"{MAIN},diffeo,lpv,seds,linear",
                     help=f"comma-separated, from {sorted(LEARNERS)}; the first is the main method")
     ap.add_argument("--shapes", default="all", help="comma-separated LASA names, 'all' or 'single'")
     ap.add_argument("--out", default="results/lasa")
@@ -335,7 +340,7 @@ def main(argv=None) -> dict:
         for label, r in s.items():
             print(f"{m:7s} {label:9s} SEA {r['sea_mm2']:8.1f} mm2  DTW {r['dtw_mm']:6.2f} mm  "
                   f"vel RMSE {r['vel_rmse_mm_s']:7.2f} mm/s  fit {r['fit_s']:.3f} s (max "
-                  f"{r['fit_s_max']:.3f}, CPU {r['fit_cpu_s']:.3f})  diverged {r['diverged']}  V increases {r['v_increases']}")
+                  f"{r['fit_s_max']:.3f}, CPU {r['fit_cpu_s']:.3f})  diverged {r['diverged']} not converged {r['not_converged']}  V increases {r['v_increases']}")
     print("wrote", out / "lasa.md", out / "lasa.json", *figs)
     head = summary[methods[0]].get("single14") or summary[methods[0]]["all"]
     line = {"method": methods[0], "shapes": head["shapes"], "sea_mm2": round(head["sea_mm2"], 2),
@@ -343,6 +348,7 @@ def main(argv=None) -> dict:
             "fit_s": round(head["fit_s"], 4), "fit_s_max": round(head["fit_s_max"], 4),
             "fit_cpu_s": round(head["fit_cpu_s"], 4),
             "diverged": summary[methods[0]]["all"]["diverged"],
+            "not_converged": summary[methods[0]]["all"]["not_converged"],
             "diverged_others": {m: summary[m]["all"]["diverged"] for m in methods[1:]},
             "others_single14": {m: {k: round(summary[m]["single14"][k], 3) for k in
                                     ("sea_mm2", "dtw_mm", "vel_rmse_mm_s", "fit_s")}
