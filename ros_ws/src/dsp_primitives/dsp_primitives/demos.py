@@ -56,8 +56,8 @@ def teach_style(name: str):
 @dataclass(frozen=True)
 class TeachConfig:
     n_demos: int = 5                      # demonstrations kept per DS
-    tasks: tuple[str, ...] = ("ABCDEF", "BLOCKS", "ABC")   # episodes cycle through these
-    max_episodes: int = 16
+    tasks: tuple[str, ...] = ("ABCDEF", "BLOCKS", "ABC", "C")   # episodes cycle through these
+    max_episodes: int = 18
     candidates: int = 2                   # record this many times n_demos, keep the most diverse
     start_jitter: float = 0.25            # rad of random offset on each start-posture joint
     seed: int = 0

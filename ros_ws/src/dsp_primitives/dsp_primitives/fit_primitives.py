@@ -169,8 +169,10 @@ def main(argv=None) -> dict:
     ap.add_argument("--demos", default="data/primitive_demos")
     ap.add_argument("--out", default="models/primitives")
     ap.add_argument("--plots", default="results/primitives")
+    ap.add_argument("--v-floor", type=float, default=dsmod.CLFDSConfig().v_floor,
+                    help="CLF-DS floor on the approach rate near the target (CLFDSConfig.v_floor)")
     args = ap.parse_args(argv)
-    records = fit_all(args.demos, args.out)
+    records = fit_all(args.demos, args.out, dsmod.CLFDSConfig(v_floor=args.v_floor))
     print(f"{'DS':>16} {'fit s':>6} {'vel RMSE mm/s':>14} {'path err mm':>12} {'end mm':>7}")
     for n, r in records.items():
         m = r["metrics"]
