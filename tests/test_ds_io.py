@@ -12,7 +12,8 @@ def model():
     return ds.fit_ds("lpv", curved_demos(), 0.02, K=3, iters=15)
 
 
-@pytest.mark.parametrize("method,kw", [("lpv", {"K": 3}), ("clf", {"K": 3}), ("diffeo", {})])
+@pytest.mark.parametrize("method,kw", [("lpv", {"K": 3}), ("clf", {"K": 3}), ("diffeo", {}),
+                                       ("diffeo", {"latent_line": "arrival"})])
 def test_save_load_round_trip(method, kw, tmp_path):
     model = ds.fit_ds(method, curved_demos(), 0.02, iters=15, **kw)
     path = model.save(tmp_path / "m.npz")
@@ -65,7 +66,8 @@ def test_configs_reject_bad_values():
         with pytest.raises(ValueError, match=field):
             ds.CLFDSConfig(**kw)
     for kw, field in (({"contraction": 1.0}, "contraction"), ({"radii": ()}, "radii"),
-                      ({"k_min": 0.0}, "k_min"), ({"points": 2}, "points")):
+                      ({"k_min": 0.0}, "k_min"), ({"points": 2}, "points"),
+                      ({"latent_line": "curve"}, "latent_line")):
         with pytest.raises(ValueError, match=field):
             ds.DiffeoDSConfig(**kw)
     with pytest.raises(ValueError, match="substeps"):

@@ -736,6 +736,10 @@ class DiffeoDSConfig:
     speed_bins: int = 12            # speed profile k(r): knots uniform in latent radius r
     k_min: float = 0.5              # floor of k (1 / normalised time): bounds the time to converge
     k_max: float = 50.0
+    # latent straight line: "start" (from the mean demo's start) or "arrival" (along its final
+    # approach, as long as its arc: phi stays near the identity at the target). Training demos of
+    # GShape/heee/Snake/Angle: mean SEA 879 vs 881 mm^2, better on Snake/GShape, worse on heee/Angle
+    latent_line: str = "start"
     eps: float = 1e-3               # unused margin kept for the shared config checks
     step: StepConfig = StepConfig()
     prep: PrepConfig = PrepConfig()
@@ -752,6 +756,8 @@ class DiffeoDSConfig:
         _require(0 < self.contraction < 1, n, "contraction", self.contraction, "must be in (0, 1)")
         _require(0 < self.k_min < self.k_max and math.isfinite(self.k_max), n, "k_min/k_max",
                  (self.k_min, self.k_max), "need 0 < k_min < k_max < inf")
+        _require(self.latent_line in ("arrival", "start"), n, "latent_line", self.latent_line,
+                 "must be 'arrival' or 'start'")
         _check_common(self)
 
 
@@ -820,7 +826,11 @@ class DiffeoDS(StableDS):
         X -= X[-1]
         # its straight-line image: same start, same arc-length fractions
         s = np.concatenate([[0], np.cumsum(np.linalg.norm(np.diff(X, axis=0), axis=1))])
-        Y = X[0] * (1 - s / max(s[-1], 1e-12))[:, None]
+        if config.latent_line == "start":
+            Y = X[0] * (1 - s / max(s[-1], 1e-12))[:, None]
+        else:   # the last tenth of the arc sets the direction of arrival
+            tail = X[np.searchsorted(s, 0.9 * s[-1])]
+            Y = (s[-1] - s)[:, None] * (tail / max(np.linalg.norm(tail), 1e-12))
         P = X.copy()
         C, R, Vt = [], [], []
         radii = np.array(config.radii)
