@@ -404,3 +404,27 @@ def test_reaching_into_the_cabinet_enters_through_the_opening(kin):
         on_tick=lambda t, a, o: xs.append((o.phase, kin.fk(a.q)[0])))
     last_enter = [p for ph, p in xs if ph == "enter"][-1]
     assert last_enter[0] < front - 0.1 and abs(last_enter[1] - inside[1]) < 0.04
+
+
+LAG = 0.3
+
+
+def test_held_object_seen_late_is_compared_with_the_tool_then(ctrl):
+    """Perception lags the arm (camera period + processing); while the ball is carried fast, its
+    0.3 s old pose is far from the tool now but right where the tool was at that stamp."""
+    arm = KinematicArm()
+    arm.objects["ball"] = np.array([0.42, -0.05, 0.021])     # KinematicArm carries these
+    cup = obs([0.42, 0.25, 0.0], 0.0)
+    arm.object_width = 0.042
+    history = []
+
+    def late(t):
+        history.append((t, arm.objects["ball"].copy()))
+        t_seen, ball = next((ts, b) for ts, b in history if ts >= t - LAG)
+        return {"ball": obs(ball, t_seen), "cup": cup._replace(stamp=t)}
+
+    ctrl.start("H")
+    run(ctrl, arm, late)
+    ctrl.start("C")
+    out, _ = run(ctrl, arm, late, t0=10.0, max_s=40.0)
+    assert out.status is Status.DONE, out.message

@@ -20,6 +20,7 @@ from the observations passed in: the controller never sees simulator ground trut
 from __future__ import annotations
 
 import enum
+from collections import deque
 from dataclasses import dataclass, field, replace
 from typing import Mapping, NamedTuple, Protocol, runtime_checkable
 
@@ -214,6 +215,10 @@ class Controller:
         self._hold_since: float | None = None
         self._last_cmd: np.ndarray | None = None
         self._held_offset = np.zeros(3)
+        # Recent tool positions: a held object's perceived pose is compared with where the tool
+        # was when that image was taken, not where it is now. At carrying speed (~0.4 m/s) the
+        # camera-to-controller delay alone (0.1-0.2 s) would otherwise read as a lost grasp.
+        self._tool_track: deque[tuple[float, np.ndarray]] = deque(maxlen=64)
 
     # -- lifecycle ----------------------------------------------------------------------------
     def start(self, symbol: str) -> PrimitiveSpec:
@@ -244,6 +249,7 @@ class Controller:
         """Forget everything (a new episode): the primitive, the object memory, the grasp."""
         self.cancel()
         self._seen.clear()
+        self._tool_track.clear()
         self.holding, self._last_cmd = None, None
 
     def _observe(self, objects: Mapping[str, ObjectObs], now: float) -> None:
@@ -307,6 +313,9 @@ class Controller:
             return self._hold(now, f"joint state is {now - joint_stamp:.3f} s old")
         ps = self._phases[0]
         tool_pos, tool_R = self.kin.fk(q)
+        if self._tool_track and self._tool_track[-1][0] > now:   # the clock went back
+            self._tool_track.clear()
+        self._tool_track.append((now, tool_pos))
         width = float(q[N_ARM] + q[N_ARM + 1])
         gripper = None
         frame = self._target_frame(ps, now, tool_pos)
@@ -417,10 +426,19 @@ class Controller:
             return f"the fingers closed ({width * 1000:.1f} mm): {self.holding!r} slipped out"
         ob = self._object(self.holding, now)
         if ob is not None:
-            d = float(np.linalg.norm(np.asarray(ob.pos) - tool_pos - self._held_offset))
+            d = float(np.linalg.norm(np.asarray(ob.pos) - self._tool_at(ob.stamp, tool_pos)
+                                     - self._held_offset))
             if d > self.config.lost_distance:
                 return f"{self.holding!r} seen {d:.3f} m from where the hand holds it"
         return None
+
+    def _tool_at(self, t: float, fallback: np.ndarray) -> np.ndarray:
+        """The tool position at time ``t``, interpolated from the recent track."""
+        if not self._tool_track:
+            return fallback
+        ts = np.array([k for k, _ in self._tool_track])
+        ps = np.array([p for _, p in self._tool_track])
+        return np.array([np.interp(t, ts, ps[:, i]) for i in range(3)])
 
     def _gripper_wait(self, ps: _PhaseState, now: float, width: float, out: dict) -> ControlOutput:
         c = self.config
