@@ -21,14 +21,14 @@ JOBS  ?= 2
 export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 export PYTHONUNBUFFERED := 1
 
-.PHONY: setup test run data train train-primitives eval eval-offline bench bench-lasa bench-primitives \
+.PHONY: setup test run data train train-primitives eval eval-offline bench bench-data bench-lasa bench-primitives \
         bench-graph bench-perception eval-closed-loop clean-venv help
 
 help:
 	@echo "make run    - set up, then run the main job on the shipped models"
 	@echo "make test   - set up, then run the test suite"
 	@echo "make data [SCALE=tiny|small|full] [SEED=n]   - generate demonstration data sets"
-	@echo "make bench-data | bench-lasa | bench-primitives | bench-graph | eval-offline | eval-closed-loop"
+	@echo "make bench (bench-data, bench-perception, bench-lasa, bench-primitives, bench-graph); make eval (eval-offline)"
 
 $(STAMP): requirements.txt $(addsuffix setup.py,$(PKG_DIRS))
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -79,6 +79,12 @@ eval-offline: setup
 # The node graph's timing with both cores loaded (docs/interfaces.md); ~2.5 min.
 bench-graph: setup
 	$(PY) scripts/bench_graph.py
+
+# Every speed and quality benchmark, each ending with its own JSON line.
+bench: bench-data bench-perception bench-lasa bench-primitives bench-graph
+
+# Model quality on the data sets (the closed-loop evaluation joins with its issue).
+eval: eval-offline
 
 clean-venv:
 	rm -rf $(VENV)
