@@ -114,6 +114,14 @@ the rollout's distance to the target after 6 demo durations (mm).
 |---|---|---|---|---|---|---|
 {rows}
 
+Closed loop (`make bench-primitives`: the controller core runs these models in the world from
+random scenes, results/primitives/bench_controller.json): see the last run's JSON. Measured
+2026-12-14, 20 episodes (5 per task C, ABC, ABCDEF, BLOCKS): symbol success 73 % (target 98 %;
+linear stand-in 97 %), control step p99 7.3 ms wall / 3.4 ms thread CPU on 2 shared cores.
+The CLF-DS tails are slow (`end` above: some rollouts are still centimetres out after 6 demo
+durations), which shows up as no-progress / timeout failures; which 5 demos are drawn moves the
+per-symbol rates a lot.
+
 Known limits: 5 demos cover a few start regions; far from them the DS is still stable (it
 converges from anywhere) but its path is the Lyapunov correction's, not a demonstrated one.
 """)
