@@ -25,7 +25,6 @@ import json
 import multiprocessing as mp
 import os
 import re
-import signal
 import subprocess
 import sys
 import tempfile
@@ -71,6 +70,8 @@ def _ms(v) -> str:
 
 def run_once(a, lockstep: bool, model_args, domain):
     from tqdm import tqdm
+
+    from sil_common.launcher import stop_launched
     launcher = subprocess.Popen(
         [sys.executable, str(REPO / "scripts/launch.py"), str(REPO / "launch/graph.yaml"),
          "--task", "C", "--seed", "0", "--rtf", str(a.rtf), "--domain-id", str(domain),
@@ -154,12 +155,7 @@ def run_once(a, lockstep: bool, model_args, domain):
             h.join(5)
         node.destroy_node()
         rclpy.try_shutdown()
-        if launcher.poll() is None:
-            launcher.send_signal(signal.SIGINT)
-        try:
-            launcher.wait(60)
-        except subprocess.TimeoutExpired:
-            os.killpg(launcher.pid, signal.SIGKILL)
+        stop_launched(launcher)
 
     ts = np.array([t for t, _ in rec["traj"]], dtype=np.int64)
     periods = np.diff(ts) * 1e-6 if len(ts) > 1 else np.zeros(0)

@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import signal
 import subprocess
 import sys
 import time
@@ -117,7 +116,7 @@ def main(argv=None) -> int:
     a = parse(argv)
     from tqdm import tqdm
 
-    from sil_common.launcher import default_domain_id
+    from sil_common.launcher import default_domain_id, stop_launched
     from sil_common.report import make_report
 
     a.run_dir.mkdir(parents=True, exist_ok=True)
@@ -175,13 +174,7 @@ def main(argv=None) -> int:
                     break
     finally:
         mon.close()
-        if launcher.poll() is None:
-            launcher.send_signal(signal.SIGINT)
-        try:
-            launcher.wait(60)
-        except subprocess.TimeoutExpired:
-            os.killpg(launcher.pid, signal.SIGKILL)
-            launcher.wait()
+        stop_launched(launcher)
     wall = time.monotonic() - t0_wall
     summary = make_report(a.run_dir)
     summary.update(stop_reason=why, wall_s=round(wall, 1))

@@ -9,3 +9,10 @@ for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
     os.environ.setdefault(var, "1")
 # Processes the tests start stay on this host unless a test says otherwise.
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+
+
+def pytest_sessionstart(session):
+    # Torch reads OMP_NUM_THREADS when it loads, but a library imported before this file may
+    # already have loaded it; pin it explicitly too.
+    import torch
+    torch.set_num_threads(1)

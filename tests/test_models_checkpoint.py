@@ -6,15 +6,6 @@ from symbol_predictor.checkpoint import load_checkpoint, save_checkpoint
 from symbol_predictor.models import EmbeddingConfig, EmbeddingNet, build
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """Small tensors on 2 shared cores: intra-op threads only add contention."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 def _seq(**kw):
     torch.manual_seed(0)
     return build("seq2seq", n_symbols=6, hidden=16, window=5, **kw).eval()

@@ -9,15 +9,6 @@ from symbol_predictor.postprocess import FlickerConfig, FlickerFilter
 from symbol_predictor.streaming import StreamingPredictor, predict_episodes
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """Small tensors on 2 shared cores: intra-op threads only add contention."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 SMALL = dict(hidden=24, window=6)
 
 

@@ -16,15 +16,6 @@ from symbol_predictor.streaming import SymbolPipeline, predict_episodes
 from symbol_predictor.synthetic import SyntheticDataset
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """Small tensors on 2 shared cores: intra-op threads only add contention."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 IGN, BOS = Windows.IGNORE, 9
 
 

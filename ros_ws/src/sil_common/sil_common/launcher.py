@@ -558,6 +558,18 @@ class Launcher:
 # Command line
 # ---------------------------------------------------------------------------------------------
 
+def stop_launched(launcher: subprocess.Popen, timeout: float = 60.0) -> None:
+    """Stop a launcher run as a child process (in its own session): SIGINT lets it shut its nodes
+    down in order; if it is still there after ``timeout``, its whole group is killed."""
+    if launcher.poll() is None:
+        launcher.send_signal(signal.SIGINT)
+    try:
+        launcher.wait(timeout)
+    except subprocess.TimeoutExpired:
+        os.killpg(launcher.pid, signal.SIGKILL)
+        launcher.wait()
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         prog="launch.py", description="Start a graph of ROS 2 nodes from a YAML launch "
