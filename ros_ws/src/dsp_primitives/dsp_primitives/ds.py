@@ -581,6 +581,7 @@ class CLFDSConfig:
     v_iters: int = 60               # L-BFGS iterations for V
     n_asym: int = 3                 # asymmetric quadratic terms in V
     margin: float = 0.2             # V is fitted so that cos(grad V, xdot_demo) <= -margin
+    v_cond_weight: float = 0.01     # pulls log-eigenvalues of P0, P_l to 0: no thin valleys in V
     rho0: float = 0.05              # required decrease: grad V . f <= -|grad V| (rho0 |fh| + v_floor |x|)
     v_floor: float = 1.0            # floor on the approach rate: V decays at least like exp(-2 t / T_demo)
     bias_radius: float = 0.1        # fh's affine terms fade out inside this radius (normalised)
@@ -599,7 +600,7 @@ class CLFDSConfig:
             _require(isinstance(v, int) and lo <= v <= hi, n, f, v, f"must be an int in [{lo}, {hi}]")
         _require(self.terminal_radius > 0, n, "terminal_radius", self.terminal_radius, "must be > 0")
         _require(self.terminal_gain > 0, n, "terminal_gain", self.terminal_gain, "must be > 0")
-        for f in ("margin", "bias_radius", "cos_weight"):
+        for f in ("margin", "bias_radius", "cos_weight", "v_cond_weight"):
             v = getattr(self, f)
             _require(isinstance(v, (int, float)) and math.isfinite(v) and v >= 0, n, f, v,
                      "must be a finite number >= 0")
@@ -685,7 +686,11 @@ class CLFDS(StableDS):
         def v_loss():
             _, G = _wsaqf(*lyap(raw), xt[mov], True)
             cos = (G * vt[mov]).sum(1) / (G.norm(dim=1) * vn[mov] + 1e-12)
-            return (torch.relu(cos + config.margin) ** 2).mean()
+            # The cosine loss is blind to V's scale and conditioning; left free, L-BFGS made
+            # condition numbers ~1e4 whose thin valleys stall 20 Hz steps (backtracking chatter).
+            P0, Pl, _ = lyap(raw)
+            ev = torch.linalg.eigvalsh(torch.cat([P0[None], Pl]))
+            return (torch.relu(cos + config.margin) ** 2).mean() + config.v_cond_weight * (ev.log() ** 2).mean()
 
         _lbfgs(raw, ["L0", "Ll", "ml"] if L else ["L0"], v_loss, config.v_iters)
         with torch.no_grad():
