@@ -282,7 +282,8 @@ def test_missing_primitive_and_place_are_clear_errors(kin):
 
 @pytest.mark.parametrize("field,value", [("pos_tol", 0.0), ("rate_hz", -20.0),
                                          ("min_grasp_width", 0.5), ("home_q", (0.0,) * 3),
-                                         ("max_hold_s", float("nan"))])
+                                         ("max_hold_s", float("nan")), ("final_radius", -0.1),
+                                         ("final_gain", 0.0)])
 def test_config_validation_names_field(field, value):
     with pytest.raises(ValueError, match=field):
         ControllerConfig(**{field: value})
@@ -428,3 +429,31 @@ def test_held_object_seen_late_is_compared_with_the_tool_then(ctrl):
     ctrl.start("C")
     out, _ = run(ctrl, arm, late, t0=10.0, max_s=40.0)
     assert out.status is Status.DONE, out.message
+
+
+class CrawlDS:
+    """x_dot = -c |x|^2 x: stable, but crawls in its last centimetres (a slow learned tail)."""
+
+    def velocity(self, x):
+        return -30.0 * float(x @ x) * np.asarray(x, float)
+
+    def step(self, x, dt):
+        return np.asarray(x, float) + dt * self.velocity(x)
+
+
+@pytest.mark.parametrize("final_radius", [0.0, 0.15])
+def test_final_linear_phase_finishes_a_slow_tail(kin, final_radius):
+    cfg = ControllerConfig(final_radius=final_radius)
+    ctrl = Controller({n: CrawlDS() for n in all_ds_names()}, places_from_layout(), cfg,
+                      kinematics=kin)
+    ball = np.array([0.42, 0.0, 0.021])
+    ctrl.start("H")
+    out, outs = run(ctrl, KinematicArm(), lambda t: {"ball": obs(ball, t)}, max_s=25.0)
+    if final_radius == 0:       # the switch off: the crawl trips the no-progress rule
+        assert out.status is Status.FAILED_NO_PROGRESS
+        return
+    assert out.status is Status.DONE and len(outs) < 3 * contract.CONTROL_HZ
+    # Inside the radius the error decays as the linear DS's: never grows once switched.
+    errs = np.array([o.error for o in outs if o.q_target is not None])
+    inside = errs[np.argmax(errs <= final_radius):]
+    assert np.all(np.diff(inside) <= 1e-3)

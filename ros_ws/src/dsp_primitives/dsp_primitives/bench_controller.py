@@ -25,29 +25,8 @@ import numpy as np
 
 from sil_common import contract
 
-from .controller import Controller, ControllerConfig, ObjectObs, Status
+from .controller import Controller, ControllerConfig, LinearDS, ObjectObs, Status  # noqa: F401 (LinearDS: re-exported)
 from .library import all_ds_names, load_primitives, places_from_layout, primitive_spec
-
-
-class LinearDS:
-    """x_dot = -k x with a speed cap: the baseline primitive (globally stable, exact
-    exponential decay per step, so the Lyapunov function |x|^2 decreases every tick)."""
-
-    def __init__(self, k: float = 2.5, vmax: float = 0.3):
-        if not (k > 0 and vmax > 0):
-            raise ValueError(f"LinearDS needs k > 0 and vmax > 0, got {k!r}, {vmax!r}")
-        self.k, self.vmax = float(k), float(vmax)
-
-    def velocity(self, x):
-        v = -self.k * np.asarray(x, dtype=float)
-        n = np.linalg.norm(v)
-        return v if n <= self.vmax else v * (self.vmax / n)
-
-    def step(self, x, dt):
-        x = np.asarray(x, dtype=float)
-        dx = x * (np.exp(-self.k * dt) - 1.0)
-        n = np.linalg.norm(dx)
-        return x + (dx if n <= self.vmax * dt else dx * (self.vmax * dt / n))
 
 
 def run_symbol(world, ctrl: Controller, symbol: str, max_s: float = 30.0,
@@ -158,7 +137,10 @@ def main(argv=None) -> dict:
                 rec["ok"] += 1
                 rec["err"].append(key_phase_error(sym, table, log))
             else:
-                rec["fail"][out.status.value if out else "timeout"] += 1
+                # status@phase: which phase of the primitive failed, for the diagnosis
+                rec["fail"][f"{out.status.value}@{out.phase}" if out else "timeout"] += 1
+                if out is not None:
+                    tqdm.write(f"{task} {sym}: {out.status.value} - {out.message}")
                 ok = False
                 break
         world.step(60)

@@ -45,6 +45,27 @@ class Primitive(Protocol):
     def step(self, x: np.ndarray, dt: float) -> np.ndarray: ...
 
 
+class LinearDS:
+    """x_dot = -k x with a speed cap: the baseline primitive and the final phase of every learned
+    one (globally stable, exact exponential decay per step, so |x|^2 decreases every tick)."""
+
+    def __init__(self, k: float = 2.5, vmax: float = 0.3):
+        if not (k > 0 and vmax > 0):
+            raise ValueError(f"LinearDS needs k > 0 and vmax > 0, got {k!r}, {vmax!r}")
+        self.k, self.vmax = float(k), float(vmax)
+
+    def velocity(self, x):
+        v = -self.k * np.asarray(x, dtype=float)
+        n = np.linalg.norm(v)
+        return v if n <= self.vmax else v * (self.vmax / n)
+
+    def step(self, x, dt):
+        x = np.asarray(x, dtype=float)
+        dx = x * (np.exp(-self.k * dt) - 1.0)
+        n = np.linalg.norm(dx)
+        return x + (dx if n <= self.vmax * dt else dx * (self.vmax * dt / n))
+
+
 class RotationPolicy(Protocol):
     """Converges a tool rotation to a goal rotation: ``step(R, R_goal, dt) -> R_next``."""
 
@@ -95,6 +116,8 @@ class ControllerConfig:
     gripper_timeout_s: float = 3.0
     lost_distance: float = 0.05       # held object seen this far from its grasp point: lost
     max_tool_speed: float = 0.5       # m/s cap on the commanded tool motion, whatever the DS says
+    final_radius: float = 0.15        # m: inside it a phase switches to the final linear DS; 0: never
+    final_gain: float = 2.5           # 1/s: that linear DS's gain (x_dot = -k x)
     place_clearance: float = 0.12     # m a chosen place spot keeps from other objects
     cabinet_front_x: float | None = None  # the cabinet opening's plane (x); None: no cabinet
     home_q: tuple[float, ...] = HOME_Q  # where '#' takes the arm (e.g. the world's rest pose)
@@ -104,11 +127,11 @@ class ControllerConfig:
         for name in ("rate_hz", "pos_tol", "rot_tol", "no_progress_s", "progress_eps",
                      "max_pose_age_s", "max_joint_age_s", "max_hold_s", "open_width",
                      "gripper_settle_s", "gripper_settle_eps", "gripper_timeout_s",
-                     "lost_distance", "max_tool_speed", "place_clearance"):
+                     "lost_distance", "max_tool_speed", "place_clearance", "final_gain"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
                 raise ValueError(f"ControllerConfig.{name} must be a finite number > 0, got {v!r}")
-        for name in ("rot_weight", "close_width", "min_grasp_width"):
+        for name in ("rot_weight", "close_width", "min_grasp_width", "final_radius"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0):
                 raise ValueError(f"ControllerConfig.{name} must be a finite number >= 0, got {v!r}")
@@ -154,6 +177,7 @@ class _PhaseState:
     widths: list = field(default_factory=list)
     best: float = np.inf
     best_t: float = 0.0
+    final: bool = False                     # switched to the final linear DS (latched)
 
 
 #: Targets that need no ``places`` entry: perceived objects and the special frames.
@@ -206,6 +230,7 @@ class Controller:
             from .ds import OrientationDS     # the one orientation DS (docs/ds.md)
             orientation = OrientationDS()
         self.orientation = orientation
+        self._final_ds = LinearDS(config.final_gain, config.max_tool_speed)
         self.home_pos, self.home_R = self.kin.fk(np.asarray(config.home_q))
         self.spec: PrimitiveSpec | None = None
         self.status = Status.IDLE
@@ -369,7 +394,7 @@ class Controller:
         output if the model misbehaves, else None."""
         dt = self.config.dt
         try:
-            x_next = np.asarray(self._ds(ps).step(x, dt), dtype=float)
+            x_next = np.asarray(self._ds(ps, x).step(x, dt), dtype=float)
             R_next = np.asarray(self.orientation.step(tool_R, ps.goal_R, dt), dtype=float)
         except (ValueError, FloatingPointError) as e:
             return self._finish(Status.FAILED_BAD_INPUT, f"DS {ps.spec.ds!r} failed: {e}", **out)
@@ -394,8 +419,12 @@ class Controller:
         front = self.config.cabinet_front_x
         return spec.only_inside and (front is None or target_pos[0] < front)
 
-    def _ds(self, ps: _PhaseState) -> Primitive:
-        return self.primitives[ps.spec.ds]
+    def _ds(self, ps: _PhaseState, x: np.ndarray) -> Primitive:
+        """The phase's learned DS, until the state first enters ``final_radius``; from then on
+        (latched) the linear DS. A hybrid switch, not a blend: see docs/controller.md."""
+        if not ps.final and float(np.linalg.norm(x)) <= self.config.final_radius:
+            ps.final = True
+        return self._final_ds if ps.final else self.primitives[ps.spec.ds]
 
     def _begin_phase(self, ps: _PhaseState, now: float, R_f, tool_R) -> None:
         spec = ps.spec
