@@ -115,12 +115,15 @@ the rollout's distance to the target after 6 demo durations (mm).
 {rows}
 
 Closed loop (`make bench-primitives`: the controller core runs these models in the world from
-random scenes, results/primitives/bench_controller.json): see the last run's JSON. Measured
-2026-12-14, 20 episodes (5 per task C, ABC, ABCDEF, BLOCKS): symbol success 73 % (target 98 %;
-linear stand-in 97 %), control step p99 7.3 ms wall / 3.4 ms thread CPU on 2 shared cores.
-The CLF-DS tails are slow (`end` above: some rollouts are still centimetres out after 6 demo
-durations), which shows up as no-progress / timeout failures; which 5 demos are drawn moves the
-per-symbol rates a lot.
+random scenes, results/primitives/bench_controller.json): see the last run's JSON. The CLF-DS
+tails are slow (`end` above: some rollouts are still centimetres out after 6 demo durations),
+so the controller runs each phase's last 15 cm with a linear DS (a latched hybrid switch,
+docs/controller.md). Measured 2026-12-14, `--episodes 10 --seed 0` (40 episodes, tasks C, ABC,
+ABCDEF, BLOCKS): symbol success 95.0 % (target 98 %; linear stand-in 96.1 % in the same
+session; 73 % over 20 episodes before the switch), control step p99 6.9 ms wall / 3.0 ms thread
+CPU on 2 shared cores. Remaining failures are no-progress stalls 1-3 cm short in grasp / lower /
+slide and the pink block's reach (the stand-in fails there too); which 5 demos are drawn moves
+the per-symbol rates a lot.
 
 Known limits: 5 demos cover a few start regions; far from them the DS is still stable (it
 converges from anywhere) but its path is the Lyapunov correction's, not a demonstrated one.
