@@ -288,6 +288,24 @@ def write_markdown(table: dict, summary: dict, shapes: list[str], path: Path, cm
     path.write_text("\n".join(lines))
 
 
+def train_cv(method: str, shapes, config_kw: dict, folds=TRAIN[::2], cfg: BenchConfig = BenchConfig()) -> dict:
+    """Model selection on TRAINING demos only: for each held-out training demo in ``folds``, fit
+    on the other training demos and score the reproduction from its start (SEA, DTW). The
+    held-out test demos 5-6 are never loaded into the score."""
+    sea, dtw = [], []
+    for name in tqdm(shapes, desc=f"train CV {config_kw}", unit="shape", leave=False):
+        demos = load_shape(name)
+        for i in folds:
+            tr = [demos[j] for j in TRAIN if j != i]
+            ds = fit_ds(method, [d[0] for d in tr], [d[2] for d in tr], **config_kw)
+            pos, _, dt = demos[i]
+            fixed, run = reproduce(ds, pos, dt, cfg)
+            ref = resample_time(pos, cfg.eval_points)
+            sea.append(swept_error_area(resample_time(fixed, cfg.eval_points), ref))
+            dtw.append(dtw_distance(resample_time(run, cfg.eval_points), ref))
+    return {"config": config_kw, "cv_sea_mm2": float(np.mean(sea)), "cv_dtw_mm": float(np.mean(dtw))}
+
+
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--methods", default=f"{MAIN},diffeo,lpv,seds,linear",
@@ -297,6 +315,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--plot-shapes", default="Angle,CShape,GShape,Sine,Snake,heee")
     ap.add_argument("--n-random", type=int, default=BenchConfig.n_random)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--cv", default="", help="JSON list of config dicts for the first method: score "
+                    "each by leave-one-out on training demos 0, 2, 4 (no test demos) and stop")
     args = ap.parse_args(argv)
     methods = [m for m in args.methods.split(",") if m]
     bad = [m for m in methods if m not in LEARNERS]
@@ -309,6 +329,18 @@ def main(argv=None) -> dict:
     if bad:
         ap.error(f"--shapes: unknown {bad}; LASA has {known}")
     cfg = BenchConfig(n_random=args.n_random, seed=args.seed)
+    if args.cv:
+        try:
+            cands = json.loads(args.cv)
+            assert isinstance(cands, list) and all(isinstance(c, dict) for c in cands)
+        except (ValueError, AssertionError):
+            ap.error(f"--cv: expected a JSON list of objects, got {args.cv!r}")
+        rows = [train_cv(methods[0], shapes, c, cfg=cfg) for c in cands]
+        for r in rows:
+            print(f"{json.dumps(r['config']):40s} train-CV SEA {r['cv_sea_mm2']:7.1f} mm2  DTW {r['cv_dtw_mm']:.3f} mm")
+        best = min(rows, key=lambda r: r["cv_sea_mm2"])
+        print(json.dumps({"method": methods[0], "shapes": len(shapes), "best": best["config"], "cv": rows}))
+        return best
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     # Warm up torch/LAPACK once so the first fit's time is the learner's, not library start-up.
