@@ -10,6 +10,15 @@ from sil_common import contract
 DT = 1.0 / contract.CONTROL_HZ
 
 
+
+def assert_v_falls_every_20hz_step(model, x, steps=40):
+    V = model.lyapunov(x)
+    for _ in range(steps):
+        x = model.step(x, 0.05)
+        Vn = model.lyapunov(x)
+        assert np.all(Vn < V)
+        V = Vn
+
 def curved_demos(d=3, n=5, T=120, seed=0):
     """Five curved 3-D (or 2-D) reaches that end at the origin, with varied starts."""
     rng = np.random.default_rng(seed)
@@ -71,12 +80,7 @@ def test_clf_with_random_parameters_is_stable():
         model = ds.CLFDS(ds.CLFDSConfig(K=K, n_asym=L), params, 1.0, 1.0, 10.0)
         x = random_starts(300, 3.0, d)
         assert np.all(model.lyapunov_rate(x) < 0)
-        V = model.lyapunov(x)
-        for _ in range(40):
-            x = model.step(x, 0.05)
-            Vn = model.lyapunov(x)
-            assert np.all(Vn < V)
-            V = Vn
+        assert_v_falls_every_20hz_step(model, x)
 
 
 def random_diffeo(d, n=40, seed=0, contraction=0.95):
@@ -108,12 +112,7 @@ def test_diffeo_with_random_parameters_is_stable():
             fd = (model._phi(x[:20] + e)[0] - model._phi(x[:20] - e)[0]) / 2e-6
             assert np.allclose(J[:, :, i], fd, atol=1e-5)
         assert np.all(np.linalg.det(J) > 0)
-        V = model.lyapunov(x)
-        for _ in range(40):
-            x = model.step(x, 0.05)
-            Vn = model.lyapunov(x)
-            assert np.all(Vn < V)
-            V = Vn
+        assert_v_falls_every_20hz_step(model, x)
 
 
 def test_continuous_time_lyapunov_decrease_along_rollouts(fitted):
