@@ -10,7 +10,6 @@ from sil_common import contract
 DT = 1.0 / contract.CONTROL_HZ
 
 
-
 def assert_v_falls_every_20hz_step(model, x, steps=40):
     V = model.lyapunov(x)
     for _ in range(steps):
