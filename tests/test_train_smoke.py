@@ -127,3 +127,25 @@ def test_train_all_then_offline_eval_end_to_end(tmp_path):
 def test_eval_without_models_is_a_clear_error(tmp_path):
     with pytest.raises(FileNotFoundError, match="no sequence model files"):
         eval_offline.evaluate_all(SyntheticDataset(per_task=1), tmp_path, FlickerConfig(), None)
+
+
+def test_parallel_training_gives_the_same_models(tmp_path):
+    """jobs=2 forks workers for the CNNs and the sequence models: each model is seeded on its
+    own, so the files must match a serial run's."""
+    ds = SyntheticDataset(tasks=("C", "BLOCKS"), per_task=3, run=(2, 3))
+    cfg = train.TrainConfig(
+        tasks=("C", "BLOCKS"), windows=(3,), kinds=("seq2seq", "tcn"), headline_seeds=(0,),
+        cnn=train.FitConfig(epochs=1, batch=32, frame_stride=3),
+        seq=train.FitConfig(epochs=2, batch=32, window_stride=3),
+        embedding=dict(channels=(8, 16), input_size=32), seq_model=dict(hidden=8))
+    serial = train.train_all(ds, tmp_path / "a", cfg, tmp_path / "cache_a")
+    parallel = train.train_all(ds, tmp_path / "b", cfg, tmp_path / "cache_b", jobs=2)
+    assert set(parallel["models"]) == set(serial["models"]) == {
+        "embedding_manip", "embedding_blocks", "C/seq2seq_sl3", "C/tcn_sl3",
+        "BLOCKS/seq2seq_sl3", "BLOCKS/tcn_sl3"}
+    for name in ("embedding_blocks.pt", "C/tcn_sl3.pt", "BLOCKS/seq2seq_sl3.pt"):
+        sa = torch.load(tmp_path / "a" / name, weights_only=True)["state_dict"]
+        sb = torch.load(tmp_path / "b" / name, weights_only=True)["state_dict"]
+        assert all(torch.equal(sa[k], sb[k]) for k in sa), name
+    with pytest.raises(ValueError, match="cache"):
+        train.train_all(ds, tmp_path / "c", cfg, None, jobs=2)

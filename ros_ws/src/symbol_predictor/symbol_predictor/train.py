@@ -222,103 +222,169 @@ def dataset_meta(dataset) -> dict:
                                       "code_commit") if k in meta}
 
 
+def _fit_embedding(dataset, dom: str, out: Path, cfg: TrainConfig, cache: Path | None,
+                   dmeta: dict, keep: bool = True) -> dict | None:
+    """Train and save the CNN of one domain and embed all its episodes (into the cache);
+    -> split -> embedded episodes if ``keep`` (a worker process hands them over by the cache)."""
+    table = DOMAINS[dom]
+    refs = _cnn_refs(dataset, dom)
+    ecfg = EmbeddingConfig(n_classes=len(table), **cfg.embedding)
+    torch.manual_seed(cfg.cnn.seed)
+    cnn = EmbeddingNet(ecfg)
+    t0 = time.time()
+    resize = lambda f: resize_frames(f, ecfg.input_size)  # noqa: E731
+    tr = frame_samples(refs["train"], table, resize, cfg.cnn.frame_stride, f"frames {dom}/train")
+    va = frame_samples(refs["val"], table, resize, cfg.cnn.frame_stride, f"frames {dom}/val")
+    hist = fit_cnn(cnn, tr, va, cfg.cnn, f"cnn {dom}")
+    n_train = len(tr[0])
+    del tr, va
+    train_s = round(time.time() - t0, 1)
+    embedded = {sp: embed_episodes(cnn, rs, table, cache, f"embed {dom}/{sp}")
+                for sp, rs in refs.items()}
+    meta = {"data": dmeta, "domain": dom, "symbols": "".join(table.symbols),
+            "fit": asdict(cfg.cnn), "history": hist, "train_frames": n_train,
+            "train_s": train_s,
+            "metrics": {"val_frame_accuracy": 1 - float(np.nanmin(hist["val_score"])),
+                        "test_frame_accuracy": frame_accuracy(cnn, embedded["test"])}}
+    save_checkpoint(out / f"embedding_{dom}.pt", cnn, meta)
+    plot_curves(out / "curves" / f"embedding_{dom}.png", f"embedding CNN ({dom})", hist)
+    return embedded if keep else None
+
+
+def _cnn_refs(dataset, dom: str) -> dict:
+    # The manipulation CNN sees all manipulation tasks, whatever subset is trained: the robot
+    # runs one CNN.
+    tasks = MANIP_TASKS if dom == "manip" else ("BLOCKS",)
+    refs = {sp: episodes_of(dataset, sp, tasks) for sp in ("train", "val", "test")}
+    if not refs["train"] or not refs["val"]:
+        raise ValueError(f"data set has no train/val episodes for {dom} tasks {tasks}")
+    return refs
+
+
+#: Embedded episodes (task -> split -> episodes) handed to forked sequence-model workers.
+_SPLIT_EPS: dict[str, dict[str, list[Episode]]] = {}
+
+
+def _fit_sequence_job(args) -> tuple[str, dict, str]:
+    """Train, test and save one sequence model; -> (summary key, test metrics, log line)."""
+    job, out, cfg, dmeta = args
+    group, kind, w, seed, tasks = job
+    table = symbol_table_for(tasks[0])
+    task_index = {t: i for i, t in enumerate(MANIP_TASKS)} if group == MULTI else None
+    eps = {sp: [e for t in tasks for e in _SPLIT_EPS.get(t, {}).get(sp, [])]
+           for sp in ("train", "val", "test")}
+    if not eps["train"] or not eps["val"]:
+        raise ValueError(f"no train/val episodes for {group}")
+    name = _job_name(job, cfg)
+    torch.manual_seed(seed)
+    model = build(kind, n_symbols=len(table), window=w,
+                  n_tasks=len(MANIP_TASKS) if group == MULTI else 0, **cfg.seq_model)
+    fcfg = replace(cfg.seq, seed=seed)
+    t0 = time.time()
+    hist = fit_sequence(model, eps["train"], eps["val"], fcfg, table, task_index,
+                        f"{group}/{name}")
+    test = {t: stream_metrics(model, [e for e in eps["test"] if e.task == t], table, task_index)
+            for t in tasks if any(e.task == t for e in eps["test"])}
+    meta = {"data": dmeta, "task": group, "tasks": list(tasks), "symbols":
+            "".join(table.symbols), "task_index": task_index, "fit": asdict(fcfg),
+            "history": hist, "train_s": round(time.time() - t0, 1), "metrics": test}
+    save_checkpoint(out / group / f"{name}.pt", model, meta)
+    plot_curves(out / "curves" / f"{group}_{name}.png", f"{group} {name}", hist)
+    first = next(iter(test.values()), {})
+    line = (f"{group}/{name}: test symbol {first.get('symbol_error', float('nan')):.4f} "
+            f"structure {first.get('structure_error', float('nan')):.4f} "
+            f"edit {first.get('edit_distance', float('nan')):.4f} ({meta['train_s']} s)")
+    return f"{group}/{name}", test, line
+
+
+def _job_name(job, cfg: TrainConfig) -> str:
+    _, kind, w, seed, _ = job
+    return f"{kind}_sl{w}" + (f"_seed{seed}" if seed != cfg.headline_seeds[0] else "")
+
+
+def _worker_init() -> None:
+    # Forked workers share 2 cores with each other: one intra-op thread each.
+    torch.set_num_threads(1)
+
+
+def _pool(jobs: int):
+    import multiprocessing as mp
+    # fork: workers inherit the embedded episodes instead of pickling them per job.
+    return mp.get_context("fork").Pool(jobs, initializer=_worker_init, maxtasksperchild=4)
+
+
 def train_all(dataset, out: Path, cfg: TrainConfig = TrainConfig(), cache: Path | None = None,
-              resume: bool = False) -> dict:
+              resume: bool = False, jobs: int = 1) -> dict:
     """Train every model of ``cfg`` into ``out``; ``resume`` keeps model files already there
-    (a killed run picks up where it stopped)."""
+    (a killed run picks up where it stopped). ``jobs`` > 1 trains the CNNs of both domains side
+    by side and then the sequence models over that many forked worker processes (each model is
+    seeded on its own, so the result does not depend on ``jobs``)."""
+    if jobs < 1:
+        raise ValueError(f"train_all: jobs must be >= 1, got {jobs}")
+    if jobs > 1 and cache is None:
+        raise ValueError("train_all: jobs > 1 needs an embedding cache folder (workers hand "
+                         "their embeddings over through it)")
     out = Path(out)
     t_start = time.time()
     dmeta = dataset_meta(dataset)
     summary = {"models": {}, "data": dmeta, "config": asdict(cfg)}
-    split_eps: dict[str, dict[str, list[Episode]]] = {}
     domains = sorted({domain_of(t) for t in cfg.tasks})
+    todo = [d for d in domains if not (resume and (out / f"embedding_{d}.pt").is_file())]
+    embedded = {}
+    if jobs > 1 and len(todo) > 1:
+        with _pool(min(jobs, len(todo))) as pool:
+            pool.starmap(_fit_embedding, [(dataset, d, out, cfg, cache, dmeta, False)
+                                          for d in todo])
+    else:
+        embedded = {d: _fit_embedding(dataset, d, out, cfg, cache, dmeta) for d in todo}
+    _SPLIT_EPS.clear()
     for dom in domains:
-        table = DOMAINS[dom]
-        tasks = [t for t in cfg.tasks if domain_of(t) == dom]
-        # The manipulation CNN sees all manipulation tasks, whatever subset is trained here: the
-        # robot runs one CNN.
-        cnn_tasks = MANIP_TASKS if dom == "manip" else ("BLOCKS",)
-        refs = {sp: episodes_of(dataset, sp, cnn_tasks) for sp in ("train", "val", "test")}
-        if not refs["train"] or not refs["val"]:
-            raise ValueError(f"data set has no train/val episodes for {dom} tasks {cnn_tasks}")
-        path = out / f"embedding_{dom}.pt"
-        if resume and path.is_file():
-            cnn, meta = load_checkpoint(path, "embedding")
-            embedded = {sp: embed_episodes(cnn, rs, table, cache, f"embed {dom}/{sp}")
-                        for sp, rs in refs.items()}
-        else:
-            ecfg = EmbeddingConfig(n_classes=len(table), **cfg.embedding)
-            torch.manual_seed(cfg.cnn.seed)
-            cnn = EmbeddingNet(ecfg)
-            t0 = time.time()
-            resize = lambda f: resize_frames(f, ecfg.input_size)  # noqa: E731
-            tr = frame_samples(refs["train"], table, resize, cfg.cnn.frame_stride,
-                               f"frames {dom}/train")
-            va = frame_samples(refs["val"], table, resize, cfg.cnn.frame_stride,
-                               f"frames {dom}/val")
-            hist = fit_cnn(cnn, tr, va, cfg.cnn, f"cnn {dom}")
-            n_train = len(tr[0])
-            del tr, va
-            train_s = round(time.time() - t0, 1)
-            embedded = {sp: embed_episodes(cnn, rs, table, cache, f"embed {dom}/{sp}")
-                        for sp, rs in refs.items()}
-            meta = {"data": dmeta, "domain": dom, "symbols": "".join(table.symbols),
-                    "fit": asdict(cfg.cnn), "history": hist, "train_frames": n_train,
-                    "train_s": train_s,
-                    "metrics": {"val_frame_accuracy": 1 - float(np.nanmin(hist["val_score"])),
-                                "test_frame_accuracy": frame_accuracy(cnn, embedded["test"])}}
-            save_checkpoint(path, cnn, meta)
-            plot_curves(out / "curves" / f"embedding_{dom}.png", f"embedding CNN ({dom})", hist)
+        cnn, meta = load_checkpoint(out / f"embedding_{dom}.pt", "embedding")
         summary["models"][f"embedding_{dom}"] = meta["metrics"]
         tqdm.write(f"embedding {dom}: val acc {meta['metrics']['val_frame_accuracy']:.4f} "
                    f"test acc {meta['metrics']['test_frame_accuracy']:.4f} "
                    f"({meta['train_s']} s, {meta['train_frames']} frames)")
-        for sp, eps in embedded.items():
-            for e in eps:
-                split_eps.setdefault(e.task, {}).setdefault(sp, []).append(e)
+        eps = embedded.get(dom) or {
+            sp: embed_episodes(cnn, rs, DOMAINS[dom], cache, f"embed {dom}/{sp}")
+            for sp, rs in _cnn_refs(dataset, dom).items()}
+        for sp, es in eps.items():
+            for e in es:
+                _SPLIT_EPS.setdefault(e.task, {}).setdefault(sp, []).append(e)
 
-    jobs = []   # (group, kind, window, seed, tasks)
+    todo = []   # (group, kind, window, seed, tasks)
     for task in cfg.tasks:
         for w in cfg.windows:
             for kind in cfg.kinds:
                 seeds = cfg.headline_seeds if (task, w) == HEADLINE and kind == "seq2seq" \
                     else cfg.headline_seeds[:1]
-                jobs += [(task, kind, w, s, (task,)) for s in seeds]
+                todo += [(task, kind, w, s, (task,)) for s in seeds]
     manip = tuple(t for t in cfg.tasks if t in MANIP_TASKS)
     if cfg.multitask and len(manip) > 1:
-        jobs += [(MULTI, "seq2seq", w, cfg.headline_seeds[0], MANIP_TASKS) for w in cfg.windows]
-    for group, kind, w, seed, tasks in tqdm(jobs, desc="sequence models", unit="model"):
-        table = symbol_table_for(tasks[0])
-        task_index = {t: i for i, t in enumerate(MANIP_TASKS)} if group == MULTI else None
-        eps = {sp: [e for t in tasks for e in split_eps.get(t, {}).get(sp, [])]
-               for sp in ("train", "val", "test")}
-        if not eps["train"] or not eps["val"]:
-            raise ValueError(f"no train/val episodes for {group}")
-        name = f"{kind}_sl{w}" + (f"_seed{seed}" if seed != cfg.headline_seeds[0] else "")
-        path = out / group / f"{name}.pt"
+        todo += [(MULTI, "seq2seq", w, cfg.headline_seeds[0], MANIP_TASKS) for w in cfg.windows]
+    for job in list(todo):
+        path = out / job[0] / f"{_job_name(job, cfg)}.pt"
         if resume and path.is_file():
-            summary["models"][f"{group}/{name}"] = load_checkpoint(path, kind)[1]["metrics"]
-            continue
-        torch.manual_seed(seed)
-        model = build(kind, n_symbols=len(table), window=w,
-                      n_tasks=len(MANIP_TASKS) if group == MULTI else 0, **cfg.seq_model)
-        fcfg = replace(cfg.seq, seed=seed)
-        t0 = time.time()
-        hist = fit_sequence(model, eps["train"], eps["val"], fcfg, table, task_index,
-                            f"{group}/{name}")
-        test = {t: stream_metrics(model, [e for e in eps["test"] if e.task == t], table,
-                                  task_index) for t in tasks if any(e.task == t for e in
-                                                                    eps["test"])}
-        meta = {"data": dmeta, "task": group, "tasks": list(tasks), "symbols":
-                "".join(table.symbols), "task_index": task_index, "fit": asdict(fcfg),
-                "history": hist, "train_s": round(time.time() - t0, 1), "metrics": test}
-        save_checkpoint(path, model, meta)
-        plot_curves(out / "curves" / f"{group}_{name}.png", f"{group} {name}", hist)
-        summary["models"][f"{group}/{name}"] = test
-        first = next(iter(test.values()), {})
-        tqdm.write(f"{group}/{name}: test symbol {first.get('symbol_error', float('nan')):.4f} "
-                   f"structure {first.get('structure_error', float('nan')):.4f} "
-                   f"edit {first.get('edit_distance', float('nan')):.4f} ({meta['train_s']} s)")
+            summary["models"][f"{job[0]}/{path.stem}"] = load_checkpoint(path, job[1])[1][
+                "metrics"]
+            todo.remove(job)
+    # Longest first (multi-task, long windows, long tasks), so the workers finish together.
+    todo.sort(key=lambda j: -(len(j[4]) * 4 + j[2] / 10 + len(j[0])))
+    args = [(job, out, cfg, dmeta) for job in todo]
+    bar = tqdm(total=len(todo), desc="sequence models", unit="model")
+    if jobs > 1:
+        with _pool(jobs) as pool:
+            results = pool.imap_unordered(_fit_sequence_job, args)
+            for key, test, line in results:
+                summary["models"][key] = test
+                tqdm.write(line)
+                bar.update()
+    else:
+        for a in args:
+            key, test, line = _fit_sequence_job(a)
+            summary["models"][key] = test
+            tqdm.write(line)
+            bar.update()
+    bar.close()
     summary["train_s"] = round(time.time() - t_start, 1)
     save_json(out / "train_summary.json", summary)
     return summary
@@ -342,8 +408,13 @@ def main(argv=None) -> int:
                     help="at most this many mini-batches per sequence-model epoch (0: all)")
     ap.add_argument("--cnn-epochs", type=int, default=TrainConfig.cnn.epochs)
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--jobs", type=int, default=1,
+                    help="worker processes (CNNs of both domains, then sequence models)")
     a = ap.parse_args(argv)
-    torch.set_num_threads(a.threads)
+    if a.jobs < 1:
+        ap.error(f"--jobs must be >= 1, got {a.jobs}")
+    # Forking after multi-threaded torch work can deadlock the workers: one thread with jobs.
+    torch.set_num_threads(1 if a.jobs > 1 else a.threads)
     from sil_common.dataset import Dataset       # lazily: tests use the synthetic stand-in
     try:
         ds = Dataset(a.data)
@@ -355,7 +426,7 @@ def main(argv=None) -> int:
     except (ValueError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    s = train_all(ds, Path(a.out), cfg, Path(a.cache) if a.cache else None, a.resume)
+    s = train_all(ds, Path(a.out), cfg, Path(a.cache) if a.cache else None, a.resume, a.jobs)
     line = {"train_s": s["train_s"], "models": len(s["models"])}
     for dom in DOMAINS:
         if f"embedding_{dom}" in s["models"]:
