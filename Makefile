@@ -65,7 +65,8 @@ bench-lasa: setup
 MODELS  ?= models
 THREADS ?= 1
 train: setup
-	nice -n 10 $(PY) -m symbol_predictor.train --data $(DATA) --out $(MODELS) --threads $(THREADS)
+	nice -n 10 $(PY) -m symbol_predictor.train --data $(DATA) --out $(MODELS) --threads $(THREADS) \
+		--jobs $(JOBS)
 	nice -n 10 $(PY) -m dsp_primitives.fit_primitives --demos data/primitive_demos --out $(MODELS)/primitives
 
 # Only the motion primitives (seconds): demos from `make data` -> models/primitives.

@@ -123,6 +123,16 @@ def test_train_all_then_offline_eval_end_to_end(tmp_path):
     assert line["cells_total"] == 0 and line["abcdef_sl20_symbol_error"] is None
     json.dumps(line)
 
+    # A data set of another seed was never trained on: every split of it is scored.
+    assert eval_offline.splits_for(ds, tmp_path / "models", "auto") == ("test",)
+    fresh = SyntheticDataset(tasks=("C", "ABC"), per_task=4, run=(2, 4), seed=5)
+    splits = eval_offline.splits_for(fresh, tmp_path / "models", "auto")
+    assert splits == ("train", "val", "test")
+    res = eval_offline.evaluate_all(fresh, tmp_path / "models", FlickerConfig(), None, splits)
+    assert res["test_episodes"]["C"] == sum(e.task == "C" for sp in splits
+                                            for e in fresh.episodes(sp))
+    assert "splits train+val+test" in eval_offline.render_markdown(res, "fresh")
+
 
 def test_eval_without_models_is_a_clear_error(tmp_path):
     with pytest.raises(FileNotFoundError, match="no sequence model files"):

@@ -99,7 +99,10 @@ def _timing(cnn, seq_model, frames: np.ndarray) -> dict:
     return {"embedding_ms_per_frame": emb_ms, "predict_ms_per_step": step_ms}
 
 
-def evaluate_all(dataset, models: Path, flicker: FlickerConfig, cache: Path | None) -> dict:
+def evaluate_all(dataset, models: Path, flicker: FlickerConfig, cache: Path | None,
+                 splits: tuple[str, ...] = ("test",)) -> dict:
+    """``splits``: which splits of ``dataset`` are scored (all of them for a data set the models
+    never saw, see ``splits_for``)."""
     models = Path(models)
     files = _model_files(models)
     if not files:
@@ -113,8 +116,8 @@ def evaluate_all(dataset, models: Path, flicker: FlickerConfig, cache: Path | No
         cnns[dom] = cnn
         table = DOMAINS[dom]
         tasks = [t for t in ALL_TASKS if domain_of(t) == dom]
-        refs = episodes_of(dataset, "test", tasks)
-        eps = embed_episodes(cnn, refs, table, cache, f"embed {dom}/test")
+        refs = [r for sp in splits for r in episodes_of(dataset, sp, tasks)]
+        eps = embed_episodes(cnn, refs, table, cache, f"embed {dom}/{'+'.join(splits)}")
         res["embedding"][dom] = {"test_frame_accuracy": frame_accuracy(cnn, eps),
                                  "test_frames": int(sum(len(e.labels) for e in eps)),
                                  "at_training": meta.get("metrics", {})}
@@ -147,7 +150,18 @@ def evaluate_all(dataset, models: Path, flicker: FlickerConfig, cache: Path | No
                                 timing_ref.load_rgb()[:30])
     res["flicker"] = {"threshold": flicker.threshold, "min_len": flicker.min_len}
     res["test_episodes"] = {t: len(e) for t, e in test_eps.items()}
+    res["splits"] = list(splits)
     return res
+
+
+def splits_for(dataset, models: Path, choice: str) -> tuple[str, ...]:
+    """``auto``: the test split of the models' own training data set, every split of any other
+    (a fresh-seed data set: none of its episodes was trained or tuned on)."""
+    if choice != "auto":
+        return tuple(choice.split(","))
+    trained = load_checkpoint(Path(models) / "embedding_manip.pt", "embedding")[1].get("data", {})
+    same = all(trained.get(k) == dataset.meta.get(k) for k in ("seed", "scale"))
+    return ("test",) if same else ("train", "val", "test")
 
 
 def _fmt(v) -> str:
@@ -179,8 +193,8 @@ def render_markdown(res: dict, title: str) -> str:
                  f"{100 * e['test_frame_accuracy']:.2f}% over {e['test_frames']} frames")
     # Latency is left out on purpose: re-running the evaluation must reproduce this file
     # exactly; timings go to table1.json and the printed JSON line.
-    L.append("- Test episodes: " + ", ".join(f"{ROW_NAME[t]} {n}" for t, n in
-                                             res.get("test_episodes", {}).items()))
+    L.append(f"- Episodes scored (splits {'+'.join(res.get('splits', ['test']))}): " + ", ".join(
+        f"{ROW_NAME[t]} {n}" for t, n in res.get("test_episodes", {}).items()))
     f = res["flicker"]
     L += [f"- `+filter`: flicker filter, threshold {f['threshold']}, min segment "
           f"{f['min_len']} frames (causal)", ""]
@@ -259,6 +273,9 @@ def main(argv=None) -> int:
     ap.add_argument("--flicker-threshold", type=float, default=FlickerConfig.threshold)
     ap.add_argument("--flicker-min-len", type=int, default=FlickerConfig.min_len)
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--splits", default="auto",
+                    help="comma-separated splits to score, or auto: the test split of the "
+                         "training data set, every split of a data set the models never saw")
     a = ap.parse_args(argv)
     torch.set_num_threads(a.threads)
     from sil_common.dataset import Dataset
@@ -266,7 +283,8 @@ def main(argv=None) -> int:
         ds = Dataset(a.data)
         res = evaluate_all(ds, Path(a.models), FlickerConfig(a.flicker_threshold,
                                                              a.flicker_min_len),
-                           Path(a.cache) if a.cache else None)
+                           Path(a.cache) if a.cache else None,
+                           splits_for(ds, Path(a.models), a.splits))
     except (ValueError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
