@@ -42,8 +42,11 @@ setup: $(STAMP)
 test: setup
 	$(PY) -m pytest -q tests
 
+# The main job: one closed-loop episode of the launched graph, driven by the shipped models.
+SCENARIO ?=
 run: setup
-	$(PY) scripts/demo.py --task $(TASK) --seed $(SEED)
+	$(PY) scripts/run_episode.py --task $(TASK) --seed $(SEED) --rtf $(RTF) \
+		$(if $(SCENARIO),--scenario $(SCENARIO))
 
 data: setup
 	$(PY) -m sim_bridge.datagen --scale $(SCALE) --seed $(SEED) --out $(DATA) --jobs $(JOBS)
