@@ -40,6 +40,15 @@ def parse(argv=None):
                     "at the start, e.g. HC (a plan run through the real graph)")
     ap.add_argument("--ignore-predictions", action="store_true",
                     help="evaluation only: predictions never reach the queue (with --force)")
+    ap.add_argument("--force-when", type=int, default=0, metavar="N",
+                    help="evaluation only: force the --force symbols when the controller starts "
+                    "its N-th action (0: at the start), predictions still flowing")
+    ap.add_argument("--arg", action="append", default=[], metavar="NAME:=VALUE",
+                    help="extra launch argument, e.g. queue_rule:=debounce (repeatable)")
+    ap.add_argument("-p", "--param", action="append", default=[], metavar="NODE.PARAM:=VALUE",
+                    help="node parameter override for the launcher, e.g. "
+                    "symbol_predictor.flicker_min_len:=3 (repeatable)")
+    ap.add_argument("--no-video", action="store_true", help="skip camera.mp4 (saves CPU)")
     ap.add_argument("--run-dir", default="")
     ap.add_argument("--domain-id", type=int, default=None)
     ap.add_argument("--startup-timeout", type=float, default=180.0, help="wall seconds")
@@ -56,6 +65,11 @@ def parse(argv=None):
         table_syms.encode(list(a.force))
     except ValueError as e:
         ap.error(f"--force: {e}")
+    if a.force_when < 0:
+        ap.error(f"--force-when must be >= 0, got {a.force_when}")
+    bad = [x for x in a.arg + a.param if ":=" not in x]
+    if bad:
+        ap.error(f"--arg / --param need NAME:=VALUE, got {', '.join(bad)}")
     if a.scenario and not Path(a.scenario).is_file():
         ap.error(f"scenario file {a.scenario} does not exist")
     table = "blocks" if a.task == "BLOCKS" else "manip"
@@ -131,7 +145,7 @@ def main(argv=None) -> int:
            "--domain-id", str(domain), f"embedding:={a.embedding}", f"predictor:={a.predictor}",
            f"primitives:={a.primitives}"] + (["--scenario", a.scenario] if a.scenario else []) + (
                ["queue_rule:=debounce", "queue_min_repeats:=1000000"] if a.ignore_predictions
-               else [])
+               else []) + a.arg + [x for p in a.param for x in ("-p", p)]
     print(f"run_episode: task {a.task}, seed {a.seed}, rtf {a.rtf}, run dir {a.run_dir}")
     with open(a.run_dir / "launch.log", "w") as log:
         launcher = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env, cwd=REPO,
@@ -147,16 +161,24 @@ def main(argv=None) -> int:
             if time.monotonic() - t0_wall > a.startup_timeout:
                 raise SystemExit(f"no /clock after {a.startup_timeout} s; see "
                                  f"{a.run_dir / 'launch.log'}")
-        if a.force:
-            from std_msgs.msg import String
-            while mon.force.get_subscription_count() == 0:
-                mon.spin(0.2)
-            for sym in a.force:
-                mon.force.publish(String(data=sym))
-            print(f"forced {' '.join(a.force)} into the queue (evaluation only)")
+        to_force, forced_at = a.force, None
+        while mon.force.get_subscription_count() == 0 and to_force:
+            mon.spin(0.2)
+
+        def force_if_due():
+            nonlocal to_force, forced_at
+            if to_force and len(mon.ctrl.get("executed", [])) >= a.force_when:
+                from std_msgs.msg import String
+                for sym in to_force:
+                    mon.force.publish(String(data=sym))
+                print(f"forced {' '.join(to_force)} into the queue at {mon.sim_time():.2f} s sim "
+                      f"(evaluation only)")
+                to_force, forced_at = "", round(mon.sim_time(), 3)
+        force_if_due()
         with tqdm(total=round(a.time_limit), unit="sim s", dynamic_ncols=True) as bar:
             while True:
-                mon.spin(0.5)
+                mon.spin(0.5 if not to_force else 0.05)
+                force_if_due()
                 t = mon.sim_time()
                 bar.n = min(round(t), bar.total)
                 bar.set_postfix_str(mon.line())
@@ -176,8 +198,9 @@ def main(argv=None) -> int:
         mon.close()
         stop_launched(launcher)
     wall = time.monotonic() - t0_wall
-    summary = make_report(a.run_dir)
-    summary.update(stop_reason=why, wall_s=round(wall, 1))
+    summary = make_report(a.run_dir, video=not a.no_video)
+    summary.update(stop_reason=why, wall_s=round(wall, 1),
+                   **({"forced": a.force, "forced_at_s": forced_at} if a.force else {}))
     (a.run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     print(f"episode ended: {why}")
     print(f"  goal reached : {summary['goal_reached']} "

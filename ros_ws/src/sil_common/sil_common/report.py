@@ -40,7 +40,7 @@ class RunLog:
     run_info: dict
 
 
-def read_run(mcap_path: str | Path) -> RunLog:
+def read_run(mcap_path: str | Path, images: bool = True) -> RunLog:
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
 
@@ -48,8 +48,8 @@ def read_run(mcap_path: str | Path) -> RunLog:
     if not path.is_file():
         raise FileNotFoundError(f"no recording {path} (was the run started with --record?)")
     log = RunLog([], [], [], [], [], {})
-    wanted = {T["color_image"].name, T["symbol_stamped"].name, T["queue_state"].name,
-              T["controller_state"].name, T["sim_goal_status"].name}
+    wanted = {T["symbol_stamped"].name, T["queue_state"].name, T["controller_state"].name,
+              T["sim_goal_status"].name} | ({T["color_image"].name} if images else set())
     with path.open("rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
         try:
@@ -199,12 +199,12 @@ def write_timeline(log: RunLog, path: Path, summary: dict) -> None:
     plt.close(fig)
 
 
-def make_report(run_dir: str | Path) -> dict:
+def make_report(run_dir: str | Path, video: bool = True) -> dict:
     run_dir = Path(run_dir)
     log = read_run(run_dir / "run.mcap")
     summary = summarize(log)
     summary["run_dir"] = str(run_dir)
-    summary["video_frames"] = write_video(log, run_dir / "camera.mp4")
+    summary["video_frames"] = write_video(log, run_dir / "camera.mp4") if video else 0
     write_timeline(log, run_dir / "timeline.png", summary)
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     return summary

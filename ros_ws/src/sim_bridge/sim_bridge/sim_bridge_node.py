@@ -236,7 +236,21 @@ class SimBridgeNode(Node):
             self._reached_at = self.world.sim_time
         self.pub_goal.publish(String(data=json.dumps({
             "task": self.cfg.task, "goal_reached": reached, "sim_time": round(self.world.sim_time, 3),
-            "first_reached_at": self._reached_at, "grasped": self.world.grasped_object()})))
+            "first_reached_at": self._reached_at, "grasped": self.world.grasped_object(),
+            **self._ground_truth()})))
+
+    def _ground_truth(self) -> dict:
+        """For evaluation only: fired scenario events and object positions (metres, base frame)."""
+        w = self.world
+        names = [n for n in w.object_names() if n != "handle"]
+        truth = {"objects": {n: [round(float(v), 4) for v in w.object_pose(n)[0]] for n in names},
+                 "events": [{"t": round(t, 3), **{k: v for k, v in e.__dict__.items()
+                                                  if v is not None and k != "to"},
+                             **({"to": e.to.region} if e.to else {})}
+                            for t, e in w.fired_events]}
+        if w.cabinet is not None:
+            truth["door"] = round(w.door_position(), 4)
+        return truth
 
     # -- commands ---------------------------------------------------------------------------
     def on_trajectory(self, msg) -> None:

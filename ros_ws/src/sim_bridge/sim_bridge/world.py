@@ -70,6 +70,8 @@ class World:
         self._grasp: tuple[str, int] | None = None      # (object name, constraint id)
         self._gripper_cmd = contract.GRIPPER_MAX_WIDTH
         self._events: list[Event] = []
+        #: (sim time, event) of every scenario event applied since the last reset
+        self.fired_events: list[tuple[float, Event]] = []
         self._step_count = 0
         self.scenario: Scenario | None = None
         self._build(None)
@@ -127,6 +129,7 @@ class World:
             self._place(name, pl)
         self.scenario = scenario
         self._events = list(scenario.events)
+        self.fired_events = []
         for _ in range(self.config.settle_steps):
             p.stepSimulation(physicsClientId=self.cid)
         self._step_count = 0
@@ -176,6 +179,7 @@ class World:
         fire = [e for e in self._events if due(e)]
         for e in fire:
             self._events.remove(e)
+            self.fired_events.append((self.sim_time, e))
             if e.move is not None:
                 self._place(e.move, e.to)
             elif self.cabinet is not None:
