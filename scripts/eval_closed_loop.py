@@ -299,7 +299,8 @@ def record(job: Job) -> dict:
     ep = ee.episode_from_run(d, scene, r.limit, forced=forced)
     v = ee.classify(ep)
     cpu = ee.load_json(d / "cpu.json").get("cpu_s") if (d / "cpu.json").is_file() else None
-    rec.update(status="ok", **v.to_dict(), executed="".join(a.symbol for a in ep.actions),
+    # A forced-symbol episode that never reached its N-th action was not forced: not counted.
+    rec.update(status="unforced" if r.forced and not forced else "ok", **v.to_dict(), executed="".join(a.symbol for a in ep.actions),
                predicted=s.get("predicted_compact"), duration_s=s.get("duration_s"),
                wall_s=s.get("wall_s"), cpu_s=cpu, stop_reason=s.get("stop_reason"),
                events=[{"t": e.t, "label": e.label} for e in ep.events],
@@ -378,9 +379,7 @@ def write_tables(recs, out: Path, cfg: EvalConfig, skipped: dict) -> dict:
                                    f"when the controller starts action {cfg.wrong_when}"),
                          ("multi", "Multi-task model (models/MULTI, one set of weights)"),
                          ("blocks", "Block stacking executed by the robot (BLOCKS model)")):
-        # a forced-symbol episode that never reached its N-th action was not forced: not counted
-        cells = {(row, t): cell([r for r in rs if suite != "wrong" or r.get("forced_at") is not None])
-                 for (s, row, t), rs in by.items() if s == suite}
+        cells = {(row, t): cell(rs) for (s, row, t), rs in by.items() if s == suite}
         if not cells:
             continue
         L += ["", f"## {title}", "", "| row | task | #Success | #Recovered | #Failure | goal rate "
@@ -402,11 +401,13 @@ def write_tables(recs, out: Path, cfg: EvalConfig, skipped: dict) -> dict:
             L.append(f"| {row}{' (main)' if row == MAIN_ROW else ''} | " + " | ".join(
                 f"{pct(c.goal_rate)} ({c.counts['success'] + c.counts['recovered']}/{c.n})"
                 for c in cs) + " |")
-    errs = [r for r in recs if r["status"] == "error"]
+    errs = [r for r in recs if r["status"] != "ok"]
     if errs or skipped:
         L += ["", "## Not counted", ""]
-        L += [f"- {r['key']}: the episode did not finish (see {r['run_dir']}/episode.log)"
-              for r in errs]
+        L += [f"- {r['key']}: " + ("the episode did not finish (see "
+                                   f"{r['run_dir']}/episode.log)" if r["status"] == "error" else
+                                   "the wrong symbol was never forced (the controller did not "
+                                   "reach that action)") for r in errs]
         L += [f"- {k}: not run, missing {', '.join(v)}" for k, v in sorted(skipped.items())]
     ok = [r for r in recs if r["status"] == "ok"]
     cpu = [r["cpu_s"] for r in ok if r.get("cpu_s")]
