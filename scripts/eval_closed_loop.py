@@ -53,7 +53,7 @@ class EvalConfig:
     time_scale: float = 1.0         # multiplies every time limit
     extra_time: float = 1.5         # perturbed and forced-symbol episodes get this much longer
     wrong_symbol: str = "J"         # forced into the queue mid-episode (Fig. 11)
-    wrong_when: int = 2             # ... when the controller starts its 2nd action
+    wrong_when: int = 0             # ... when the controller starts this action (0: mid-plan)
     flicker_min_len: int = 3        # ablation row "flicker"
     debounce_repeats: int = 2       # ablation row "queue_debounce"
     keep_mcap: int = 2              # recordings copied into the results
@@ -132,8 +132,7 @@ def build_rows(cfg: EvalConfig, suites, models: Path, scenarios: Path,
         elif suite == "wrong":
             w = cfg.wrong_symbol
             rows += [row("wrong", f"forced_{w}", t, scale=cfg.extra_time, forced=w,
-                         args=("--force", w, "--force-when", str(cfg.wrong_when)))
-                     for t in cfg.tasks]
+                         args=("--force", w)) for t in cfg.tasks]
         elif suite == "blocks":
             rows.append(row("blocks", MAIN_ROW, "BLOCKS"))
         elif suite == "perturb":
@@ -194,6 +193,15 @@ def scene_for(row: Row, seed: int) -> dict:
     return scen.from_dict({**base.to_dict(), "events": events}).to_dict()
 
 
+def mid_plan(scene: dict) -> int:
+    """The symbol count at the middle of the scene's shortest plan (each action comes with its
+    approach, so that is the number of actions): forcing the wrong symbol when the controller
+    starts that symbol makes it run mid-episode (after the first approach for task C)."""
+    from sil_common import task_model
+    return max(1, len(task_model.valid_orders(scene["task"],
+                                              task_model.state_from_scenario(scene))[0]))
+
+
 # -- running ----------------------------------------------------------------------------------
 
 @dataclass
@@ -232,7 +240,9 @@ class Runner:
                    "--rtf", str(self.cfg.rtf), "--time-limit", f"{r.limit:.1f}",
                    "--embedding", r.embedding, "--predictor", r.predictor,
                    "--run-dir", str(job.run_dir), "--domain-id", str(domain), *r.args] + (
-                       [] if self.video else ["--no-video"])
+                       [] if self.video else ["--no-video"]) + (
+                       ["--force-when", str(self.cfg.wrong_when or mid_plan(scene))]
+                       if r.forced else [])
             env = dict(os.environ, ROS_DOMAIN_ID=str(domain), PYTHONUNBUFFERED="1",
                        ROS_AUTOMATIC_DISCOVERY_RANGE=os.environ.get(
                            "ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST"))
@@ -375,8 +385,9 @@ def write_tables(recs, out: Path, cfg: EvalConfig, skipped: dict) -> dict:
             L.append(f"| {name} | {p['task']} | {p['runs']} | {p['fired']} | {p['goal']} | "
                      f"{pct(p['goal_rate'])} | {f(p['recovery_s_median'])} | "
                      f"{f(p['recovery_s_mean'])} |")
+    when = f"symbol {cfg.wrong_when}" if cfg.wrong_when else "the middle symbol of the plan"
     for suite, title in (("wrong", f"Forced wrong symbol (Fig. 11): `{cfg.wrong_symbol}` forced "
-                                   f"when the controller starts action {cfg.wrong_when}"),
+                                   f"when the controller starts {when}"),
                          ("multi", "Multi-task model (models/MULTI, one set of weights)"),
                          ("blocks", "Block stacking executed by the robot (BLOCKS model)")):
         cells = {(row, t): cell(rs) for (s, row, t), rs in by.items() if s == suite}

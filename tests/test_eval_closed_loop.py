@@ -27,7 +27,7 @@ SCENARIO = REPO / "scenarios" / "cup_moved_while_reaching.yaml"
 def evaluate(tmp_path, domain, timeout):
     cmd = [sys.executable, str(REPO / "scripts" / "eval_closed_loop.py"), "--suite",
            "main,perturb", "--tasks", "C", "--runs", "1", "--jobs", "2", "--rtf", "3.0",
-           "--time-scale", "0.25", "--models", str(tmp_path / "models"), "--scenarios",
+           "--time-scale", "0.2", "--models", str(tmp_path / "models"), "--scenarios",
            str(tmp_path / "scenarios"), "--out", str(tmp_path / "out"), "--runs-dir",
            str(tmp_path / "runs"), "--domain-base", str(domain),
            "--episode-args=--force HC --ignore-predictions --primitives linear_baseline"]
@@ -37,12 +37,13 @@ def evaluate(tmp_path, domain, timeout):
     return json.loads(r.stdout.strip().splitlines()[-1]), r.stdout
 
 
+@pytest.mark.timeout(420)      # two graph start-ups; minutes on a loaded 2-core machine
 def test_short_evaluation_writes_every_output_and_fires_the_event(tmp_path):
     write_random_models(tmp_path / "models")
     (tmp_path / "scenarios").mkdir()
     shutil.copy(SCENARIO, tmp_path / "scenarios")
     domain = min(unique_domain_id("eval_closed_loop"), 100)
-    head, out = evaluate(tmp_path, domain, 220)
+    head, out = evaluate(tmp_path, domain, 300)
     assert set(head) >= {"success_rate", "perturbed_success_rate", "wall_s"}
     assert head["episodes"] == 2 and head["errors"] == 0, out[-3000:]
     assert set(head["success_rate"]) == {"C"}
@@ -79,5 +80,5 @@ def test_short_evaluation_writes_every_output_and_fires_the_event(tmp_path):
     assert np.hypot(target["x"] - start["x"], target["y"] - start["y"]) >= 0.06
 
     # Resumable: finished episodes are not run again.
-    head2, out2 = evaluate(tmp_path, domain, 60)
+    head2, out2 = evaluate(tmp_path, domain, 90)
     assert "0 to run (2 done before)" in out2 and head2["episodes"] == 2

@@ -43,7 +43,12 @@ def test_rows_of_each_suite(tmp_path):
     flick = next(r for r in by["ablation"] if r.name == "flicker")
     assert "symbol_predictor.flicker_min_len:=3" in flick.args
     wrong = by["wrong"][0]
-    assert wrong.forced == "J" and wrong.args[:4] == ("--force", "J", "--force-when", "2")
+    assert wrong.forced == "J" and wrong.args == ("--force", "J")
+    c = {"task": "C", "door": "open", "objects": {"cup": {"region": "front"},
+                                                  "ball": {"region": "front"}}}
+    full = {"task": "ABCDEF", "door": "closed", "objects": {"cup": {"region": "inside"},
+                                                            "ball": {"region": "inside"}}}
+    assert (E.mid_plan(c), E.mid_plan(full)) == (1, 6)    # H | C;  I E G A H B | H C G D J F
     assert wrong.limit == 30.0 * 1.5
     assert all(r.missing() for r in rows)       # no models in tmp_path
     with pytest.raises(ValueError, match="unknown suite 'nope'"):
