@@ -6,3 +6,6 @@ dsp_controller:
     # '#' returns to the simulated world's rest pose (sim_bridge.assets.HOME_Q), where the
     # demonstrations start and end.
     controller.home_q: [1.0, -1.0, 0.0, -2.7, 0.0, 1.75, 0.785]
+    # The arm hides what it works on (the cup under the hand carrying the ball): a static
+    # object's last sighting stays the target this long (the 3 s core default failed task C).
+    controller.max_pose_age_s: 30.0

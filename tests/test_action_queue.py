@@ -55,3 +55,15 @@ def test_bad_config_is_a_clear_error(kwargs, match):
 def test_unknown_symbol_is_rejected():
     with pytest.raises(ValueError, match="unknown symbol"):
         ActionQueue().offer("Z")
+
+
+def test_a_failed_primitive_lets_the_same_prediction_queue_again():
+    q = ActionQueue()
+    assert q.offer("H") and q.pop() == "H"
+    assert not q.offer("H")                       # the paper's rule: no change, no push
+    assert q.primitive_failed() and q.retries == 1
+    assert q.offer("H") and q.pending == ("H",)   # retried on the next prediction
+    assert not q.offer("H")                       # ... once
+    strict = ActionQueue(QueueConfig(retry_failed=False))
+    assert strict.offer("H") and strict.pop() == "H"
+    assert not strict.primitive_failed() and not strict.offer("H")

@@ -13,6 +13,11 @@ Push rules (``QueueConfig.rule``):
   it counts, which keeps one-off flicker from reaching the robot at the price of
   ``(min_repeats - 1) / 2 Hz`` seconds of delay.
 
+After a failed primitive (``QueueConfig.retry_failed``, on by default; the paper does not say
+what happens then) the queue forgets the last symbol pushed, so the predictor's current symbol is
+queued again: a missed grasp is retried as soon as the images still ask for it, instead of
+waiting for the prediction to change. Off, the queue is the paper's rule exactly.
+
 ``_`` (no action) is never queued: it resets nothing and asks the controller for nothing, but it
 does count as a change, so ``H _ H`` pushes ``H`` twice (the scene asked for it again).
 """
@@ -31,6 +36,7 @@ class QueueConfig:
     rule: str = "paper"
     min_repeats: int = 2       # used by the debounce rule only
     max_length: int = 16       # oldest entries are dropped beyond this (and counted)
+    retry_failed: bool = True  # a failed primitive lets the current prediction be queued again
 
     def __post_init__(self) -> None:
         if self.rule not in RULES:
@@ -53,6 +59,7 @@ class ActionQueue:
         self._repeats = 0
         self.pushed: list[str] = []            # history of queued symbols, for summaries
         self.dropped = 0
+        self.retries = 0
 
     def offer(self, symbol: str) -> bool:
         """Offer one prediction; returns True when it was queued. Unknown symbols raise."""
@@ -80,6 +87,16 @@ class ActionQueue:
         self._queue.append(symbol)
         self.pushed.append(symbol)
         self._last_pushed = symbol
+
+    def primitive_failed(self) -> bool:
+        """The controller's current action failed: with ``retry_failed`` the next prediction
+        counts as new even if it repeats the last one pushed. Returns whether it applied."""
+        if not self.config.retry_failed:
+            return False
+        self._last_pushed = self._candidate = None
+        self._repeats = 0
+        self.retries += 1
+        return True
 
     def pop(self) -> str | None:
         """The next action for the controller, or None when nothing is queued."""

@@ -44,9 +44,11 @@ class ActionQueueNode(Node):
         self.pub = contract_publisher(self, "queue_state")
         contract_subscription(self, "symbol_stamped", self.on_prediction)
         contract_subscription(self, "queue_force", self.on_force)
+        contract_subscription(self, "controller_state", self.on_controller_state)
         contract_service(self, "next_action", self.on_next)
         contract_service(self, "queue_clear", self.on_clear)
         self.last_prediction, self.last_stamp_ns, self.popped = None, None, []
+        self._failed_key = None     # (symbol, #executed) of the last failed action seen
         self.publish_state()
         self.get_logger().info(f"action_queue: task {self.ncfg.task}, rule {self.qcfg.rule}")
 
@@ -77,6 +79,21 @@ class ActionQueueNode(Node):
         self.get_logger().warning(f"forced {msg.data} into the queue (evaluation only)")
         self.publish_state()
 
+    def on_controller_state(self, msg) -> None:
+        try:
+            st = json.loads(msg.data)
+            failed = str(st.get("status", "")).startswith("failed")
+            key = (st.get("symbol"), len(st.get("executed") or ()))
+        except (ValueError, AttributeError, TypeError) as e:
+            self.log.warn("controller_state", f"dropped controller state: {e}")
+            return
+        # The state repeats at 20 Hz: act once per failed action.
+        if failed and key != self._failed_key:
+            self._failed_key = key
+            if self.queue.primitive_failed():
+                self.get_logger().info(f"{key[0]} failed: the next prediction may queue it again")
+                self.publish_state()
+
     def on_next(self, request, response):
         symbol = self.queue.pop()
         response.success, response.message = symbol is not None, symbol or ""
@@ -95,7 +112,8 @@ class ActionQueueNode(Node):
         self.pub.publish(String(data=json.dumps({
             "pending": list(self.queue.pending), "last_prediction": self.last_prediction,
             "prediction_stamp_ns": self.last_stamp_ns, "pushed": self.queue.pushed[-50:],
-            "popped": self.popped[-50:], "dropped": self.queue.dropped})))
+            "popped": self.popped[-50:], "dropped": self.queue.dropped,
+            "retries": self.queue.retries})))
         self.diag.set_value("pending", "".join(self.queue.pending) or "-")
 
 
