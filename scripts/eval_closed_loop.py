@@ -25,7 +25,7 @@ import sys
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor, as_completed
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from types import MappingProxyType
 
@@ -351,7 +351,7 @@ def perturb_stats(recs) -> dict:
 
 def write_tables(recs, out: Path, cfg: EvalConfig, skipped: dict) -> dict:
     by = group(recs, "suite", "row", "task")
-    tasks_order = [t for t in ("ABCDEF", "ABCD", "ABC", "C")]
+    tasks_order = ["ABCDEF", "ABCD", "ABC", "C"]        # the paper's row order
     L = ["# Closed-loop evaluation (paper Table 2, Fig. 6, Fig. 11, ablations)", "",
          f"Learned predictor choosing every action through the ROS graph in sim time; scenes "
          f"from seed {cfg.seed} + episode index; goal from the simulator's physical state. "
@@ -571,22 +571,24 @@ def main(argv=None) -> int:
     print(f"eval: {len(jobs)} episodes in {len(rows) - len(skipped)} cells, {len(todo)} to run "
           f"({len(jobs) - len(todo)} done before), {cfg.jobs} in parallel, rtf {cfg.rtf}")
     runner = Runner(cfg, a.video)
-    stop = threading.Event()
 
     def on_signal(signum, frame):
-        stop.set()
         raise KeyboardInterrupt
     signal.signal(signal.SIGTERM, on_signal)
     try:
         with ThreadPoolExecutor(cfg.jobs) as pool, tqdm(total=len(todo), unit="episode",
                                                         dynamic_ncols=True) as bar:
             futures = {pool.submit(runner.run, j): j for j in todo}
-            tally: dict = {}
+            seen: dict = {}
             try:
                 for f in as_completed(futures):
-                    rec = f.result()
-                    tally[rec.get("outcome", "error")] = tally.get(rec.get("outcome", "error"), 0) + 1
-                    bar.set_postfix_str(" ".join(f"{k} {v}" for k, v in sorted(tally.items())))
+                    try:
+                        outcome = f.result().get("outcome", "error")
+                    except (OSError, ValueError) as e:  # one broken episode must not stop the rest
+                        print(f"eval: {futures[f].key}: {type(e).__name__}: {e}", file=sys.stderr)
+                        outcome = "error"
+                    seen[outcome] = seen.get(outcome, 0) + 1
+                    bar.set_postfix_str(" ".join(f"{k} {v}" for k, v in sorted(seen.items())))
                     bar.update()
             except KeyboardInterrupt:
                 for fut in futures:
