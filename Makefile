@@ -25,7 +25,7 @@ export PYTHONUNBUFFERED := 1
         bench-graph bench-perception eval-closed-loop clean-venv help
 
 help:
-	@echo "make run    - set up, then run the main job (for now the scripted demonstrator)"
+	@echo "make run    - set up, then run the main job (learned closed loop, TASK= SEED= RTF= SCENARIO=)"
 	@echo "make test   - set up, then run the test suite"
 	@echo "make data [SCALE=tiny|small|full] [SEED=n]   - generate demonstration data sets"
 	@echo "make bench (bench-data, bench-perception, bench-lasa, bench-primitives, bench-graph); make eval (eval-offline)"
