@@ -1,6 +1,6 @@
 sim_bridge:
   ros__parameters:
-    clock_steps: 2          # 120 Hz sim clock: the 20 Hz control period is exactly 6 ticks
+    clock_steps: 12         # 20 Hz sim clock: one /clock per control tick (docs/interfaces.md)
     joint_state_steps: 4    # 60 Hz /joint_states
     goal_period_s: 1.0
     # Sim time waits for the slowest starters (torch / pinocchio imports take seconds).

@@ -76,7 +76,7 @@ def run_once(a, lockstep: bool, model_args, domain):
         [sys.executable, str(REPO / "scripts/launch.py"), str(REPO / "launch/graph.yaml"),
          "--task", "C", "--seed", "0", "--rtf", str(a.rtf), "--domain-id", str(domain),
          "--no-color", "queue_rule:=debounce", "queue_min_repeats:=1000000",
-         f"lockstep:={'true' if lockstep else 'false'}", *model_args],
+         f"lockstep:={'true' if lockstep else 'false'}", *model_args, *a.launch_arg],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
     pids: dict[str, int] = {}
     lines: list[str] = []
@@ -142,13 +142,14 @@ def run_once(a, lockstep: bool, model_args, domain):
         with tqdm(total=int(a.duration), unit="s", desc="measuring") as bar:
             while (el := time.monotonic() - wall0) < a.duration:
                 rclpy.spin_once(node, timeout_sec=0.05)
-                bar.n = int(el)
-                bar.refresh()
+                if int(el) > bar.n:
+                    bar.update(int(el) - bar.n)
         rec["measuring"] = False
         wall = time.monotonic() - wall0
         sim = (node.get_clock().now().nanoseconds - sim0) * 1e-9
-        cpu = {n: (cpu_seconds(p) - cpu0[n]) / wall * 100 for n, p in pids.items()
-               if cpu0.get(n) is not None and cpu_seconds(p) is not None}
+        cpu_s = {n: cpu_seconds(p) - cpu0[n] for n, p in pids.items()
+                 if cpu0.get(n) is not None and cpu_seconds(p) is not None}
+        cpu = {n: v / wall * 100 for n, v in cpu_s.items()}
     finally:
         stop.set()
         for h in hogs:
@@ -156,6 +157,8 @@ def run_once(a, lockstep: bool, model_args, domain):
         node.destroy_node()
         rclpy.try_shutdown()
         stop_launched(launcher)
+        if a.log:
+            Path(a.log).write_text("\n".join(lines) + "\n")
 
     ts = np.array([t for t, _ in rec["traj"]], dtype=np.int64)
     periods = np.diff(ts) * 1e-6 if len(ts) > 1 else np.zeros(0)
@@ -167,11 +170,15 @@ def run_once(a, lockstep: bool, model_args, domain):
         "control_period_p50_abs_err_ms": float(np.percentile(err, 50)) if len(err) else None,
         "control_period_p99_abs_err_ms": float(np.percentile(err, 99)) if len(err) else None,
         "control_period_max_abs_err_ms": float(err.max()) if len(err) else None,
+        "control_periods_off_by_1ms_or_more": int(np.sum(err >= 1.0)),
         "symbol_rate_hz_sim": len(rec["symbols"]) / sim if sim > 0 else None,
         "symbol_rate_hz_wall": len(rec["symbols"]) / wall,
         "camera_to_symbol_ms_median": float(np.median(lat)) if len(lat) else None,
         "camera_to_symbol_ms_p90": float(np.percentile(lat, 90)) if len(lat) else None,
         "rtf": sim / wall, "cpu_percent_per_node": {k: round(v, 1) for k, v in cpu.items()},
+        # load-independent: what one sim second costs each node, whatever else runs
+        "cpu_s_per_sim_s": {k: round(v / sim, 4) for k, v in cpu_s.items()} if sim > 0 else {},
+        "cpu_s_per_sim_s_total": round(sum(cpu_s.values()) / sim, 4) if sim > 0 else None,
     }
 
 
@@ -182,6 +189,13 @@ def main(argv=None) -> int:
     ap.add_argument("--load", type=int, default=2, help="CPU hog processes during the run")
     ap.add_argument("--domain-id", type=int, default=None)
     ap.add_argument("--out", default=str(REPO / "results" / "graph"))
+    ap.add_argument("--modes", choices=("both", "lockstep", "free"), default="both",
+                    help="which simulator modes to measure (results/ is written only for both)")
+    ap.add_argument("--launch-arg", action="append", default=[],
+                    help="extra launcher argument, e.g. '-p=sim_bridge.clock_steps:=2' (A/B runs)")
+    ap.add_argument("--log", default="", help="FILE: write the graph's console output there")
+    ap.add_argument("--profile", default="",
+                    help="DIR: cProfile every node into DIR/<mode>/<node>.prof (SIL_PROFILE)")
     a = ap.parse_args(argv)
     if a.duration <= 5 or a.rtf <= 0 or a.load < 0:
         ap.error("need --duration > 5, --rtf > 0, --load >= 0")
@@ -192,9 +206,15 @@ def main(argv=None) -> int:
     model_args, model_note = models(tmp)
     print(f"bench-graph: {model_note}; rtf {a.rtf}; {a.load} CPU hogs; domain {domain}")
     runs = {}
-    for lockstep in (True, False):
-        print(f"--- {'lockstep' if lockstep else 'free-running'} simulator")
+    for lockstep in {"both": (True, False), "lockstep": (True,), "free": (False,)}[a.modes]:
+        mode = "lockstep" if lockstep else "free-running"
+        print(f"--- {mode} simulator")
+        if a.profile:
+            os.environ["SIL_PROFILE"] = str(Path(a.profile).resolve() / mode)
         runs[lockstep] = run_once(a, lockstep, model_args, domain)
+        print(json.dumps(runs[lockstep][2]))
+    if a.modes != "both":
+        return 0
     periods, lat, res = runs[True]
     res_free = runs[False][2]
     res.update(models=model_note, rtf_target=a.rtf, cpu_hogs=a.load,

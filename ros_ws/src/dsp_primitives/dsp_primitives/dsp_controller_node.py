@@ -1,6 +1,7 @@
 """The 20 Hz control loop: the controller core on the latest joint state and object poses.
 
-Each tick (sim time): if /joint_states or /perception/object_poses is older than
+Each tick (sim time) takes the joint states and object poses received since the last tick (polled,
+so the 60 Hz joint states do not wake the node between ticks); if either is older than
 ``max_input_age_s`` (or never came), the arm is HELD: no command is published (the driver keeps
 its last target), and /diagnostics and the log say why. Otherwise ``Controller.step`` runs and its
 joint targets go out as a one-point JointTrajectory (time_from_start = one control period), its
@@ -26,7 +27,7 @@ from sil_common import contract
 from sil_common.msg_convert import (MessageError, joint_state_to_arrays, ns_to_stamp,
                                     stamp_to_ns)
 from sil_common.node_utils import (ERROR, OK, Diagnostics, NodeConfigError, ThrottledLog,
-                                   contract_client, contract_publisher, contract_subscription,
+                                   PolledSubscription, contract_client, contract_publisher,
                                    declare_params_from_dataclass, run_node)
 
 from .controller import Controller, ControllerConfig, ObjectObs, Status
@@ -97,8 +98,8 @@ class DspControllerNode(Node):
         self.pub_grip = contract_publisher(self, "gripper_command")
         self.pub_state = contract_publisher(self, "controller_state")
         self.pub_tick = contract_publisher(self, "controller_tick")
-        contract_subscription(self, "joint_states", self.on_joints)
-        contract_subscription(self, "object_poses", self.on_poses)
+        self.in_joints = PolledSubscription(self, "joint_states")
+        self.in_poses = PolledSubscription(self, "object_poses")
         self.next_client, self._Req = contract_client(self, "next_action")
         self.q9 = self.js_ns = self.objects = self.poses_ns = None
         self._pending = None
@@ -143,6 +144,10 @@ class DspControllerNode(Node):
 
     def tick(self) -> None:
         now_ns = self.get_clock().now().nanoseconds
+        for msg in self.in_joints.take():
+            self.on_joints(msg)
+        for msg in self.in_poses.take():
+            self.on_poses(msg)
         try:
             self._tick(now_ns)
         finally:        # also after a hold: the simulator's lockstep waits for every tick

@@ -23,6 +23,8 @@ import typing
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.callback_groups import CallbackGroup
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.exceptions import ParameterException, ParameterUninitializedException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.parameter import Parameter
@@ -136,16 +138,67 @@ def _contract_topic(key: str):
     return t, message_class(t.type), to_qos_profile(t.qos)
 
 
+# rclpy gives every publisher and subscription two QoS event handlers by default, and the
+# single-threaded executor rebuilds its wait set from every entity on every wake: in these
+# nodes that was a third of the CPU per message received. Publishers get none; subscriptions
+# keep the one that says why nothing arrives (a driver offering incompatible QoS).
+def _incompatible_qos_warning(node, topic: str):
+    def warn(event):
+        node.get_logger().warning(
+            f"a publisher on {topic} offers incompatible QoS ({event.last_policy_kind}): no "
+            f"messages will be received from it")
+    return SubscriptionEventCallbacks(incompatible_qos=warn, use_default_callbacks=False)
+
+
 def contract_publisher(node, key: str):
     """A publisher for contract topic ``key`` (e.g. "joint_states") with its type and QoS."""
     t, cls, qos = _contract_topic(key)
-    return node.create_publisher(cls, t.name, qos)
+    return node.create_publisher(cls, t.name, qos, event_callbacks=PublisherEventCallbacks(
+        use_default_callbacks=False))
 
 
-def contract_subscription(node, key: str, callback, raw: bool = False):
+def contract_subscription(node, key: str, callback, raw: bool = False, callback_group=None):
     """A subscription to contract topic ``key`` with its type and QoS."""
     t, cls, qos = _contract_topic(key)
-    return node.create_subscription(cls, t.name, callback, qos, raw=raw)
+    return node.create_subscription(cls, t.name, callback, qos, raw=raw,
+                                    callback_group=callback_group,
+                                    event_callbacks=_incompatible_qos_warning(node, t.name))
+
+
+class _NeverWaited(CallbackGroup):
+    """A callback group whose entities rclpy's single-threaded executor leaves out of its wait
+    set: their messages wait in the subscription's queue until taken."""
+
+    def can_execute(self, entity) -> bool:
+        return False
+
+    def beginning_execution(self, entity) -> bool:
+        return False
+
+    def ending_execution(self, entity) -> None:
+        pass
+
+
+class PolledSubscription:
+    """A contract-topic subscription read with ``take()`` at the node's own tick instead of a
+    callback per message, so its messages never wake the executor. For a fast input read by a
+    slower loop (60 Hz joint states, 10 Hz poses, a 20 Hz controller): one executor wake costs
+    ~0.3-1 ms of Python, far more than taking a message. The topic's QoS depth bounds what
+    waits between two takes."""
+
+    def __init__(self, node, key: str):
+        self._delivered: list = []      # by an executor that ignores callback groups (events)
+        self.sub = contract_subscription(node, key, self._delivered.append,
+                                         callback_group=_NeverWaited())
+
+    def take(self) -> list:
+        """Every message received since the last take, oldest first."""
+        out, self._delivered[:] = self._delivered[:], []
+        sub = self.sub
+        with sub.handle:
+            while (got := sub.handle.take_message(sub.msg_type, sub.raw)) is not None:
+                out.append(got[0])
+        return out
 
 
 def _contract_service_type(key: str):
@@ -318,14 +371,20 @@ def run_node(node_cls, args=None, executor: str | None = None, **node_kwargs) ->
     config (NodeConfigError), 1 for any other error (logged with its traceback)."""
     rclpy.init(args=sys.argv if args is None else args)
     node, code = None, 0
+    prof = _start_profile()
     try:
         node = node_cls(**node_kwargs)
         exe = make_executor(executor)
         exe.add_node(node)
-        # EventsExecutor.spin() of these wheels never returns, not even on SIGINT (measured);
-        # spin_once in a loop behaves.
-        while rclpy.ok():
-            exe.spin_once(timeout_sec=0.1)
+        if isinstance(exe, SingleThreadedExecutor):
+            # spin(), not a spin_once(timeout) loop: the timeout would wake an idle node 10
+            # times per wall second, which at a low real-time factor is most of its CPU.
+            exe.spin()
+        else:
+            # EventsExecutor.spin() of these wheels never returns, not even on SIGINT
+            # (measured); spin_once in a loop behaves.
+            while rclpy.ok():
+                exe.spin_once(timeout_sec=0.1)
     except NodeConfigError:
         code = 2
     except (KeyboardInterrupt, ExternalShutdownException):
@@ -336,7 +395,7 @@ def run_node(node_cls, args=None, executor: str | None = None, **node_kwargs) ->
         if not rclpy.ok():
             # A signal shut the context down while the executor was taking a message: rclpy
             # then raises from inside spin_once (measured); that is a clean stop, not a crash.
-            return _finish(node, 0)
+            return _finish(node, 0, prof)
         import traceback
         text = traceback.format_exc()
         if node is not None:
@@ -344,10 +403,29 @@ def run_node(node_cls, args=None, executor: str | None = None, **node_kwargs) ->
         else:
             print(text, file=sys.stderr)
         code = 1
-    return _finish(node, code)
+    return _finish(node, code, prof)
 
 
-def _finish(node, code: int) -> int:
+def _start_profile():
+    """$SIL_PROFILE=DIR: cProfile the whole node, written to DIR/<node>.prof at exit (how the
+    graph's CPU was found; `python -m pstats` reads it). Process CPU time, not wall time: on
+    shared cores the wall clock mostly measures waiting for a core."""
+    if not os.environ.get("SIL_PROFILE"):
+        return None
+    import cProfile
+    import time
+    prof = cProfile.Profile(time.process_time)
+    prof.enable()
+    return prof
+
+
+def _finish(node, code: int, prof=None) -> int:
+    if prof is not None:
+        prof.disable()
+        out = os.path.join(os.environ["SIL_PROFILE"],
+                           f"{node.get_name() if node is not None else os.getpid()}.prof")
+        os.makedirs(os.path.dirname(out), exist_ok=True)
+        prof.dump_stats(out)
     if node is not None:
         try:
             node.destroy_node()

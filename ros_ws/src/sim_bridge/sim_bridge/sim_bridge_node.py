@@ -1,11 +1,12 @@
 """The PyBullet world as the hardware stand-in (docs/interfaces.md, "arm driver contract").
 
 It publishes what a real arm + RGB-D camera driver publishes (/clock aside) and accepts what
-ros2_control's joint_trajectory_controller and a gripper adapter accept. Physics advances in
-chunks of ``clock_steps`` physics steps from a wall-clock timer whose period follows ``rtf``;
-/clock is published after every chunk, so sim time is exactly what has been simulated and every
-other node (use_sim_time) follows it. When the machine cannot keep up, the achieved real-time
-factor drops (reported on /diagnostics); nothing is skipped.
+ros2_control's joint_trajectory_controller and a gripper adapter accept. Physics advances from a
+wall-clock timer whose period follows ``rtf``; /clock is published every ``clock_steps`` physics
+steps (20 Hz sim: every node wakes for every /clock message, so its rate is the graph's main
+fixed cost), so sim time is exactly what has been simulated and every other node (use_sim_time)
+follows it. When the machine cannot keep up, the achieved real-time factor drops (reported on
+/diagnostics); nothing is skipped.
 
 Sim-only extras (not part of the driver contract): /sim/reset, scenario events (a person moving
 things, fired by time or by the start of an action seen on /dsp_controller/state) and the
@@ -43,7 +44,9 @@ class SimBridgeConfig:
     scenario: str = ""          # scenario file (yaml/json); empty: sampled from ``seed``
     seed: int = 0
     rtf: float = 1.0            # target real-time factor (sim seconds per wall second)
-    clock_steps: int = 2        # physics steps per /clock tick (2 at 240 Hz: 120 Hz sim clock)
+    #: physics steps per /clock message (12 at 240 Hz: 20 Hz, one per control tick); must
+    #: divide the control and the camera periods, so those land exactly on a clock message
+    clock_steps: int = 12
     joint_state_steps: int = 4  # physics steps per /joint_states (4 at 240 Hz: 60 Hz)
     goal_period_s: float = 1.0  # sim seconds between /sim/goal_status messages
     #: topics that must each have a publisher before sim time starts (the graph's slow
@@ -66,9 +69,11 @@ class SimBridgeConfig:
         for k in ("clock_steps", "joint_state_steps"):
             if not 1 <= getattr(self, k) <= 240:
                 raise ValueError(f"SimBridgeConfig.{k} must be in 1..240, got {getattr(self, k)!r}")
-        if self.joint_state_steps % self.clock_steps:
-            raise ValueError(f"SimBridgeConfig.joint_state_steps ({self.joint_state_steps}) must "
-                             f"be a multiple of clock_steps ({self.clock_steps})")
+        lo, hi = sorted((self.clock_steps, self.joint_state_steps))
+        if hi % lo:
+            raise ValueError(f"SimBridgeConfig.joint_state_steps ({self.joint_state_steps}) and "
+                             f"clock_steps ({self.clock_steps}): one must be a multiple of the "
+                             f"other")
         if self.goal_period_s <= 0:
             raise ValueError(f"SimBridgeConfig.goal_period_s must be > 0, got {self.goal_period_s!r}")
 
@@ -94,10 +99,12 @@ class SimBridgeNode(Node):
             raise NodeConfigError(str(e)) from None
         self.world = World(WorldConfig())
         self.world.reset(self.scenario)
-        if self.cfg.clock_steps > self.world.config.steps_per_frame or \
-                self.world.config.steps_per_frame % self.cfg.clock_steps:
+        control_steps = self.world.config.physics_hz / contract.CONTROL_HZ
+        if self.world.config.steps_per_frame % self.cfg.clock_steps or \
+                control_steps % self.cfg.clock_steps:
             msg = (f"clock_steps {self.cfg.clock_steps} must divide the camera period of "
-                   f"{self.world.config.steps_per_frame} physics steps")
+                   f"{self.world.config.steps_per_frame} and the control period of "
+                   f"{control_steps:g} physics steps")
             self.get_logger().error(msg)
             raise NodeConfigError(msg)
         self.log = ThrottledLog(self)
@@ -124,12 +131,18 @@ class SimBridgeNode(Node):
         self._reached_at = None
         self._wall0, self._sim0 = time.monotonic(), 0.0
         self._sim_base, self._wall_base = 0.0, time.monotonic()
-        self._chunk_s = self.cfg.clock_steps / self.world.config.physics_hz
-        # A callback steps as many chunks as the wall clock allows (catching up), so the timer
-        # itself need not run at the chunk rate: at high RTF that would be executor overhead.
-        period = min(self._chunk_s / self.cfg.rtf, 0.005)
+        # Physics advances in units of the finer of the two publication periods.
+        self._unit = min(self.cfg.clock_steps, self.cfg.joint_state_steps)
+        self._unit_s = self._unit / self.world.config.physics_hz
+        # One timer wake per sim clock period at the target rtf (more would be executor
+        # overhead: nothing can observe sim time between clock messages). While lockstep waits
+        # for the controller, the awaited tick itself resumes stepping and the timer only
+        # watches for the timeout.
+        self._pace_ns = int(max(1e-3, min(0.1, self.cfg.clock_steps / self.world.config.physics_hz
+                                          / self.cfg.rtf)) * 1e9)
+        self._watch_ns = int(self.cfg.lockstep_timeout_s * 1e9)
         self._running = not self.cfg.start_after
-        self.create_timer(period, self.tick, clock=self._wall_clock())
+        self._timer = self.create_timer(self._pace_ns * 1e-9, self.tick, clock=self._wall_clock())
         if not self._running:
             self.get_logger().info(f"sim time starts once these have publishers: "
                                    f"{', '.join(self.cfg.start_after)}")
@@ -164,6 +177,7 @@ class SimBridgeNode(Node):
         self._wall0 = self._wall_base = time.monotonic()
         self.publish_camera()
         self.get_logger().info("all awaited publishers are up: sim time starts")
+        self.tick()
 
     def on_controller_tick(self, msg) -> None:
         self._tick_ns = max(self._tick_ns, stamp_to_ns(msg.stamp))
@@ -191,26 +205,39 @@ class SimBridgeNode(Node):
         return True
 
     def tick(self) -> None:
-        """Advance sim time to rtf x the wall time since the last (re)base, in chunks; at most
-        0.1 s of sim per call, and a run that fell behind is rebased rather than rushed."""
+        """Advance sim time to rtf x the wall time since the last (re)base; at most 0.1 s of sim
+        per call, and a run that fell behind is rebased rather than rushed."""
         if not self._running:
+            self._set_timer(self._watch_ns)     # nothing to pace before the start
             return
         target = self._sim_base + self.cfg.rtf * (time.monotonic() - self._wall_base)
-        for _ in range(max(1, int(0.1 / self._chunk_s))):
-            if self.world.sim_time + self._chunk_s > target + 1e-9 or self._lockstep_wait():
+        waiting = False
+        for _ in range(max(1, int(0.1 / self._unit_s))):
+            waiting = self._lockstep_wait()
+            if waiting or self.world.sim_time + self._unit_s > target + 1e-9:
                 break
-            self.step_chunk()
+            self.step_unit()
+        self._set_timer(self._watch_ns if waiting else self._pace_ns)
         if target - self.world.sim_time > 0.1:
             self._sim_base, self._wall_base = self.world.sim_time, time.monotonic()
 
-    def step_chunk(self) -> None:
-        w = self.world
-        w.step(self.cfg.clock_steps)
-        self.publish_clock()
-        if w.step_count % self.cfg.joint_state_steps == 0:
+    def _set_timer(self, period_ns: int) -> None:
+        if self._timer.timer_period_ns != period_ns:
+            self._timer.timer_period_ns = period_ns
+            self._timer.reset()
+
+    def step_unit(self) -> None:
+        w, n = self.world, self.world.step_count + self._unit
+        w.step(self._unit)
+        # Joint state before the clock: a controller tick woken by this clock sees it.
+        if n % self.cfg.joint_state_steps == 0:
             self.pub_js.publish(arrays_to_joint_state(self._names, w.joint_positions(),
                                                       w.joint_velocities(), stamp=self._stamp()))
-        if w.step_count % w.config.steps_per_frame == 0:
+        if n % self.cfg.clock_steps:
+            return
+        self.publish_clock()
+        # The camera after the clock: its consumers' clocks have reached its stamp.
+        if n % w.config.steps_per_frame == 0:
             self.publish_camera()
         if w.sim_time - self._goal_t >= self.cfg.goal_period_s:
             self.publish_goal()
