@@ -76,7 +76,9 @@ def run_once(a, lockstep: bool, model_args, domain):
         [sys.executable, str(REPO / "scripts/launch.py"), str(REPO / "launch/graph.yaml"),
          "--task", "C", "--seed", "0", "--rtf", str(a.rtf), "--domain-id", str(domain),
          "--no-color", "queue_rule:=debounce", "queue_min_repeats:=1000000",
-         f"lockstep:={'true' if lockstep else 'false'}", *model_args, *a.launch_arg],
+         f"lockstep:={'true' if lockstep else 'false'}", *model_args, *a.launch_arg,
+         *(["--record", "--run-dir", tempfile.mkdtemp(prefix="bench_graph_run_")]
+           if a.record else [])],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
     pids: dict[str, int] = {}
     lines: list[str] = []
@@ -193,6 +195,8 @@ def main(argv=None) -> int:
                     help="which simulator modes to measure (results/ is written only for both)")
     ap.add_argument("--launch-arg", action="append", default=[],
                     help="extra launcher argument, e.g. '-p=sim_bridge.clock_steps:=2' (A/B runs)")
+    ap.add_argument("--record", action="store_true",
+                    help="record the run as run_episode.py does (the recorder's CPU counts too)")
     ap.add_argument("--log", default="", help="FILE: write the graph's console output there")
     ap.add_argument("--profile", default="",
                     help="DIR: cProfile every node into DIR/<mode>/<node>.prof (SIL_PROFILE)")

@@ -15,6 +15,7 @@ import re
 import sys
 from dataclasses import dataclass
 
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 
 from sil_common.msg_convert import MessageError, message_class
@@ -93,8 +94,11 @@ class RecorderNode(Node):
                 self.get_logger().warning(f"not recording {topic} [{types[0]}]: {e}")
                 continue
             qos = compatible_subscription_qos((p.qos_profile for p in pubs), depth=100)
+            # No QoS event handlers: each would be one more entity in every executor wake,
+            # and the recorder wakes for every message of the graph.
             self._subs[topic] = self.create_subscription(
-                cls, topic, lambda data, t=topic: self._on_raw(t, data), qos, raw=True)
+                cls, topic, lambda data, t=topic: self._on_raw(t, data), qos, raw=True,
+                event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False))
             self.get_logger().info(f"recording {topic} [{types[0]}] ({describe_qos(qos)})")
         self.diag.set_value("topics", len(self._subs))
         self.diag.set_value("messages", sum(self.rec.counts.values()))
