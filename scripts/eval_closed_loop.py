@@ -58,7 +58,7 @@ class EvalConfig:
     debounce_repeats: int = 2       # ablation row "queue_debounce"
     keep_mcap: int = 2              # recordings copied into the results
     timelines: int = 1              # timeline PNGs copied per table cell
-    domain_base: int = 215          # ROS_DOMAIN_ID of job slot 0 (215..232 are valid ids too)
+    domain_base: int = 215          # job slots take the first free ROS_DOMAIN_IDs from here
 
     def __post_init__(self) -> None:
         if not 1 <= self.runs <= 1000:
@@ -222,8 +222,9 @@ class Runner:
     def __init__(self, cfg: EvalConfig, video: bool):
         self.cfg, self.video = cfg, video
         self.slots: queue.Queue = queue.Queue()
-        for i in range(cfg.jobs):
-            self.slots.put(cfg.domain_base + i)
+        self._locks = []
+        for d in claim_domains(cfg.domain_base, cfg.jobs, self._locks):
+            self.slots.put(d)
         self.live: set[subprocess.Popen] = set()
         self.lock = threading.Lock()
         self.stopping = False
@@ -272,6 +273,26 @@ class Runner:
             live = list(self.live)
         for p in live:
             stop_launched(p)
+
+
+def claim_domains(base: int, n: int, locks: list) -> list[int]:
+    """n ROS domain ids from base up (to 232) that no other evaluation on this host holds: each is
+    claimed by an flock on /tmp/sil-eval-domain-<id>.lock, kept (in ``locks``) while we run, so
+    two evaluations started side by side never share a domain (their clocks would mix)."""
+    import fcntl
+    out = []
+    for d in range(base, 233):
+        f = open(f"/tmp/sil-eval-domain-{d}.lock", "w")
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            f.close()
+            continue
+        locks.append(f)
+        out.append(d)
+        if len(out) == n:
+            return out
+    raise ValueError(f"no {n} free ROS domain ids in {base}..232 (other evaluations hold them)")
 
 
 def _interrupt_with_parent() -> None:
@@ -571,6 +592,7 @@ def main(argv=None) -> int:
     print(f"eval: {len(jobs)} episodes in {len(rows) - len(skipped)} cells, {len(todo)} to run "
           f"({len(jobs) - len(todo)} done before), {cfg.jobs} in parallel, rtf {cfg.rtf}")
     runner = Runner(cfg, a.video)
+    print(f"eval: ROS domains {sorted(runner.slots.queue)}")
 
     def on_signal(signum, frame):
         raise KeyboardInterrupt

@@ -119,3 +119,15 @@ def test_tables_count_honestly(tmp_path):
     paths = E.write_bars(recs, tmp_path)
     assert {p.name for p in paths} == {"bars_C.png", "perturbations.png"}
     assert ee.tally([]).n == 0
+
+
+def test_domain_ids_are_claimed_once_per_host():
+    mine, other = [], []
+    a = E.claim_domains(225, 2, mine)
+    b = E.claim_domains(225, 2, other)
+    assert len(set(a) | set(b)) == 4
+    with pytest.raises(ValueError, match="no 9 free ROS domain ids"):
+        E.claim_domains(225, 9, [])
+    for f in mine + other:
+        f.close()
+    assert E.claim_domains(225, 1, mine) == [min(a + b)]
