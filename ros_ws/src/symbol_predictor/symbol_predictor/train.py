@@ -101,7 +101,8 @@ class TrainConfig:
             raise ValueError("TrainConfig.headline_seeds must name at least one seed")
 
 
-def plot_curves(path: Path, title: str, history: dict) -> None:
+def plot_curves(path: Path, title: str, history: dict,
+                val_label: str = "val error (streaming)") -> None:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -114,9 +115,9 @@ def plot_curves(path: Path, title: str, history: dict) -> None:
     ax2 = ax.twinx()
     ax2.plot(ep, history["val_score"], "s--", color="tab:red", label="val error")
     ax2.set_xlim(ax.get_xlim())
-    ax2.set_ylabel("val error (streaming)", color="tab:red")
+    ax2.set_ylabel(val_label, color="tab:red")
     ax.set_title(title, fontsize=9)
-    fig.legend(loc="center right", fontsize=7)
+    fig.legend(loc="upper right", bbox_to_anchor=(0.8, 0.85), fontsize=7)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path)
@@ -247,7 +248,8 @@ def _fit_embedding(dataset, dom: str, out: Path, cfg: TrainConfig, cache: Path |
             "metrics": {"val_frame_accuracy": 1 - float(np.nanmin(hist["val_score"])),
                         "test_frame_accuracy": frame_accuracy(cnn, embedded["test"])}}
     save_checkpoint(out / f"embedding_{dom}.pt", cnn, meta)
-    plot_curves(out / "curves" / f"embedding_{dom}.png", f"embedding CNN ({dom})", hist)
+    plot_curves(out / "curves" / f"embedding_{dom}.png", f"embedding CNN ({dom})", hist,
+                "val per-frame error")
     return embedded if keep else None
 
 
@@ -367,8 +369,15 @@ def train_all(dataset, out: Path, cfg: TrainConfig = TrainConfig(), cache: Path 
             summary["models"][f"{job[0]}/{path.stem}"] = load_checkpoint(path, job[1])[1][
                 "metrics"]
             todo.remove(job)
-    # Longest first (multi-task, long windows, long tasks), so the workers finish together.
-    todo.sort(key=lambda j: -(len(j[4]) * 4 + j[2] / 10 + len(j[0])))
+    # The shipped defaults (seq2seq SL20 per task: what the graph runs) first, then the other
+    # headline seeds, then the rest longest first (multi-task, long windows, long tasks), so a
+    # run cut short leaves usable models and the workers finish together.
+    def priority(j):
+        group, kind, w, seed, tasks = j
+        headline = kind == "seq2seq" and w == HEADLINE[1]
+        return (not (headline and seed == cfg.headline_seeds[0]), not headline,
+                -(len(tasks) * 4 + w / 10 + len(group)))
+    todo.sort(key=priority)
     args = [(job, out, cfg, dmeta) for job in todo]
     bar = tqdm(total=len(todo), desc="sequence models", unit="model")
     if jobs > 1:
@@ -427,7 +436,12 @@ def main(argv=None) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     s = train_all(ds, Path(a.out), cfg, Path(a.cache) if a.cache else None, a.resume, a.jobs)
-    line = {"train_s": s["train_s"], "models": len(s["models"])}
+    import resource
+    # ru_maxrss is in KiB on Linux; workers are reaped children, so RUSAGE_CHILDREN is their max.
+    peak = max(resource.getrusage(who).ru_maxrss for who in (resource.RUSAGE_SELF,
+                                                              resource.RUSAGE_CHILDREN))
+    line = {"train_s": s["train_s"], "models": len(s["models"]),
+            "peak_rss_mb_per_process": round(peak / 1024, 1), "jobs": a.jobs}
     for dom in DOMAINS:
         if f"embedding_{dom}" in s["models"]:
             line[f"embedding_{dom}_test_accuracy"] = s["models"][f"embedding_{dom}"][
