@@ -184,6 +184,10 @@ def write_timeline(log: RunLog, path: Path, summary: dict) -> None:
     if summary.get("goal_first_reached_s") is not None:
         ax.axvline(summary["goal_first_reached_s"], color="k", ls="--", lw=1)
         ax.text(summary["goal_first_reached_s"], 1.45, " goal", fontsize=8)
+    for e in log.goal[-1][1].get("events", []) if log.goal else []:   # perturbations (sim only)
+        ax.axvline(e["t"], color="r", ls=":", lw=1.2)
+        ax.text(e["t"], -0.55, f" {e.get('move') or 'door'} -> {e.get('to') or e.get('door')}",
+                fontsize=7, color="r")
     ax.set_yticks([0, 1], [r[0] for r in rows])
     ax.set_xlim(0, t_end)
     ax.set_ylim(-0.6, 1.7)
