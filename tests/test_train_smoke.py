@@ -58,7 +58,7 @@ def test_tiny_training_really_lowers_the_loss():
     tr, va = _oracle_episodes(12, rng), _oracle_episodes(3, rng)
     torch.manual_seed(0)
     model = build("seq2seq", n_symbols=12, hidden=32, window=5)
-    cfg = train.FitConfig(epochs=4, batch=32, lr=1e-2, window_stride=1)
+    cfg = train.FitConfig(epochs=4, batch=32, lr=1e-2, window_stride=1, sym_span=0.0)
     before = train.stream_metrics(model.eval(), va, MANIP_TABLE)["symbol_error"]
     hist = train.fit_sequence(model, tr, va, cfg, MANIP_TABLE)
     after = train.stream_metrics(model, va, MANIP_TABLE)["symbol_error"]
@@ -159,3 +159,25 @@ def test_parallel_training_gives_the_same_models(tmp_path):
         assert all(torch.equal(sa[k], sb[k]) for k in sa), name
     with pytest.raises(ValueError, match="cache"):
         train.train_all(ds, tmp_path / "c", cfg, None, jobs=2)
+
+
+def test_span_corruption_ends_windows_in_one_wrong_symbol_and_keeps_targets():
+    rng = np.random.default_rng(1)
+    eps = _oracle_episodes(3, rng)
+    w = Windows(eps, window=8)
+    rows = torch.arange(len(w))
+    gen = torch.Generator().manual_seed(0)
+    _, clean, tgt0, _ = w.batch(rows, BOS, lags=(1, 1), n_symbols=12,
+                                gen=torch.Generator().manual_seed(0))
+    _, sym, tgt, _ = w.batch(rows, BOS, lags=(1, 1), n_symbols=12, gen=gen, sym_span=0.999)
+    assert torch.equal(tgt, tgt0)                  # only the decoder's inputs are corrupted
+    changed = 0
+    for s, c in zip(sym, clean):
+        diff = (s != c).nonzero().flatten()
+        if len(diff):
+            changed += 1
+            # From the first changed input to the window's end: one symbol.
+            assert len(set(s[diff[0]:].tolist())) == 1
+    assert changed > 0.5 * len(rows)
+    with pytest.raises(ValueError, match="sym_span"):
+        train.FitConfig(sym_span=1.0)

@@ -157,8 +157,14 @@ class Windows:
         return len(self.idx)
 
     def batch(self, rows: torch.Tensor, bos: int, sym_noise: float = 0.0, lags=(1, 3),
-              n_symbols: int = 0, gen: torch.Generator | None = None):
-        """-> x (B, L, E), sym_in (B, L), target (B, L), task (B,)."""
+              n_symbols: int = 0, gen: torch.Generator | None = None, sym_span: float = 0.0):
+        """-> x (B, L, E), sym_in (B, L), target (B, L), task (B,).
+
+        ``sym_span``: the fraction of windows whose decoder inputs end in a run of one wrong
+        symbol (from a random position to the window's end). That is what the decoder reads at
+        run time after it committed to a wrong action (e.g. the other of two valid first
+        actions): with only single-frame noise it learns to copy its own history, and once
+        wrong stays wrong while the images show another action."""
         idx, start = self.idx[rows], self.start[rows, None]
         valid = idx >= start
         frame = idx.clamp_min(start)
@@ -172,6 +178,13 @@ class Windows:
             # Corrupted inputs teach the decoder to recover from its own wrong predictions.
             flip = (torch.rand(sym.shape, generator=gen) < sym_noise) & known
             sym = torch.where(flip, torch.randint(0, n_symbols, sym.shape, generator=gen), sym)
+        if sym_span > 0:
+            B, L = sym.shape
+            use = torch.rand(B, 1, generator=gen) < sym_span
+            first = torch.randint(0, L, (B, 1), generator=gen)
+            run = use & (torch.arange(L)[None] >= first) & known
+            wrong = torch.randint(0, n_symbols, (B, 1), generator=gen).expand(B, L)
+            sym = torch.where(run, wrong, sym)
         return x, sym, target, self.task[rows]
 
 

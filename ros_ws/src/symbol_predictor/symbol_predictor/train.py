@@ -49,6 +49,7 @@ class FitConfig:
     window_stride: int = 2
     sym_lag: tuple[int, int] = (1, 3)
     sym_noise: float = 0.05
+    sym_span: float = 0.3       # windows ending in a run of one wrong decoder input (data.Windows)
     # CNN: every n-th frame, random shift (pixels) augmentation.
     frame_stride: int = 3
     shift: int = 3
@@ -67,8 +68,9 @@ class FitConfig:
         if len(self.sym_lag) != 2 or not 0 <= self.sym_lag[0] <= self.sym_lag[1]:
             raise ValueError(f"FitConfig.sym_lag must be (min, max) with 0 <= min <= max, got "
                              f"{self.sym_lag}")
-        if not 0 <= self.sym_noise < 1:
-            raise ValueError(f"FitConfig.sym_noise must be in [0, 1), got {self.sym_noise}")
+        for n in ("sym_noise", "sym_span"):
+            if not 0 <= getattr(self, n) < 1:
+                raise ValueError(f"FitConfig.{n} must be in [0, 1), got {getattr(self, n)}")
 
 
 @dataclass(frozen=True)
@@ -204,7 +206,8 @@ def fit_sequence(model, train_eps: list[Episode], val_eps: list[Episode], cfg: F
     val_sub = val_eps[:64]      # streaming validation is serial in time: keep it bounded
 
     def loss_fn(rows, gen):
-        x, sym, tgt, task = win.batch(rows, mc.bos, cfg.sym_noise, cfg.sym_lag, mc.n_symbols, gen)
+        x, sym, tgt, task = win.batch(rows, mc.bos, cfg.sym_noise, cfg.sym_lag, mc.n_symbols, gen,
+                                      cfg.sym_span)
         logits = model(x, sym, task if mc.n_tasks else None)
         return F.cross_entropy(logits.reshape(-1, mc.n_symbols), tgt.reshape(-1),
                                ignore_index=Windows.IGNORE)
