@@ -261,7 +261,8 @@ class Runner:
                 with self.lock:
                     self.live.discard(p)
             (job.run_dir / "cpu.json").write_text(json.dumps(
-                {"cpu_s": round(ru.ru_utime + ru.ru_stime, 1), "rc": p.returncode}) + "\n")
+                {"cpu_s": round(ru.ru_utime + ru.ru_stime, 1), "rc": p.returncode,
+                 "time_limit": r.limit}) + "\n")
         finally:
             self.slots.put(domain)
         return record(job)
@@ -315,8 +316,11 @@ def done(run_dir: Path) -> bool:
 def record(job: Job) -> dict:
     """The episode's evaluation record (also written to RUN_DIR/eval.json)."""
     r, d = job.row, job.run_dir
+    # the limit the episode ran with, even if --time-scale changed since
+    ran = ee.load_json(d / "cpu.json") if (d / "cpu.json").is_file() else {}
+    limit = ran.get("time_limit", r.limit)
     rec = {"key": job.key, "suite": r.suite, "row": r.name, "task": r.task, "index": job.index,
-           "seed": job.seed, "run_dir": str(d), "time_limit": r.limit,
+           "seed": job.seed, "run_dir": str(d), "time_limit": limit,
            "template": r.template and Path(r.template).name}
     if not done(d):
         log = (d / "episode.log").read_text(errors="replace")[-800:] if (
@@ -327,13 +331,12 @@ def record(job: Job) -> dict:
     # Only the row's own wrong symbol is a forced mistake; a plan forced through
     # --episode-args (plumbing tests) is not.
     forced = [(s["forced_at_s"], r.forced)] if r.forced and s.get("forced_at_s") is not None else []
-    ep = ee.episode_from_run(d, scene, r.limit, forced=forced)
+    ep = ee.episode_from_run(d, scene, limit, forced=forced)
     v = ee.classify(ep)
-    cpu = ee.load_json(d / "cpu.json").get("cpu_s") if (d / "cpu.json").is_file() else None
     # A forced-symbol episode that never reached its N-th action was not forced: not counted.
     rec.update(status="unforced" if r.forced and not forced else "ok", **v.to_dict(), executed="".join(a.symbol for a in ep.actions),
                predicted=s.get("predicted_compact"), duration_s=s.get("duration_s"),
-               wall_s=s.get("wall_s"), cpu_s=cpu, stop_reason=s.get("stop_reason"),
+               wall_s=s.get("wall_s"), cpu_s=ran.get("cpu_s"), stop_reason=s.get("stop_reason"),
                events=[{"t": e.t, "label": e.label} for e in ep.events],
                event_expected=bool(scene.get("events")), forced=s.get("forced", ""),
                forced_at=s.get("forced_at_s"))
@@ -583,11 +586,16 @@ def main(argv=None) -> int:
     t0 = time.monotonic()
     runs_dir, out = Path(a.runs_dir), Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
-    skipped = {f"{r.suite}/{r.name}/{r.task}": r.missing() for r in rows if r.missing()}
+    # reporting needs only the episodes on disk, not the models
+    skipped = {} if a.report_only else {f"{r.suite}/{r.name}/{r.task}": r.missing()
+                                        for r in rows if r.missing()}
     for k, v in skipped.items():
         print(f"eval: skipping {k}: missing {', '.join(v)}")
     jobs = [Job(r, i, cfg.seed + i, runs_dir / r.suite / r.name / r.task / f"{i:03d}")
-            for r in rows if not r.missing() for i in range(cfg.runs)]
+            for r in rows if f"{r.suite}/{r.name}/{r.task}" not in skipped
+            for i in range(cfg.runs)]
+    if a.report_only:
+        jobs = [j for j in jobs if j.run_dir.is_dir()]
     todo = [] if a.report_only else [j for j in jobs if not done(j.run_dir)]
     print(f"eval: {len(jobs)} episodes in {len(rows) - len(skipped)} cells, {len(todo)} to run "
           f"({len(jobs) - len(todo)} done before), {cfg.jobs} in parallel, rtf {cfg.rtf}")
