@@ -9,3 +9,6 @@ dsp_controller:
     # The arm hides what it works on (the cup under the hand carrying the ball): a static
     # object's last sighting stays the target this long (the 3 s core default failed task C).
     controller.max_pose_age_s: 30.0
+    # Perception sees a held cup partly hidden by the hand, 5-9 cm off its grasp point while it
+    # is firmly held (false "grasp lost" on D in closed loop); a dropped object lands farther.
+    controller.lost_distance: 0.15

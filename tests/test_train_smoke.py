@@ -12,7 +12,7 @@ from symbol_predictor.checkpoint import load_checkpoint
 from symbol_predictor.data import Episode, Windows
 from symbol_predictor.models import build
 from symbol_predictor.postprocess import FlickerConfig
-from symbol_predictor.streaming import SymbolPipeline, predict_episodes
+from symbol_predictor.streaming import StreamingPredictor, SymbolPipeline, predict_episodes
 from symbol_predictor.synthetic import SyntheticDataset
 
 
@@ -181,3 +181,19 @@ def test_span_corruption_ends_windows_in_one_wrong_symbol_and_keeps_targets():
     assert changed > 0.5 * len(rows)
     with pytest.raises(ValueError, match="sym_span"):
         train.FitConfig(sym_span=1.0)
+
+
+def test_streaming_exclude_masks_a_symbol_and_feeds_the_choice_back():
+    torch.manual_seed(0)
+    model = build("seq2seq", n_symbols=12, hidden=16, window=4)
+    emb = np.random.default_rng(0).normal(size=(3, 16)).astype(np.float32)
+    free = StreamingPredictor(model, 3)
+    first = free.step(emb)
+    masked = StreamingPredictor(model, 3)
+    got = masked.step(emb, np.array([first[0], -1, first[2]]))
+    assert got[0] != first[0] and got[2] != first[2] and got[1] == first[1]
+    # The masked stream's choice is the best of the rest, and what its decoder reads next.
+    p = free.probs[0].copy()
+    p[first[0]] = 0
+    assert got[0] == p.argmax()
+    assert masked.next_raw.tolist() == got.tolist()

@@ -47,9 +47,14 @@ class StreamingPredictor:
             self.flicker.reset()
 
     @torch.no_grad()
-    def step(self, emb: np.ndarray | torch.Tensor) -> np.ndarray:
+    def step(self, emb: np.ndarray | torch.Tensor, exclude: np.ndarray | None = None
+             ) -> np.ndarray:
         """emb: (B, E) embeddings of the newest frame -> (B,) symbol indices for the next frame
-        (after the flicker filter when configured; ``self.probs`` keeps the raw probabilities)."""
+        (after the flicker filter when configured; ``self.probs`` keeps the raw probabilities).
+
+        ``exclude``: (B,) symbol index per stream that must not be predicted (-1: none), e.g.
+        the action the robot has just completed (see ``symbol_predictor_node``). The masked
+        choice is also what the decoder reads next, as any own prediction."""
         e = torch.as_tensor(np.asarray(emb, dtype=np.float32)).reshape(self.batch, -1)
         if e.shape[1] != self.cfg.embed_dim:
             raise ValueError(f"expected {self.cfg.embed_dim}-d embeddings, got {tuple(e.shape)}")
@@ -63,8 +68,16 @@ class StreamingPredictor:
         self.t += 1
         logits = self.model(self.x, self.sym, self.task)[:, -1]
         self.probs = torch.softmax(logits, dim=-1).numpy()
-        self.next_raw = torch.as_tensor(self.probs.argmax(1))
-        return self.flicker.step(self.probs) if self.flicker else self.next_raw.numpy().copy()
+        probs = self.probs
+        if exclude is not None:
+            ex = np.asarray(exclude).reshape(self.batch)
+            rows = np.flatnonzero(ex >= 0)
+            if len(rows):
+                probs = probs.copy()
+                probs[rows, ex[rows]] = 0.0
+                probs /= probs.sum(1, keepdims=True)
+        self.next_raw = torch.as_tensor(probs.argmax(1))
+        return self.flicker.step(probs) if self.flicker else self.next_raw.numpy().copy()
 
 
 def predict_episodes(model: nn.Module, embeddings: list[np.ndarray],

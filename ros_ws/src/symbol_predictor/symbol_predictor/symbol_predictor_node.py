@@ -12,6 +12,7 @@ frame_id = the symbol), which the action queue reads.
 """
 from __future__ import annotations
 
+import json
 import sys
 from dataclasses import dataclass
 
@@ -39,6 +40,10 @@ class PredictorNodeConfig:
     flicker_min_len: int = 0        # 0: no flicker filter; else FlickerConfig.min_len
     flicker_threshold: float = 0.5
     threads: int = 1
+    # The robot waits for the next symbol once an action is done, and the scene then looks like
+    # the action's last frames: the model may keep predicting it and the loop stalls. With this
+    # on, an action the controller reports done is not predicted again until another starts.
+    mask_completed: bool = True
 
     def __post_init__(self) -> None:
         contract.task_spec(self.task)
@@ -82,9 +87,24 @@ class SymbolPredictorNode(Node):
         self.pub = contract_publisher(self, "symbol")
         self.pub_stamped = contract_publisher(self, "symbol_stamped")
         contract_subscription(self, "embedding", self.on_embedding)
+        contract_subscription(self, "controller_state", self.on_controller_state)
+        self._completed = -1        # symbol index the controller last finished (-1: none)
         self._last_ns, self._last_slot = -1, None
         self.get_logger().info(f"symbol_predictor: {self.cfg.model_path} (task {self.cfg.task}, "
                                f"SL {model.cfg.window}, flicker {self.cfg.flicker()})")
+
+    def on_controller_state(self, msg) -> None:
+        try:
+            st = json.loads(msg.data)
+            symbol, status = st.get("symbol"), str(st.get("status", ""))
+            index = self.table.index(symbol) if symbol else -1
+        except (ValueError, AttributeError, TypeError) as e:
+            self.log.warn("controller_state", f"dropped controller state: {e}")
+            return
+        if status == "done" and symbol not in (contract.TERMINAL, None):
+            self._completed = index
+        elif status == "running" and index != self._completed:
+            self._completed = -1
 
     def on_embedding(self, msg) -> None:
         try:
@@ -100,12 +120,13 @@ class SymbolPredictorNode(Node):
             if ns < self._last_ns:          # the clock went back (world reset): a new episode
                 self.get_logger().info("stamps went back in time: predictor reset")
                 self.sp.reset()
-                self._last_slot = None
+                self._last_slot, self._completed = None, -1
             else:
                 return                      # a duplicate frame
         self._last_ns = ns
         self.diag.input(msg.header.stamp)
-        index = int(self.sp.step(emb[None])[0])
+        exclude = np.array([self._completed if self.cfg.mask_completed else -1])
+        index = int(self.sp.step(emb[None], exclude)[0])
         slot = int(ns * 1e-9 * self.cfg.publish_hz)
         if slot == self._last_slot or index < 0:    # index -1: flicker filter has no symbol yet
             return
