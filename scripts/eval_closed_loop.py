@@ -59,6 +59,10 @@ class EvalConfig:
     keep_mcap: int = 2              # recordings copied into the results
     timelines: int = 1              # timeline PNGs copied per table cell
     domain_base: int = 215          # job slots take the first free ROS_DOMAIN_IDs from here
+    # Suite blocks: models/BLOCKS/<this>.pt. The Table 1 model (seq2seq_sl20) learnt the IMU
+    # labels, which say `_` while the arm approaches a block, so it never starts the robot; the
+    # next-action model (train --next-action-targets) names the block to stack next.
+    blocks_model: str = "seq2seq_sl20_next"
 
     def __post_init__(self) -> None:
         if not 1 <= self.runs <= 1000:
@@ -79,6 +83,9 @@ class EvalConfig:
                              f"{self.flicker_min_len}, {self.debounce_repeats}")
         if self.keep_mcap < 0 or self.timelines < 0:
             raise ValueError("EvalConfig.keep_mcap and timelines must be >= 0")
+        if not self.blocks_model.replace("_", "").isalnum():
+            raise ValueError(f"EvalConfig.blocks_model must be a file stem under models/BLOCKS/, "
+                             f"got {self.blocks_model!r}")
         if not 0 <= self.domain_base <= 232 - self.jobs:
             raise ValueError(f"EvalConfig.domain_base must be in 0..{232 - self.jobs}, got "
                              f"{self.domain_base!r}")
@@ -134,7 +141,8 @@ def build_rows(cfg: EvalConfig, suites, models: Path, scenarios: Path,
             rows += [row("wrong", f"forced_{w}", t, scale=cfg.extra_time, forced=w,
                          args=("--force", w)) for t in cfg.tasks]
         elif suite == "blocks":
-            rows.append(row("blocks", MAIN_ROW, "BLOCKS"))
+            rows.append(row("blocks", cfg.blocks_model, "BLOCKS",
+                            models / "BLOCKS" / f"{cfg.blocks_model}.pt"))
         elif suite == "perturb":
             files = sorted(scenarios.glob("*.yaml"))
             if not files:
@@ -561,7 +569,7 @@ def parse(argv=None):
                     help="extra run_episode.py arguments for every episode (plumbing tests only, "
                     "e.g. '--force HC --ignore-predictions --primitives linear_baseline')")
     for f in ("wrong_symbol", "wrong_when", "flicker_min_len", "debounce_repeats", "keep_mcap",
-              "timelines", "domain_base"):
+              "timelines", "domain_base", "blocks_model"):
         default = EvalConfig.__dataclass_fields__[f].default
         ap.add_argument("--" + f.replace("_", "-"), type=type(default), default=default)
     a = ap.parse_args(argv)
@@ -571,7 +579,8 @@ def parse(argv=None):
                          seed=a.seed, rtf=a.rtf, jobs=a.jobs, time_scale=a.time_scale,
                          **{f: getattr(a, f) for f in ("wrong_symbol", "wrong_when",
                                                        "flicker_min_len", "debounce_repeats",
-                                                       "keep_mcap", "timelines", "domain_base")})
+                                                       "keep_mcap", "timelines", "domain_base",
+                                                       "blocks_model")})
         rows = build_rows(cfg, suites, Path(a.models), Path(a.scenarios),
                           tuple(a.episode_args.split()))
     except ValueError as e:

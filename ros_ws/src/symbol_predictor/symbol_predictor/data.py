@@ -119,6 +119,28 @@ def embed_episodes(cnn, refs, table: SymbolTable, cache: Path | None, desc: str 
     return out
 
 
+def next_action_targets(labels: np.ndarray, no_action: int) -> np.ndarray:
+    """Each run of ``no_action`` that is followed by an action takes that action's symbol; the
+    final run (nothing follows) stays ``no_action``.
+
+    Why: BLOCKS labels come from IMUs, so a block's symbol starts only when the block moves and
+    the arm's approach is labelled ``_``. A predictor trained on them says ``_`` to a robot at
+    rest, and the closed loop never starts. With these targets it names the next action to run
+    (what the queue needs), and ``_`` only once nothing is left to do (the robot stops: the queue
+    never queues ``_``). Derived from the labels alone."""
+    labels = np.asarray(labels)
+    if labels.ndim != 1:
+        raise ValueError(f"next_action_targets: labels must be 1-D, got shape {labels.shape}")
+    out = labels.copy()
+    nxt = no_action
+    for t in range(len(out) - 1, -1, -1):       # backwards: carry the next action over `_` runs
+        if out[t] == no_action:
+            out[t] = nxt
+        else:
+            nxt = out[t]
+    return out
+
+
 class Windows:
     """All sliding windows over a list of episodes, kept as frame indices into one concatenated
     array (memory: N x L int32 instead of N x L x E floats).

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
 import time
 from pathlib import Path
@@ -68,13 +69,14 @@ def _model_files(models: Path) -> list[tuple[str, str, int, int, Path]]:
     out = []
     for group in TABLE_TASKS + (MULTI,):
         for p in sorted((models / group).glob("*.pt")):
-            stem = p.stem.split("_sl")
-            kind, rest = stem[0], stem[1].split("_seed")
-            if kind not in SEQ_KINDS:
+            # <kind>_sl<SL>[_seed<N>] only: other files (e.g. train.NEXT_SUFFIX models, trained
+            # on other targets) are no Table 1 cell.
+            m = re.fullmatch(r"(\w+?)_sl(\d+)(?:_seed(\d+))?", p.stem)
+            if not m or m[1] not in SEQ_KINDS:
                 continue
-            family = "multitask" if group == MULTI else kind
+            family = "multitask" if group == MULTI else m[1]
             # The file without a seed suffix is the shipped model (seed None in the tables).
-            out.append((group, family, int(rest[0]), int(rest[1]) if len(rest) > 1 else None, p))
+            out.append((group, family, int(m[2]), int(m[3]) if m[3] else None, p))
     return out
 
 

@@ -21,17 +21,18 @@ import torch
 import torch.nn.functional as F
 from tqdm import tqdm
 
-from sil_common.contract import ALL_TASKS, MANIP_TASKS, symbol_table_for
+from sil_common.contract import ALL_TASKS, MANIP_TASKS, NO_ACTION, symbol_table_for
 
 from . import metrics
 from .checkpoint import load_checkpoint, save_checkpoint
 from .data import DOMAINS, Episode, Windows, domain_of, embed_episodes, episodes_of, \
-    frame_accuracy, frame_samples, save_json
+    frame_accuracy, frame_samples, next_action_targets, save_json
 from .models import SEQ_KINDS, EmbeddingConfig, EmbeddingNet, build, resize_frames
 from .streaming import predict_episodes
 
 HEADLINE = ("ABCDEF", 20)
 MULTI = "MULTI"
+NEXT_SUFFIX = "_next"
 
 
 @dataclass(frozen=True)
@@ -85,6 +86,10 @@ class TrainConfig:
     seq: FitConfig = FitConfig()
     embedding: dict = field(default_factory=dict)      # EmbeddingConfig overrides
     seq_model: dict = field(default_factory=dict)      # SeqConfig overrides (e.g. hidden)
+    # Sequence models learn the next action to run (data.next_action_targets) instead of the
+    # labels; their files and the summary get NEXT_SUFFIX, so they never replace the Table 1
+    # models. For robots driven by IMU-labelled tasks (BLOCKS).
+    next_action_targets: bool = False
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "tasks", tuple(self.tasks))
@@ -278,6 +283,10 @@ def _fit_sequence_job(args) -> tuple[str, dict, str]:
     task_index = {t: i for i, t in enumerate(MANIP_TASKS)} if group == MULTI else None
     eps = {sp: [e for t in tasks for e in _SPLIT_EPS.get(t, {}).get(sp, [])]
            for sp in ("train", "val", "test")}
+    if cfg.next_action_targets:     # validation and test are scored on the same targets
+        no_action = table.index(NO_ACTION)
+        eps = {sp: [replace(e, labels=next_action_targets(e.labels, no_action)) for e in es]
+               for sp, es in eps.items()}
     if not eps["train"] or not eps["val"]:
         raise ValueError(f"no train/val episodes for {group}")
     name = _job_name(job, cfg)
@@ -292,7 +301,8 @@ def _fit_sequence_job(args) -> tuple[str, dict, str]:
             for t in tasks if any(e.task == t for e in eps["test"])}
     meta = {"data": dmeta, "task": group, "tasks": list(tasks), "symbols":
             "".join(table.symbols), "task_index": task_index, "fit": asdict(fcfg),
-            "history": hist, "train_s": round(time.time() - t0, 1), "metrics": test}
+            "history": hist, "train_s": round(time.time() - t0, 1), "metrics": test,
+            "targets": "next_action" if cfg.next_action_targets else "labels"}
     save_checkpoint(out / group / f"{name}.pt", model, meta)
     plot_curves(out / "curves" / f"{group}_{name}.png", f"{group} {name}", hist)
     first = next(iter(test.values()), {})
@@ -304,7 +314,8 @@ def _fit_sequence_job(args) -> tuple[str, dict, str]:
 
 def _job_name(job, cfg: TrainConfig) -> str:
     _, kind, w, seed, _ = job
-    return f"{kind}_sl{w}" + (f"_seed{seed}" if seed != cfg.headline_seeds[0] else "")
+    return f"{kind}_sl{w}" + (f"_seed{seed}" if seed != cfg.headline_seeds[0] else "") + (
+        NEXT_SUFFIX if cfg.next_action_targets else "")
 
 
 def _worker_init() -> None:
@@ -398,7 +409,8 @@ def train_all(dataset, out: Path, cfg: TrainConfig = TrainConfig(), cache: Path 
             bar.update()
     bar.close()
     summary["train_s"] = round(time.time() - t_start, 1)
-    save_json(out / "train_summary.json", summary)
+    save_json(out / f"train_summary{NEXT_SUFFIX if cfg.next_action_targets else ''}.json",
+              summary)
     return summary
 
 
@@ -413,6 +425,9 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2],
                     help="training seeds of the headline model (ABCDEF SL20 seq2seq)")
     ap.add_argument("--no-multitask", action="store_true")
+    ap.add_argument("--next-action-targets", action="store_true",
+                    help="train on the next action to run instead of the labels (a robot-driving "
+                    "BLOCKS predictor); files are named <kind>_sl<SL>_next.pt")
     ap.add_argument("--resume", action="store_true", help="keep model files already in --out")
     ap.add_argument("--epochs", type=int, default=FitConfig.epochs,
                     help="epochs of each sequence model")
@@ -432,6 +447,7 @@ def main(argv=None) -> int:
         ds = Dataset(a.data)
         cfg = TrainConfig(tasks=tuple(a.tasks), windows=tuple(a.windows), kinds=tuple(a.kinds),
                           multitask=not a.no_multitask, headline_seeds=tuple(a.seeds),
+                          next_action_targets=a.next_action_targets,
                           cnn=replace(TrainConfig.cnn, epochs=a.cnn_epochs),
                           seq=replace(FitConfig(), epochs=a.epochs,
                                       max_steps_per_epoch=a.steps))
