@@ -283,7 +283,8 @@ def test_missing_primitive_and_place_are_clear_errors(kin):
 @pytest.mark.parametrize("field,value", [("pos_tol", 0.0), ("rate_hz", -20.0),
                                          ("min_grasp_width", 0.5), ("home_q", (0.0,) * 3),
                                          ("max_hold_s", float("nan")), ("final_radius", -0.1),
-                                         ("final_gain", 0.0)])
+                                         ("final_gain", 0.0), ("final_lateral_gain", -1.0),
+                                         ("wrist_margin", 0.0)])
 def test_config_validation_names_field(field, value):
     with pytest.raises(ValueError, match=field):
         ControllerConfig(**{field: value})
@@ -457,3 +458,53 @@ def test_final_linear_phase_finishes_a_slow_tail(kin, final_radius):
     errs = np.array([o.error for o in outs if o.q_target is not None])
     inside = errs[np.argmax(errs <= final_radius):]
     assert np.all(np.diff(inside) <= 1e-3)
+
+
+def test_per_axis_linear_ds_shrinks_every_coordinate():
+    lin = LinearDS((7.5, 7.5, 2.5), vmax=0.5)
+    x = np.random.default_rng(0).uniform(-0.3, 0.3, (200, 3))
+    for xi in x:
+        y = lin.step(xi, DT)
+        assert np.all(np.abs(y) <= np.abs(xi) + 1e-15) and np.linalg.norm(y - xi) <= 0.5 * DT + 1e-12
+    # horizontal first: from (2.5 cm, 0, 6 cm) the offset is all but gone two thirds of the way down
+    x = np.array([0.025, 0.0, 0.06])
+    while x[2] > 0.02:
+        x = lin.step(x, DT)
+    assert abs(x[0]) < 0.004
+    with pytest.raises(ValueError, match="gains"):
+        LinearDS((1.0, -1.0, 1.0))
+
+
+def test_grasp_variant_keeps_the_wrist_in_range(ctrl, kin):
+    """With joint 7 near its upper limit, the nearer of the two symmetric grasps would need it
+    beyond the limit: the controller takes the other one and the reach converges."""
+    bctrl = Controller(ctrl.primitives, places_from_layout(), table="blocks", kinematics=kin)
+    q = np.array(HOME_Q)
+    q[6] = 2.6
+    _, R0 = kin.fk(q)
+    block = np.array([0.45, 0.0, 0.0175])
+    from pinocchio import log3
+    yaws = np.linspace(-np.pi / 2, np.pi / 2, 181)   # pink: finger yaw 0
+    turn = np.array([log3(R0.T @ yaw_rotation(y) @ STYLE_ROTATION["top"])[2] for y in yaws])
+    nearer = (turn + np.pi / 2) % np.pi - np.pi / 2    # the variant turned by pi is the nearer
+    yaw = yaws[int(np.argmin(np.abs(nearer - 1.45)))]  # it would turn the wrist +1.45 rad
+    quat = np.array([0, 0, np.sin(yaw / 2), np.cos(yaw / 2)])
+    arm = KinematicArm(q7=q)
+    bctrl.start("P")
+    t = 0.0
+    while bctrl.phase == "reach":
+        out = bctrl.step(t, arm.q.copy(), {"block_pink": ObjectObs(block, quat, t, True)})
+        assert out.status is Status.RUNNING, out.message
+        arm.apply(out)
+        assert arm.q[6] <= kin.upper[6] - ControllerConfig().ik.limit_margin + 1e-9
+        t += DT
+        assert t < 10
+    assert arm.q[6] < 1.6          # it turned the other way, by about pi - 1.45 (the nearer
+    # variant stalls this reach: joint 7 saturates and the other joints cannot make up the turn)
+
+
+def test_settle_tol_is_validated():
+    from dsp_primitives.library import Phase
+    with pytest.raises(ValueError, match="settle_tol"):
+        Phase("lower", "lower", "cup", tol=0.02, settle_tol=0.01)
+    assert primitive_spec("A").phases[3].settle_tol == 0.025     # lower: set down on contact

@@ -12,7 +12,8 @@ def model():
     return ds.fit_ds("lpv", curved_demos(), 0.02, K=3, iters=15)
 
 
-@pytest.mark.parametrize("method,kw", [("lpv", {"K": 3}), ("clf", {"K": 3}), ("diffeo", {}),
+@pytest.mark.parametrize("method,kw", [("lpv", {"K": 3}), ("clf", {"K": 3}),
+                                       ("clf", {"K": 3, "warp_iters": 20}), ("diffeo", {}),
                                        ("diffeo", {"latent_line": "arrival"})])
 def test_save_load_round_trip(method, kw, tmp_path):
     model = ds.fit_ds(method, curved_demos(), 0.02, iters=15, **kw)
@@ -57,12 +58,23 @@ def test_diffeo_file_breaking_the_diffeomorphism_bound_is_rejected(tmp_path):
         ds.load_ds(tmp_path / "fold.npz")
 
 
+def test_clf_file_with_a_folding_warp_is_rejected(tmp_path):
+    good = ds.fit_ds("clf", curved_demos(), 0.02, K=3, iters=10, warp_iters=10).save(tmp_path / "c.npz")
+    r = dict(np.load(good, allow_pickle=False))
+    r["wv"] = r["wv"] * 50.0
+    np.savez(tmp_path / "cfold.npz", **r)
+    with pytest.raises(ValueError, match="cfold.npz.*diffeomorphism"):
+        ds.load_ds(tmp_path / "cfold.npz")
+
+
 def test_configs_reject_bad_values():
     for kw, field in (({"K": 0}, "K"), ({"eps": 0.0}, "eps"), ({"iters": -1}, "iters"),
                       ({"cos_weight": -1.0}, "cos_weight")):
         with pytest.raises(ValueError, match=field):
             ds.LPVDSConfig(**kw)
-    for kw, field in (({"n_asym": -1}, "n_asym"), ({"rho0": 1.5}, "rho0"), ({"v_floor": 0.0}, "v_floor")):
+    for kw, field in (({"n_asym": -1}, "n_asym"), ({"rho0": 1.5}, "rho0"), ({"v_floor": 0.0}, "v_floor"),
+                      ({"warp_iters": -1}, "warp_iters"), ({"warp_contraction": 1.0}, "warp_contraction"),
+                      ({"warp_radii": (0.1, -1.0)}, "warp_radii")):
         with pytest.raises(ValueError, match=field):
             ds.CLFDSConfig(**kw)
     for kw, field in (({"contraction": 1.0}, "contraction"), ({"radii": ()}, "radii"),

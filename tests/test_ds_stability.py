@@ -30,9 +30,11 @@ def curved_demos(d=3, n=5, T=120, seed=0):
     return out
 
 
-@pytest.fixture(scope="module", params=["lpv", "clf", "seds", "linear", "diffeo"])
+@pytest.fixture(scope="module", params=["lpv", "clf", "clf-warp", "seds", "linear", "diffeo"])
 def fitted(request):
-    return ds.fit_ds(request.param, curved_demos(), 0.02, iters=25)
+    method, kw = (("clf", {"warp_iters": 15}) if request.param == "clf-warp"
+                  else (request.param, {}))
+    return ds.fit_ds(method, curved_demos(), 0.02, iters=25, **kw)
 
 
 def random_starts(n=60, scale=1.0, d=3, seed=1):
@@ -76,10 +78,16 @@ def test_clf_with_random_parameters_is_stable():
                   "mu": rng.standard_normal((K, d)), "Lg": np.linalg.cholesky(pd(K)),
                   "logpi": np.log(np.full(K, 1 / K)), "P0": pd(1)[0], "Pl": pd(L),
                   "ml": rng.standard_normal((L, d))}
-        model = ds.CLFDS(ds.CLFDSConfig(K=K, n_asym=L), params, 1.0, 1.0, 10.0)
-        x = random_starts(300, 3.0, d)
-        assert np.all(model.lyapunov_rate(x) < 0)
-        assert_v_falls_every_20hz_step(model, x)
+        for warp in (False, True):   # V = W(x), and V = W(phi(x)) for a random diffeomorphism
+            w = {}
+            if warp:
+                r = random_diffeo(d, seed=d).params
+                w = {"wc": r["centers"], "wr": r["radii"], "wv": r["shifts"], "wo": r["origin"]}
+            model = ds.CLFDS(ds.CLFDSConfig(K=K, n_asym=L), {**params, **w}, 1.0, 1.0, 10.0)
+            model._check_params()
+            x = random_starts(300, 3.0, d)
+            assert np.all(model.lyapunov_rate(x) < 0)
+            assert_v_falls_every_20hz_step(model, x)
 
 
 def random_diffeo(d, n=40, seed=0, contraction=0.95):

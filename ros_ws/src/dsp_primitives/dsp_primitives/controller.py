@@ -46,13 +46,17 @@ class Primitive(Protocol):
 
 
 class LinearDS:
-    """x_dot = -k x with a speed cap: the baseline primitive and the final phase of every learned
-    one (globally stable, exact exponential decay per step, so |x|^2 decreases every tick)."""
+    """x_dot = -K x (K = k, or diag(k) for per-axis gains) with a speed cap: the baseline
+    primitive and the final phase of every learned one (globally stable; the exact per-axis
+    exponential decay shrinks every coordinate, so |x|^2 decreases every tick, capped or not)."""
 
-    def __init__(self, k: float = 2.5, vmax: float = 0.3):
-        if not (k > 0 and vmax > 0):
-            raise ValueError(f"LinearDS needs k > 0 and vmax > 0, got {k!r}, {vmax!r}")
-        self.k, self.vmax = float(k), float(vmax)
+    def __init__(self, k=2.5, vmax: float = 0.3):
+        k_arr = np.asarray(k, dtype=float)
+        if not (k_arr.ndim <= 1 and np.all(np.isfinite(k_arr)) and np.all(k_arr > 0) and vmax > 0):
+            raise ValueError(f"LinearDS needs gains k > 0 (a number or one per axis) and "
+                             f"vmax > 0, got {k!r}, {vmax!r}")
+        self.k = float(k_arr) if k_arr.ndim == 0 else k_arr
+        self.vmax = float(vmax)
 
     def velocity(self, x):
         v = -self.k * np.asarray(x, dtype=float)
@@ -117,8 +121,13 @@ class ControllerConfig:
     lost_distance: float = 0.05       # held object seen this far from its grasp point: lost
     max_tool_speed: float = 0.5       # m/s cap on the commanded tool motion, whatever the DS says
     final_radius: float = 0.15        # m: inside it a phase switches to the final linear DS; 0: never
-    final_gain: float = 2.5           # 1/s: that linear DS's gain (x_dot = -k x)
+    final_gain: float = 2.5           # 1/s: that linear DS's vertical gain (x_dot = -k x) ...
+    # ... and its horizontal one: faster, so the hand lines up over a grasp or a place before it
+    # comes down (a 2.5 cm offset left by the reach, closed as fast as the descent, put the
+    # fingers on the cup's rim: 7 mm of slack per side)
+    final_lateral_gain: float = 7.5
     place_clearance: float = 0.12     # m a chosen place spot keeps from other objects
+    wrist_margin: float = 0.3         # rad: grasp variants keep joint 7 this far inside its range
     cabinet_front_x: float | None = None  # the cabinet opening's plane (x); None: no cabinet
     home_q: tuple[float, ...] = HOME_Q  # where '#' takes the arm (e.g. the world's rest pose)
     ik: IKConfig = IKConfig()
@@ -127,7 +136,9 @@ class ControllerConfig:
         for name in ("rate_hz", "pos_tol", "rot_tol", "no_progress_s", "progress_eps",
                      "max_pose_age_s", "max_joint_age_s", "max_hold_s", "open_width",
                      "gripper_settle_s", "gripper_settle_eps", "gripper_timeout_s",
-                     "lost_distance", "max_tool_speed", "place_clearance", "final_gain"):
+                     "lost_distance", "max_tool_speed", "place_clearance", "final_gain",
+                     "final_lateral_gain",
+                     "wrist_margin"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
                 raise ValueError(f"ControllerConfig.{name} must be a finite number > 0, got {v!r}")
@@ -230,7 +241,8 @@ class Controller:
             from .ds import OrientationDS     # the one orientation DS (docs/ds.md)
             orientation = OrientationDS()
         self.orientation = orientation
-        self._final_ds = LinearDS(config.final_gain, config.max_tool_speed)
+        self._final_ds = LinearDS((config.final_lateral_gain,) * 2 + (config.final_gain,),
+                                  config.max_tool_speed)
         self.home_pos, self.home_R = self.kin.fk(np.asarray(config.home_q))
         self.spec: PrimitiveSpec | None = None
         self.status = Status.IDLE
@@ -351,7 +363,7 @@ class Controller:
         if frame is None:
             return self._hold(now, f"no recent pose of {ps.spec.target!r}")
         if ps.t0 is None:                     # the phase begins
-            self._begin_phase(ps, now, frame[1], tool_R)
+            self._begin_phase(ps, now, frame, q, tool_pos, tool_R)
             if ps.spec.on_start:
                 gripper = self._gripper_event(ps.spec.on_start)
         self._hold_since, self.status = None, Status.RUNNING
@@ -368,17 +380,20 @@ class Controller:
             return self._gripper_wait(ps, now, width, out)
         ang = float(np.linalg.norm(self.orientation_error(tool_R, ps.goal_R)))
         tol = ps.spec.tol or self.config.pos_tol
-        if err <= tol and ang <= self.config.rot_tol:
+        measure = err + self.config.rot_weight * ang
+        if measure < ps.best - self.config.progress_eps:
+            ps.best, ps.best_t = measure, now
+        stalled = now - ps.best_t > self.config.no_progress_s
+        # Blocked near the goal by contact (the object set down on its support): that ends it.
+        settled = stalled and ps.spec.settle_tol is not None and err <= ps.spec.settle_tol
+        if (err <= tol or settled) and ang <= self.config.rot_tol:
             if ps.spec.on_end:
                 ps.gripper_since, ps.widths = now, [(now, width)]
                 out["gripper"] = self._gripper_event(ps.spec.on_end)
                 return self._command(ps, q, x, tool_R, R_f, goal, out) or \
                     ControlOutput(Status.RUNNING, self._last_cmd, **out)
             return self._next_phase(out)
-        measure = err + self.config.rot_weight * ang
-        if measure < ps.best - self.config.progress_eps:
-            ps.best, ps.best_t = measure, now
-        if now - ps.best_t > self.config.no_progress_s:
+        if stalled:
             return self._finish(Status.FAILED_NO_PROGRESS, f"phase {ps.spec.name!r}: error "
                                 f"{err:.3f} m / {ang:.2f} rad, no progress for "
                                 f"{self.config.no_progress_s} s", **out)
@@ -426,14 +441,12 @@ class Controller:
             ps.final = True
         return self._final_ds if ps.final else self.primitives[ps.spec.ds]
 
-    def _begin_phase(self, ps: _PhaseState, now: float, R_f, tool_R) -> None:
-        spec = ps.spec
+    def _begin_phase(self, ps: _PhaseState, now: float, frame, q, tool_pos, tool_R) -> None:
+        spec, R_f = ps.spec, frame[1]
         goal_R = spec.goal_rotation(R_f)
         if goal_R is not None:
-            # The parallel gripper is symmetric: of the two equivalent grasps, take the nearer.
-            flipped = goal_R @ np.diag([-1.0, -1.0, 1.0])
-            if np.trace(flipped.T @ tool_R) > np.trace(goal_R.T @ tool_R):
-                goal_R = flipped
+            goal_R = self._grasp_variant(goal_R, spec.attractor(goal_R, R_f), frame, q, tool_pos,
+                                         tool_R)
         elif spec.style == "home":
             goal_R = self.home_R
         else:
@@ -441,6 +454,24 @@ class Controller:
         ps.goal_R = goal_R
         ps.attractor = spec.attractor(goal_R, R_f)
         ps.t0, ps.best, ps.best_t = now, np.inf, now
+
+    def _grasp_variant(self, goal_R, attractor, frame, q, tool_pos, tool_R) -> np.ndarray:
+        """Of the two equivalent grasps of the symmetric gripper (turned by pi about the tool
+        axis), the nearer one whose wrist angle stays in range. Joint 7 turns the tool about its
+        axis, so at the goal it ends near q7 + (the turn about the tool axis) + (the change of
+        azimuth about the base, which the wrist undoes); a variant that would drive joint 7 into
+        its limit stalls the whole reach (the IK saturates it and the arm twists round it)."""
+        from pinocchio import log3
+        goal = frame[0] + frame[1] @ attractor
+        swing = np.arctan2(goal[1], goal[0]) - np.arctan2(tool_pos[1], tool_pos[0])
+        lo = self.kin.lower[N_ARM - 1] + self.config.wrist_margin
+        hi = self.kin.upper[N_ARM - 1] - self.config.wrist_margin
+
+        def cost(G):
+            q7 = q[N_ARM - 1] + log3(tool_R.T @ G)[2] + swing
+            return max(lo - q7, q7 - hi, 0.0), -np.trace(G.T @ tool_R)
+
+        return min((goal_R, goal_R @ np.diag([-1.0, -1.0, 1.0])), key=cost)
 
     def _gripper_event(self, event: str) -> float:
         if event == "open":

@@ -588,6 +588,11 @@ class CLFDSConfig:
     terminal_radius: float = 0.25   # inside ~this radius (normalised) f blends into -terminal_gain x
     terminal_gain: float = 2.0
     cos_weight: float = 0.5
+    # V = W(phi(x)): a WSAQF W of a learned diffeomorphism phi that straightens every demo
+    # (``warp_iters`` kernels, as DiffeoDS's; 0: V = W(x)), so V can follow curved demos
+    warp_iters: int = 0
+    warp_radii: tuple = (0.05, 0.08, 0.12, 0.2, 0.3, 0.5, 0.8)
+    warp_contraction: float = 0.5
     eps: float = 1e-3
     seed: int = 0
     step: StepConfig = StepConfig()
@@ -595,7 +600,14 @@ class CLFDSConfig:
 
     def __post_init__(self) -> None:
         n = type(self).__name__
-        for f, lo, hi in (("K", 1, 64), ("iters", 0, 10**6), ("v_iters", 0, 10**6), ("n_asym", 0, 16)):
+        r = tuple(self.warp_radii)
+        _require(len(r) >= 1 and all(isinstance(x, (int, float)) and math.isfinite(x) and x > 0 for x in r),
+                 n, "warp_radii", self.warp_radii, "must be a non-empty tuple of finite numbers > 0")
+        object.__setattr__(self, "warp_radii", tuple(float(x) for x in r))
+        _require(0 < self.warp_contraction < 1, n, "warp_contraction", self.warp_contraction,
+                 "must be in (0, 1)")
+        for f, lo, hi in (("K", 1, 64), ("iters", 0, 10**6), ("v_iters", 0, 10**6), ("n_asym", 0, 16),
+                          ("warp_iters", 0, 10**4)):
             v = getattr(self, f)
             _require(isinstance(v, int) and lo <= v <= hi, n, f, v, f"must be an int in [{lo}, {hi}]")
         _require(self.terminal_radius > 0, n, "terminal_radius", self.terminal_radius, "must be > 0")
@@ -629,6 +641,13 @@ class CLFDS(StableDS):
         L = self.params["ml"].shape[0]
         _check_shapes(self.params, {"A": (K, d, d), "b": (K, d), "mu": (K, d), "Lg": (K, d, d),
                                     "logpi": (K,), "P0": (d, d), "Pl": (L, d, d), "ml": (L, d)})
+        n = self.params.setdefault("wc", np.zeros((0, d))).shape[0]   # files from before the warp
+        self.params.setdefault("wr", np.zeros(0)), self.params.setdefault("wv", np.zeros((0, d)))
+        self.params.setdefault("wo", np.zeros(d))
+        _check_shapes(self.params, {"wc": (n, d), "wr": (n,), "wv": (n, d), "wo": (d,)})
+        p = self.params
+        if np.any(p["wr"] <= 0) or np.any(np.linalg.norm(p["wv"], axis=1) * _GRAD_MAX / p["wr"] >= 1):
+            raise ValueError("warp kernels break radius > 0 or |v| max|grad k| < 1 (not a diffeomorphism)")
         for k in ("P0",):
             if np.linalg.eigvalsh(self.params[k]).min() <= 0:
                 raise ValueError(f"parameter {k} is not positive definite")
@@ -640,25 +659,34 @@ class CLFDS(StableDS):
             self._t = [torch.from_numpy(self.params[k]) for k in ("A", "b", "mu", "Lg", "logpi")]
         return self._t
 
+    def _warp(self, z, jac: bool = False):
+        """y = phi(z) - phi(0) (the identity without warp kernels) and its Jacobian."""
+        p = self.params
+        if not len(p["wr"]):
+            return z, (np.broadcast_to(np.eye(z.shape[1]), (len(z),) + (z.shape[1],) * 2) if jac else None)
+        y, J = _diffeo_apply(p["wc"], p["wr"], p["wv"], z, jac)
+        return y - p["wo"], J
+
     def _v(self, z):
         p = self.params
-        return _wsaqf(p["P0"], p["Pl"], p["ml"], z, False)[0]
+        return _wsaqf(p["P0"], p["Pl"], p["ml"], self._warp(z)[0], False)[0]
 
     def _f(self, z):
         with torch.no_grad(), _one_thread():
             fh = _clf_regression(*self._tensors(), torch.from_numpy(np.ascontiguousarray(z)),
                                  self.config.bias_radius).numpy()
         p, c = self.params, self.config
-        _, G = _wsaqf(p["P0"], p["Pl"], p["ml"], z, True)
+        # Near the target the regression only extrapolates (every demo arrives from one side, at
+        # rest) and tends to circle it; blend into x_dot = -k x there, before the correction, so
+        # the result descends V whatever V is.
+        w = np.exp(-np.einsum("ni,ni->n", z, z) / c.terminal_radius ** 2)[:, None]
+        fh = (1 - w) * fh - w * c.terminal_gain * z
+        y, J = self._warp(z, True)
+        G = np.einsum("nji,nj->ni", J, _wsaqf(p["P0"], p["Pl"], p["ml"], y, True)[1])
         g2 = np.einsum("ni,ni->n", G, G)
         rho = np.sqrt(g2) * (c.rho0 * np.linalg.norm(fh, axis=1) + c.v_floor * np.linalg.norm(z, axis=1))
         viol = np.maximum(0.0, np.einsum("ni,ni->n", G, fh) + rho)
-        f = fh - (viol / np.where(g2 > 0, g2, 1.0))[:, None] * G
-        # Near the target the regression only extrapolates (every demo arrives from one side, at
-        # rest) and tends to circle it; blend into x_dot = -k x there. grad V . x > 0 for a WSAQF,
-        # so any convex blend of two descent directions still descends.
-        w = np.exp(-np.einsum("ni,ni->n", z, z) / c.terminal_radius ** 2)[:, None]
-        return (1 - w) * f - w * c.terminal_gain * z
+        return fh - (viol / np.where(g2 > 0, g2, 1.0))[:, None] * G
 
     @classmethod
     def fit(cls, demos: Sequence[np.ndarray], dt, config: CLFDSConfig = CLFDSConfig()) -> "CLFDS":
@@ -670,11 +698,19 @@ class CLFDS(StableDS):
         g = torch.Generator().manual_seed(config.seed)
         f64 = dict(dtype=torch.float64)
         xt, vt = torch.from_numpy(D.x), torch.from_numpy(D.xdot)
-        # 1) the Lyapunov function, fitted to decrease along the demos
+        # 0) the warp phi of V's argument, 1) the Lyapunov function W(phi(x)), fitted to
+        # decrease along the demos: grad V . xdot = grad W(y) . (J_phi xdot)
+        wc, wr, wv = _fit_warp([_resample_unit(p, config.prep.samples_per_demo) for p in D.paths],
+                               config.warp_iters, config.warp_radii, config.warp_contraction)
+        wo = _diffeo_apply(wc, wr, wv, np.zeros((1, d)), False)[0][0]
+        warp = {"wc": wc, "wr": wr, "wv": wv, "wo": wo}
+        y, J = _diffeo_apply(wc, wr, wv, D.x, True)
+        yt, ydt = torch.from_numpy(y - wo), torch.from_numpy(np.einsum("nij,nj->ni", J, D.xdot))
         starts = np.array([p[0] for p in D.paths]).mean(0)
+        starts = _diffeo_apply(wc, wr, wv, starts[None], False)[0][0] - wo
         raw = {"L0": torch.eye(d, **f64), "Ll": 0.3 * torch.eye(d, **f64).repeat(L, 1, 1),
                "ml": torch.from_numpy(np.outer(np.linspace(0.2, 0.8, L), starts)) if L else torch.zeros(0, d, **f64)}
-        vn = vt.norm(dim=1)
+        vn = ydt.norm(dim=1)
         mov = vn > 1e-2 * vn.max()
         I = torch.eye(d, **f64)
 
@@ -684,8 +720,8 @@ class CLFDS(StableDS):
             return L0 @ L0.T + config.eps * I, Ll @ Ll.transpose(-1, -2) + config.eps * I, r["ml"]
 
         def v_loss():
-            _, G = _wsaqf(*lyap(raw), xt[mov], True)
-            cos = (G * vt[mov]).sum(1) / (G.norm(dim=1) * vn[mov] + 1e-12)
+            _, G = _wsaqf(*lyap(raw), yt[mov], True)
+            cos = (G * ydt[mov]).sum(1) / (G.norm(dim=1) * vn[mov] + 1e-12)
             # The cosine loss is blind to V's scale and conditioning; left free, L-BFGS made
             # condition numbers ~1e4 whose thin valleys stall 20 Hz steps (backtracking chatter).
             P0, Pl, _ = lyap(raw)
@@ -707,7 +743,7 @@ class CLFDS(StableDS):
         with torch.no_grad():
             A, b, mu, Lg, logpi = parts()
         params = {"A": A.numpy(), "b": b.numpy(), "mu": mu.numpy(), "Lg": Lg.numpy(),
-                  "logpi": logpi.numpy(), "P0": P0.numpy(), "Pl": Pl.numpy(), "ml": ml.numpy()}
+                  "logpi": logpi.numpy(), "P0": P0.numpy(), "Pl": Pl.numpy(), "ml": ml.numpy(), **warp}
         ds = cls(config, params, D.pos_scale, D.time_scale, config.step.speed_cap_factor * D.max_speed)
         ds.fit_seconds, ds.fit_cpu_seconds = time.perf_counter() - t0, time.process_time() - c0
         return ds
@@ -780,6 +816,48 @@ def _diffeo_apply(C, R, Vt, x, jac: bool):
     return x, J
 
 
+def _resample_unit(p: np.ndarray, n: int) -> np.ndarray:
+    """n points of a path uniform in its own (normalised) time."""
+    u = np.linspace(0, 1, n)
+    return np.stack([np.interp(u, np.linspace(0, 1, len(p)), c) for c in p.T], 1)
+
+
+def _fit_warp(paths, iters: int, radii, contraction: float, latent_line: str = "start"):
+    """Greedy fit of a diffeomorphism (kernel centres, radii, shifts) that maps every path
+    (ending at the origin) onto a straight line to the origin with the same arc-length fractions:
+    each iteration takes the worst-matched point, tries every radius with its least-squares
+    shift (clipped to |v| max|grad k| <= contraction < 1) and keeps the best."""
+    Xs, Ys = [], []
+    for X in paths:
+        s = np.concatenate([[0], np.cumsum(np.linalg.norm(np.diff(X, axis=0), axis=1))])
+        if latent_line == "start":
+            Y = X[0] * (1 - s / max(s[-1], 1e-12))[:, None]
+        else:   # the last tenth of the arc sets the direction of arrival
+            tail = X[np.searchsorted(s, 0.9 * s[-1])]
+            Y = (s[-1] - s)[:, None] * (tail / max(np.linalg.norm(tail), 1e-12))
+        Xs.append(X), Ys.append(Y)
+    P, Y = np.concatenate(Xs), np.concatenate(Ys)
+    C, R, Vt = [], [], []
+    radii = np.asarray(radii, float)
+    vmax = contraction / _GRAD_MAX * radii                # |v| bound per radius
+    for _ in range(iters):
+        E = Y - P
+        e2 = np.einsum("ni,ni->n", E, E)
+        i = int(e2.argmax())
+        if e2[i] < 1e-10:
+            break
+        d2 = np.einsum("ni,ni->n", P - P[i], P - P[i])
+        Kc = np.exp(-d2[None] / radii[:, None] ** 2)                # (n_radii, M)
+        v = (Kc @ E) / (Kc ** 2).sum(1)[:, None]                    # least-squares shift per radius
+        v *= np.minimum(1, vmax / np.maximum(np.linalg.norm(v, axis=1), 1e-300))[:, None]
+        gain = 2 * np.einsum("rn,ni,ri->r", Kc, E, v) - (Kc ** 2).sum(1) * (v ** 2).sum(1)
+        j = int(gain.argmax())
+        C.append(P[i].copy()), R.append(radii[j]), Vt.append(v[j])
+        P += Kc[j][:, None] * v[j]
+    d = P.shape[1]
+    return np.array(C).reshape(-1, d), np.array(R, float), np.array(Vt).reshape(-1, d)
+
+
 class DiffeoDS(StableDS):
     """x_dot = -k(|phi(x)|) J_phi(x)^-1 phi(x); V = |phi(x)|^2 gives dV/dt = -2 k |phi|^2 < 0
     for every x != 0 and ANY kernel parameters with |v_j| max|grad k_j| < 1 (each step then has
@@ -826,36 +904,10 @@ class DiffeoDS(StableDS):
         M = config.points
         # time-aligned mean demonstration (every demo resampled uniformly in its own time)
         u = np.linspace(0, 1, M)
-        X = np.mean([np.stack([np.interp(u, np.linspace(0, 1, len(p)), c) for c in p.T], 1)
-                     for p in D.paths], 0)
+        X = np.mean([_resample_unit(p, M) for p in D.paths], 0)
         X -= X[-1]
-        # its straight-line image: same start, same arc-length fractions
-        s = np.concatenate([[0], np.cumsum(np.linalg.norm(np.diff(X, axis=0), axis=1))])
-        if config.latent_line == "start":
-            Y = X[0] * (1 - s / max(s[-1], 1e-12))[:, None]
-        else:   # the last tenth of the arc sets the direction of arrival
-            tail = X[np.searchsorted(s, 0.9 * s[-1])]
-            Y = (s[-1] - s)[:, None] * (tail / max(np.linalg.norm(tail), 1e-12))
-        P = X.copy()
-        C, R, Vt = [], [], []
-        radii = np.array(config.radii)
-        vmax = config.contraction / _GRAD_MAX * radii                # |v| bound per radius
-        for _ in range(config.iters):
-            E = Y - P
-            e2 = np.einsum("ni,ni->n", E, E)
-            i = int(e2.argmax())
-            if e2[i] < 1e-10:
-                break
-            d2 = np.einsum("ni,ni->n", P - P[i], P - P[i])
-            Kc = np.exp(-d2[None] / radii[:, None] ** 2)                # (n_radii, M)
-            v = (Kc @ E) / (Kc ** 2).sum(1)[:, None]                    # least-squares shift per radius
-            v *= np.minimum(1, vmax / np.maximum(np.linalg.norm(v, axis=1), 1e-300))[:, None]
-            gain = 2 * np.einsum("rn,ni,ri->r", Kc, E, v) - (Kc ** 2).sum(1) * (v ** 2).sum(1)
-            j = int(gain.argmax())
-            C.append(P[i].copy()), R.append(radii[j]), Vt.append(v[j])
-            P += Kc[j][:, None] * v[j]
+        C, R, Vt = _fit_warp([X], config.iters, config.radii, config.contraction, config.latent_line)
         d = X.shape[1]
-        C, R, Vt = (np.array(C).reshape(-1, d), np.array(R, float), np.array(Vt).reshape(-1, d))
         origin = _diffeo_apply(C, R, Vt, np.zeros((1, d)), False)[0][0]
         # speed profile: k at the mean demo's points so that |f| matches the mean demo speed
         Xd = np.gradient(X, u, axis=0)           # normalised time runs 0..1 over a demo (ish)

@@ -88,6 +88,7 @@ class Phase:
     on_start: str | None = None       # gripper event: "open" | "close" | None
     on_end: str | None = None
     tol: float | None = None          # convergence radius (m); None: the controller's default
+    settle_tol: float | None = None   # stalled (no progress) within this radius also ends it
     timeout_s: float = 20.0
 
     def __post_init__(self) -> None:
@@ -115,6 +116,10 @@ class Phase:
                              f"a gripper event")
         if self.tol is not None and not (np.isfinite(self.tol) and self.tol > 0):
             raise ValueError(f"Phase {self.name!r}: tol must be > 0, got {self.tol!r}")
+        if self.settle_tol is not None and not (np.isfinite(self.settle_tol)
+                                                and self.settle_tol >= (self.tol or 0.0)):
+            raise ValueError(f"Phase {self.name!r}: settle_tol must be finite and >= tol, got "
+                             f"{self.settle_tol!r}")
         if not (np.isfinite(self.timeout_s) and self.timeout_s > 0):
             raise ValueError(f"Phase {self.name!r}: timeout_s must be > 0, got {self.timeout_s!r}")
 
@@ -217,9 +222,14 @@ def _place(target, offset, retreat=(0.0, 0.0, 0.08), frame="position", lower=Tru
     over = (offset[0], offset[1], offset[2] + PLACE_ABOVE) if lower else offset
     carry = Phase("carry", "carry", target, over, frame=frame,
                   on_end=None if lower else "open", tol=0.015 if lower else 0.01)
+    # What is lowered stops on its support, however the grasp sat in the hand: a stall within
+    # 2.5 cm of the place is the object set down, so it is released there.
     put = (Phase("lower", "lower", target, offset, frame=frame, follow=True, on_end="open",
-                 tol=0.01),) if lower else ()
-    return (carry,) + put + (Phase("retreat", "retreat", "tool", retreat, latch=True, tol=0.02),)
+                 tol=0.01, settle_tol=0.025),) if lower else ()
+    # Backing off after a release only has to clear the object: blocked (an arm link on the
+    # cabinet) half way up is clear enough.
+    return (carry,) + put + (Phase("retreat", "retreat", "tool", retreat, latch=True, tol=0.02,
+                                   settle_tol=0.04),)
 
 
 def _door(handle_goal):
