@@ -11,7 +11,8 @@ files they mean nothing), and measures for --duration wall seconds:
 - symbol loop rate (per sim second) and camera-frame-to-symbol latency: the
   /symbol_predictor/symbol_stamped's publication minus the colour frame's (DDS source
   timestamps, wall clock): transport + embedding + one model step;
-- real-time factor (sim seconds per wall second) and CPU per node (/proc, % of one core).
+- real-time factor (sim seconds per wall second) and CPU per node (/proc): % of one core, and
+  CPU seconds per sim second, the figure that does not depend on what else the cores run.
 
 Uses the shipped models when they exist (models/embedding_manip.pt, models/C/seq2seq_sl20.pt,
 models/primitives/), else small random ones through the checkpoint API and the linear DS
@@ -139,6 +140,7 @@ def run_once(a, lockstep: bool, model_args, domain):
         for h in hogs:
             h.start()
         cpu0 = {n: cpu_seconds(p) for n, p in pids.items()}
+        startup_cpu = sum(v for v in cpu0.values() if v is not None)
         sim0, wall0 = node.get_clock().now().nanoseconds, time.monotonic()
         rec["measuring"] = True
         with tqdm(total=int(a.duration), unit="s", desc="measuring") as bar:
@@ -181,13 +183,15 @@ def run_once(a, lockstep: bool, model_args, domain):
         # load-independent: what one sim second costs each node, whatever else runs
         "cpu_s_per_sim_s": {k: round(v / sim, 4) for k, v in cpu_s.items()} if sim > 0 else {},
         "cpu_s_per_sim_s_total": round(sum(cpu_s.values()) / sim, 4) if sim > 0 else None,
+        # what starting the graph cost (imports, model loading), paid once per launch
+        "startup_cpu_s": round(startup_cpu, 1),
     }
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--duration", type=float, default=40.0, help="wall seconds measured")
-    ap.add_argument("--rtf", type=float, default=1.0)
+    ap.add_argument("--rtf", type=float, default=3.0, help="target real-time factor")
     ap.add_argument("--load", type=int, default=2, help="CPU hog processes during the run")
     ap.add_argument("--domain-id", type=int, default=None)
     ap.add_argument("--out", default=str(REPO / "results" / "graph"))
@@ -218,6 +222,13 @@ def main(argv=None) -> int:
         runs[lockstep] = run_once(a, lockstep, model_args, domain)
         print(json.dumps(runs[lockstep][2]))
     if a.modes != "both":
+        res = dict(runs[lockstep][2], models=model_note, rtf_target=a.rtf, cpu_hogs=a.load)
+        out = Path(a.out) / f"bench_graph_{a.modes}_rtf{a.rtf:g}.json"
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(res, indent=2) + "\n")
+        print(json.dumps({k: res[k] for k in ("control_period_p99_abs_err_ms", "rtf",
+                                              "camera_to_symbol_ms_median",
+                                              "cpu_s_per_sim_s_total")}))
         return 0
     periods, lat, res = runs[True]
     res_free = runs[False][2]
@@ -229,7 +240,7 @@ def main(argv=None) -> int:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    fig, ax = plt.subplots(1, 2, figsize=(10, 3.4))
+    fig, ax = plt.subplots(1, 3, figsize=(15, 3.6))
     ax[0].hist([runs[True][0], runs[False][0]], bins=40, label=["lockstep", "free-running"],
                color=["tab:blue", "tab:gray"])
     ax[0].legend(fontsize=8)
@@ -241,6 +252,15 @@ def main(argv=None) -> int:
     ax[1].set(xlabel="camera frame -> symbol, wall (ms)",
               title=f"median {_ms(res['camera_to_symbol_ms_median'])}, "
                     f"RTF {res['rtf']:.2f}")
+    names = list(res["cpu_s_per_sim_s"])
+    y = np.arange(len(names))
+    for k, (r, lab) in enumerate(((res, "lockstep"), (res_free, "free-running"))):
+        ax[2].barh(y + 0.2 - 0.4 * k, [r["cpu_s_per_sim_s"].get(n, 0) for n in names], 0.4,
+                   label=lab, color=["tab:blue", "tab:gray"][k])
+    ax[2].set_yticks(y, names)
+    ax[2].legend(fontsize=8)
+    ax[2].set(xlabel="CPU seconds per sim second",
+              title=f"total {res['cpu_s_per_sim_s_total']:.2f} (lockstep)")
     fig.suptitle(f"bench-graph ({a.load} CPU hogs, target RTF {a.rtf}; {model_note})", fontsize=9)
     fig.tight_layout()
     fig.savefig(fig_path / "bench_graph.png", dpi=110)
@@ -260,11 +280,15 @@ def main(argv=None) -> int:
     print(f"real-time factor {res['rtf']:.2f} (target {a.rtf})")
     print("CPU per node (% of one core): " + ", ".join(
         f"{k} {v:.0f}" for k, v in res["cpu_percent_per_node"].items()))
+    print(f"CPU per sim second (CPU-s / sim-s, load-independent): total "
+          f"{res['cpu_s_per_sim_s_total']}: " + ", ".join(
+              f"{k} {v:.3f}" for k, v in res["cpu_s_per_sim_s"].items()))
     print(f"figures: {fig_path / 'bench_graph.png'}")
     print(json.dumps({k: res[k] for k in ("control_period_p99_abs_err_ms",
                                           "control_period_p99_abs_err_ms_free",
                                           "camera_to_symbol_ms_median", "rtf",
-                                          "symbol_rate_hz_sim", "control_periods")}))
+                                          "symbol_rate_hz_sim", "control_periods",
+                                          "cpu_s_per_sim_s_total")}))
     return 0
 
 

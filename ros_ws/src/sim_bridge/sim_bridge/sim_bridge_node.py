@@ -30,9 +30,9 @@ from std_srvs.srv import Trigger
 from sil_common import contract
 from sil_common.msg_convert import (MessageError, K_to_camera_info, array_to_image,
                                     arrays_to_joint_state, ns_to_stamp, stamp_to_ns)
-from sil_common.node_utils import (OK, WARN, Diagnostics, NodeConfigError, ThrottledLog,
-                                   contract_publisher, contract_service, contract_subscription,
-                                   declare_params_from_dataclass, run_node)
+from sil_common.node_utils import (OK, WARN, Diagnostics, NodeConfigError, PolledSubscription,
+                                   ThrottledLog, contract_publisher, contract_service,
+                                   contract_subscription, declare_params_from_dataclass, run_node)
 
 from . import goals, scenario as scen
 from .world import World, WorldConfig
@@ -114,9 +114,11 @@ class SimBridgeNode(Node):
         self.pub_depth = contract_publisher(self, "depth_image")
         self.pub_info = contract_publisher(self, "color_info")
         self.pub_goal = contract_publisher(self, "sim_goal_status")
-        contract_subscription(self, "joint_trajectory", self.on_trajectory)
-        contract_subscription(self, "gripper_command", self.on_gripper)
-        contract_subscription(self, "controller_state", self.on_controller_state)
+        # Commands only matter when physics steps: taken before each step instead of waking
+        # the node per message (docs/launcher.md, "CPU").
+        self._commands = [(PolledSubscription(self, "joint_trajectory"), self.on_trajectory),
+                          (PolledSubscription(self, "gripper_command"), self.on_gripper),
+                          (PolledSubscription(self, "controller_state"), self.on_controller_state)]
         contract_subscription(self, "controller_tick", self.on_controller_tick)
         self._tick_ns = -1          # the last control tick the controller announced
         self._waiting_since = None
@@ -227,6 +229,9 @@ class SimBridgeNode(Node):
             self._timer.reset()
 
     def step_unit(self) -> None:
+        for sub, handle in self._commands:
+            for msg in sub.take():
+                handle(msg)
         w, n = self.world, self.world.step_count + self._unit
         w.step(self._unit)
         # Joint state before the clock: a controller tick woken by this clock sees it.
