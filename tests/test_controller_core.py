@@ -508,3 +508,38 @@ def test_settle_tol_is_validated():
     with pytest.raises(ValueError, match="settle_tol"):
         Phase("lower", "lower", "cup", tol=0.02, settle_tol=0.01)
     assert primitive_spec("A").phases[3].settle_tol == 0.025     # lower: set down on contact
+
+
+class FloorArm(KinematicArm):
+    """A lowered ball stops on a support 2 cm above the place: joint targets that would take
+    the tool lower are not reached (the arm stays where it was)."""
+
+    floor = places_from_layout()["place_ball_front"][0][2] + 0.02
+
+    def apply(self, out):
+        if out.q_target is not None and out.phase == "lower" and \
+                self.kin.fk(np.concatenate([out.q_target, self.q[7:]]))[0][2] < self.floor:
+            out.q_target = self.q[:7].copy()
+        super().apply(out)
+
+
+@pytest.mark.parametrize("settle_tol", [None, 0.025])
+def test_a_lowered_object_blocked_by_its_support_is_released_there(kin, settle_tol):
+    import dataclasses
+    ctrl = Controller({n: LinearDS() for n in all_ds_names()}, places_from_layout(), kinematics=kin)
+    spec = primitive_spec("B")
+    phases = tuple(dataclasses.replace(p, settle_tol=settle_tol) if p.name == "lower" else p
+                   for p in spec.phases)
+    arm = FloorArm()
+    arm.objects["ball"] = np.array([0.42, -0.05, 0.021])
+    ctrl.start("H")
+    run(ctrl, arm, arm.seen)
+    arm.object_width = 0.042
+    ctrl.start("B")
+    ctrl._phases = [type(ctrl._phases[0])(p) for p in phases]   # B with this lower phase
+    out, outs = run(ctrl, arm, arm.seen, t0=10.0, max_s=40.0)
+    if settle_tol is None:                             # without it the stall is a failure
+        assert out.status is Status.FAILED_NO_PROGRESS and out.phase == "lower"
+        return
+    assert out.status is Status.DONE, out.message
+    assert [o.gripper for o in outs if o.gripper is not None] == [0.0, 0.08]
