@@ -123,6 +123,10 @@ def build_rows(cfg: EvalConfig, suites, models: Path, scenarios: Path,
         "flicker": {"args": ("-p", f"symbol_predictor.flicker_min_len:={cfg.flicker_min_len}")},
         "queue_debounce": {"args": ("--arg", "queue_rule:=debounce", "--arg",
                                     f"queue_min_repeats:={cfg.debounce_repeats}")},
+        # Our two closed-loop rules off, one at a time: the paper's queue exactly (a failed
+        # primitive is not retried), and the predictor free to repeat the action just done.
+        "queue_no_retry": {"args": ("-p", "action_queue.retry_failed:=false")},
+        "no_completed_mask": {"args": ("-p", "symbol_predictor.mask_completed:=false")},
     }
     rows = []
     for suite in suites:
