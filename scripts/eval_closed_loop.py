@@ -145,8 +145,12 @@ def build_rows(cfg: EvalConfig, suites, models: Path, scenarios: Path,
             rows += [row("wrong", f"forced_{w}", t, scale=cfg.extra_time, forced=w,
                          args=("--force", w)) for t in cfg.tasks]
         elif suite == "blocks":
+            # Perception reports the manipulation objects unless told otherwise (its config);
+            # the block primitives target the blocks ("no recent pose of 'block_yellow'").
+            blocks = "[" + ",".join(contract.BLOCK_OBJECTS) + "]"
             rows.append(row("blocks", cfg.blocks_model, "BLOCKS",
-                            models / "BLOCKS" / f"{cfg.blocks_model}.pt"))
+                            models / "BLOCKS" / f"{cfg.blocks_model}.pt",
+                            args=("-p", f"perception.objects:={blocks}")))
         elif suite == "perturb":
             files = sorted(scenarios.glob("*.yaml"))
             if not files:

@@ -75,6 +75,8 @@ def test_blocks_suite_runs_the_next_action_model_by_default(tmp_path):
     assert (row.task, row.name) == ("BLOCKS", "seq2seq_sl20_next")
     assert row.predictor == os.fspath(tmp_path / "BLOCKS/seq2seq_sl20_next.pt")
     assert row.embedding == os.fspath(tmp_path / "embedding_blocks.pt")
+    assert row.args == ("-p", "perception.objects:=[block_blue,block_red,block_yellow,"
+                                "block_green,block_pink]")
     (row,) = ev.build_rows(ev.EvalConfig(blocks_model="seq2seq_sl20"), ["blocks"], tmp_path,
                            tmp_path)
     assert row.predictor == os.fspath(tmp_path / "BLOCKS/seq2seq_sl20.pt")
