@@ -74,7 +74,13 @@ def parse(argv=None):
         ap.error(f"scenario file {a.scenario} does not exist")
     table = "blocks" if a.task == "BLOCKS" else "manip"
     a.embedding = a.embedding or f"{a.models}/embedding_{table}.pt"
-    a.predictor = a.predictor or f"{a.models}/{a.task}/seq2seq_sl20.pt"
+    # BLOCKS: the IMU labels give `_` while the arm approaches a block, so the robot runs the
+    # model trained on next-action targets, and perception must report the blocks.
+    a.predictor = a.predictor or f"{a.models}/{a.task}/seq2seq_sl20" + (
+        "_next.pt" if a.task == "BLOCKS" else ".pt")
+    if a.task == "BLOCKS" and not any(x.startswith("perception.objects:=") for x in a.param):
+        blocks = ",".join(f"block_{c}" for c in contract.BLOCK_COLOURS.values())
+        a.param.append(f"perception.objects:=[{blocks}]")
     need = [a.embedding, a.predictor] + ([f"{a.models}/primitives"] if a.primitives == "learned"
                                          else [])
     missing = [p for p in need if not Path(p).exists()]
