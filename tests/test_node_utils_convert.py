@@ -127,3 +127,17 @@ def test_rate_meter_rate_and_jitter():
     assert m.stats(now_s=5.0, stale_after_s=1.0) is None
     with pytest.raises(ValueError, match="window must be >= 2"):
         RateMeter(1)
+
+
+def test_controller_state_parsed_once_for_every_node():
+    from std_msgs.msg import String
+
+    from sil_common.msg_convert import controller_state_from_msg
+    st = controller_state_from_msg(String(data='{"symbol": "C", "status": "failed_grasp_lost", '
+                                                '"executed": ["H", "C"]}'))
+    assert (st.symbol, st.status, st.executed, st.failed) == ("C", "failed_grasp_lost", 2, True)
+    idle = controller_state_from_msg(String(data='{"symbol": null, "status": "idle"}'))
+    assert idle.symbol is None and idle.executed == 0 and not idle.failed
+    for bad in ("not json", "[1, 2]", '{"symbol": 3}'):
+        with pytest.raises(MessageError, match="controller state"):
+            controller_state_from_msg(String(data=bad))

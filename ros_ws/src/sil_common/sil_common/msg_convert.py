@@ -8,7 +8,9 @@ an ndarray directly costs ~100 ms per frame (DESIGN.md section 4).
 from __future__ import annotations
 
 import importlib
+import json
 import math
+from dataclasses import dataclass
 
 import numpy as np
 from builtin_interfaces.msg import Time
@@ -265,6 +267,31 @@ def pos_quat_to_pose(pos, quat, frame_id: str, stamp=None) -> PoseStamped:
 # ---------------------------------------------------------------------------------------------
 # Readable form (topic echo): fields as nested dicts, large arrays and images summarised
 # ---------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class ControllerState:
+    """What /dsp_controller/state (std_msgs/String, JSON) says: the action running or last run,
+    its status (``running``, ``done``, ``failed_*``, ...) and how many actions were started."""
+
+    symbol: str | None
+    status: str
+    executed: int
+
+    @property
+    def failed(self) -> bool:
+        return self.status.startswith("failed")
+
+
+def controller_state_from_msg(msg) -> ControllerState:
+    try:
+        st = json.loads(msg.data)
+        symbol = st.get("symbol")
+        if symbol is not None and not isinstance(symbol, str):
+            raise TypeError(f"symbol must be a string or null, got {symbol!r}")
+        return ControllerState(symbol, str(st.get("status", "")), len(st.get("executed") or ()))
+    except (ValueError, AttributeError, TypeError) as e:
+        raise MessageError(f"controller state {msg.data[:80]!r}: {e}") from None
+
 
 def _array_summary(values) -> str:
     a = np.asarray(values)

@@ -29,7 +29,8 @@ from std_srvs.srv import Trigger
 
 from sil_common import contract
 from sil_common.msg_convert import (MessageError, K_to_camera_info, array_to_image,
-                                    arrays_to_joint_state, ns_to_stamp, stamp_to_ns)
+                                    arrays_to_joint_state, controller_state_from_msg,
+                                    ns_to_stamp, stamp_to_ns)
 from sil_common.node_utils import (OK, WARN, Diagnostics, NodeConfigError, PolledSubscription,
                                    ThrottledLog, contract_publisher, contract_service,
                                    contract_subscription, declare_params_from_dataclass, run_node)
@@ -316,9 +317,9 @@ class SimBridgeNode(Node):
 
     def on_controller_state(self, msg) -> None:
         try:
-            symbol = json.loads(msg.data).get("symbol")
-        except (json.JSONDecodeError, AttributeError) as e:
-            self.log.warn("state", f"dropped controller state: {e}")
+            symbol = controller_state_from_msg(msg).symbol
+        except MessageError as e:
+            self.log.warn("state", f"dropped {e}")
             return
         if symbol and symbol != self._last_action:
             self.world.notify_action_started(symbol)

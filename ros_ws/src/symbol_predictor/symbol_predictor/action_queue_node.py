@@ -17,7 +17,7 @@ from rclpy.node import Node
 from std_msgs.msg import String
 
 from sil_common import contract
-from sil_common.msg_convert import stamp_to_ns
+from sil_common.msg_convert import MessageError, controller_state_from_msg, stamp_to_ns
 from sil_common.node_utils import (Diagnostics, ThrottledLog, contract_publisher,
                                    contract_service, contract_subscription,
                                    declare_params_from_dataclass, run_node)
@@ -81,14 +81,13 @@ class ActionQueueNode(Node):
 
     def on_controller_state(self, msg) -> None:
         try:
-            st = json.loads(msg.data)
-            failed = str(st.get("status", "")).startswith("failed")
-            key = (st.get("symbol"), len(st.get("executed") or ()))
-        except (ValueError, AttributeError, TypeError) as e:
-            self.log.warn("controller_state", f"dropped controller state: {e}")
+            st = controller_state_from_msg(msg)
+        except MessageError as e:
+            self.log.warn("controller_state", f"dropped {e}")
             return
+        key = (st.symbol, st.executed)
         # The state repeats at 20 Hz: act once per failed action.
-        if failed and key != self._failed_key:
+        if st.failed and key != self._failed_key:
             self._failed_key = key
             if self.queue.primitive_failed():
                 self.get_logger().info(f"{key[0]} failed: the next prediction may queue it again")

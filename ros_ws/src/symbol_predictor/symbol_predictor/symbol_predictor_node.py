@@ -12,7 +12,6 @@ frame_id = the symbol), which the action queue reads.
 """
 from __future__ import annotations
 
-import json
 import sys
 from dataclasses import dataclass
 
@@ -22,7 +21,8 @@ from rclpy.node import Node
 from std_msgs.msg import Header, String
 
 from sil_common import contract
-from sil_common.msg_convert import MessageError, image_to_array, stamp_to_ns
+from sil_common.msg_convert import (MessageError, controller_state_from_msg, image_to_array,
+                                    stamp_to_ns)
 from sil_common.node_utils import (Diagnostics, NodeConfigError, ThrottledLog,
                                    contract_publisher, contract_subscription,
                                    declare_params_from_dataclass, run_node)
@@ -95,15 +95,14 @@ class SymbolPredictorNode(Node):
 
     def on_controller_state(self, msg) -> None:
         try:
-            st = json.loads(msg.data)
-            symbol, status = st.get("symbol"), str(st.get("status", ""))
-            index = self.table.index(symbol) if symbol else -1
-        except (ValueError, AttributeError, TypeError) as e:
-            self.log.warn("controller_state", f"dropped controller state: {e}")
+            st = controller_state_from_msg(msg)
+            index = self.table.index(st.symbol) if st.symbol else -1
+        except ValueError as e:         # MessageError, or a symbol not in the task's table
+            self.log.warn("controller_state", f"dropped {e}")
             return
-        if status == "done" and symbol not in (contract.TERMINAL, None):
+        if st.status == "done" and st.symbol not in (contract.TERMINAL, None):
             self._completed = index
-        elif status == "running" and index != self._completed:
+        elif st.status == "running" and index != self._completed:
             self._completed = -1
 
     def on_embedding(self, msg) -> None:

@@ -345,14 +345,14 @@ def train_all(dataset, out: Path, cfg: TrainConfig = TrainConfig(), cache: Path 
     dmeta = dataset_meta(dataset)
     summary = {"models": {}, "data": dmeta, "config": asdict(cfg)}
     domains = sorted({domain_of(t) for t in cfg.tasks})
-    todo = [d for d in domains if not (resume and (out / f"embedding_{d}.pt").is_file())]
+    fresh = [d for d in domains if not (resume and (out / f"embedding_{d}.pt").is_file())]
     embedded = {}
-    if jobs > 1 and len(todo) > 1:
-        with _pool(min(jobs, len(todo))) as pool:
+    if jobs > 1 and len(fresh) > 1:
+        with _pool(min(jobs, len(fresh))) as pool:
             pool.starmap(_fit_embedding, [(dataset, d, out, cfg, cache, dmeta, False)
-                                          for d in todo])
+                                          for d in fresh])
     else:
-        embedded = {d: _fit_embedding(dataset, d, out, cfg, cache, dmeta) for d in todo}
+        embedded = {d: _fit_embedding(dataset, d, out, cfg, cache, dmeta) for d in fresh}
     _SPLIT_EPS.clear()
     for dom in domains:
         cnn, meta = load_checkpoint(out / f"embedding_{dom}.pt", "embedding")
