@@ -14,6 +14,10 @@ files they mean nothing), and measures for --duration wall seconds:
 - real-time factor (sim seconds per wall second) and CPU per node (/proc): % of one core, and
   CPU seconds per sim second, the figure that does not depend on what else the cores run.
 
+The jitter and latency runs share the cores with --load CPU hogs, paced at --rtf. The headline
+real-time factor comes from a third run: lockstep, no hogs, paced at --speed-rtf (faster than
+the graph can go), i.e. how fast a closed loop runs on two cores of its own.
+
 Uses the shipped models when they exist (models/embedding_manip.pt, models/C/seq2seq_sl20.pt,
 models/primitives/), else small random ones through the checkpoint API and the linear DS
 baseline (said so in the output). Writes results/graph/bench_graph.{png,json}; the last line
@@ -69,13 +73,13 @@ def _ms(v) -> str:
     return "n/a" if v is None else f"{v:.1f} ms"
 
 
-def run_once(a, lockstep: bool, model_args, domain):
+def run_once(a, lockstep: bool, model_args, domain, rtf: float, load: int):
     from tqdm import tqdm
 
     from sil_common.launcher import stop_launched
     launcher = subprocess.Popen(
         [sys.executable, str(REPO / "scripts/launch.py"), str(REPO / "launch/graph.yaml"),
-         "--task", "C", "--seed", "0", "--rtf", str(a.rtf), "--domain-id", str(domain),
+         "--task", "C", "--seed", "0", "--rtf", str(rtf), "--domain-id", str(domain),
          "--no-color", "queue_rule:=debounce", "queue_min_repeats:=1000000",
          f"lockstep:={'true' if lockstep else 'false'}", *model_args, *a.launch_arg,
          *(["--record", "--run-dir", tempfile.mkdtemp(prefix="bench_graph_run_")]
@@ -136,7 +140,7 @@ def run_once(a, lockstep: bool, model_args, domain):
             rclpy.spin_once(node, timeout_sec=0.1)
         for s in FORCE:
             force.publish(String(data=s))
-        hogs = [mp.Process(target=_hog, args=(stop,), daemon=True) for _ in range(a.load)]
+        hogs = [mp.Process(target=_hog, args=(stop,), daemon=True) for _ in range(load)]
         for h in hogs:
             h.start()
         cpu0 = {n: cpu_seconds(p) for n, p in pids.items()}
@@ -193,6 +197,9 @@ def main(argv=None) -> int:
     ap.add_argument("--duration", type=float, default=40.0, help="wall seconds measured")
     ap.add_argument("--rtf", type=float, default=3.0, help="target real-time factor")
     ap.add_argument("--load", type=int, default=2, help="CPU hog processes during the run")
+    ap.add_argument("--speed-rtf", type=float, default=10.0,
+                    help="pace of the real-time-factor run (lockstep, no hogs): above what the "
+                         "graph can do, so the run goes as fast as the graph allows; 0 skips it")
     ap.add_argument("--domain-id", type=int, default=None)
     ap.add_argument("--out", default=str(REPO / "results" / "graph"))
     ap.add_argument("--modes", choices=("both", "lockstep", "free"), default="both",
@@ -205,8 +212,8 @@ def main(argv=None) -> int:
     ap.add_argument("--profile", default="",
                     help="DIR: cProfile every node into DIR/<mode>/<node>.prof (SIL_PROFILE)")
     a = ap.parse_args(argv)
-    if a.duration <= 5 or a.rtf <= 0 or a.load < 0:
-        ap.error("need --duration > 5, --rtf > 0, --load >= 0")
+    if a.duration <= 5 or a.rtf <= 0 or a.load < 0 or a.speed_rtf < 0:
+        ap.error("need --duration > 5, --rtf > 0, --load >= 0, --speed-rtf >= 0")
     from sil_common.launcher import default_domain_id
     domain = a.domain_id if a.domain_id is not None else default_domain_id()
     os.environ.update(ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
@@ -219,8 +226,18 @@ def main(argv=None) -> int:
         print(f"--- {mode} simulator")
         if a.profile:
             os.environ["SIL_PROFILE"] = str(Path(a.profile).resolve() / mode)
-        runs[lockstep] = run_once(a, lockstep, model_args, domain)
+        runs[lockstep] = run_once(a, lockstep, model_args, domain, a.rtf, a.load)
         print(json.dumps(runs[lockstep][2]))
+    speed = None
+    if a.modes == "both" and a.speed_rtf > 0:
+        # The jitter runs share the cores with hogs, as the targets ask; how fast the graph can
+        # run a closed loop is a separate question, asked of the lockstep default on cores it
+        # has to itself (whatever else this machine runs still counts against it).
+        print(f"--- real-time factor: lockstep, no CPU hogs, paced at {a.speed_rtf:g}x")
+        if a.profile:
+            os.environ["SIL_PROFILE"] = str(Path(a.profile).resolve() / "speed")
+        speed = run_once(a, True, model_args, domain, a.speed_rtf, 0)[2]
+        print(json.dumps(speed))
     if a.modes != "both":
         res = dict(runs[lockstep][2], models=model_note, rtf_target=a.rtf, cpu_hogs=a.load)
         out = Path(a.out) / f"bench_graph_{a.modes}_rtf{a.rtf:g}.json"
@@ -232,9 +249,15 @@ def main(argv=None) -> int:
         return 0
     periods, lat, res = runs[True]
     res_free = runs[False][2]
-    res.update(models=model_note, rtf_target=a.rtf, cpu_hogs=a.load,
+    res.update(models=model_note, rtf_paced=a.rtf, cpu_hogs=a.load,
                free_running=res_free,
                control_period_p99_abs_err_ms_free=res_free["control_period_p99_abs_err_ms"])
+    # Headline `rtf`: the unloaded run; `rtf_loaded`: the lockstep run beside the hogs.
+    res["rtf_loaded"] = res["rtf"]
+    if speed is not None:
+        res.update(rtf=speed["rtf"], rtf_target=3.0, speed_run=speed,
+                   camera_to_symbol_ms_median_unloaded=speed["camera_to_symbol_ms_median"],
+                   control_period_p99_abs_err_ms_unloaded=speed["control_period_p99_abs_err_ms"])
     fig_path = Path(a.out)
     fig_path.mkdir(parents=True, exist_ok=True)
     import matplotlib
@@ -261,7 +284,8 @@ def main(argv=None) -> int:
     ax[2].legend(fontsize=8)
     ax[2].set(xlabel="CPU seconds per sim second",
               title=f"total {res['cpu_s_per_sim_s_total']:.2f} (lockstep)")
-    fig.suptitle(f"bench-graph ({a.load} CPU hogs, target RTF {a.rtf}; {model_note})", fontsize=9)
+    fig.suptitle(f"bench-graph ({a.load} CPU hogs, paced at {a.rtf:g}x; RTF from the unloaded run; "
+                 f"{model_note})", fontsize=9)
     fig.tight_layout()
     fig.savefig(fig_path / "bench_graph.png", dpi=110)
     (fig_path / "bench_graph.json").write_text(json.dumps(res, indent=2) + "\n")
@@ -277,7 +301,14 @@ def main(argv=None) -> int:
     print(f"symbol loop: {res['symbol_rate_hz_sim']} Hz per sim s, {res['symbol_rate_hz_wall']:.2f}"
           f" Hz wall; camera->symbol median {res['camera_to_symbol_ms_median']} ms, p90 "
           f"{res['camera_to_symbol_ms_p90']} ms (target median <= 30 ms)")
-    print(f"real-time factor {res['rtf']:.2f} (target {a.rtf})")
+    if speed is not None:
+        print(f"real-time factor of the lockstep closed loop on unloaded cores, paced at "
+              f"{a.speed_rtf:g}x: {res['rtf']:.2f} (target >= 3); control period p99 |err| "
+              f"{speed['control_period_p99_abs_err_ms']} ms; camera->symbol median "
+              f"{speed['camera_to_symbol_ms_median']} ms; "
+              f"{speed['cpu_s_per_sim_s_total']} CPU-s per sim-s")
+    print(f"real-time factor beside {a.load} CPU hogs, paced at {a.rtf:g}x: "
+          f"{res['rtf_loaded']:.2f}")
     print("CPU per node (% of one core): " + ", ".join(
         f"{k} {v:.0f}" for k, v in res["cpu_percent_per_node"].items()))
     print(f"CPU per sim second (CPU-s / sim-s, load-independent): total "
@@ -286,7 +317,7 @@ def main(argv=None) -> int:
     print(f"figures: {fig_path / 'bench_graph.png'}")
     print(json.dumps({k: res[k] for k in ("control_period_p99_abs_err_ms",
                                           "control_period_p99_abs_err_ms_free",
-                                          "camera_to_symbol_ms_median", "rtf",
+                                          "camera_to_symbol_ms_median", "rtf", "rtf_loaded",
                                           "symbol_rate_hz_sim", "control_periods",
                                           "cpu_s_per_sim_s_total")}))
     return 0

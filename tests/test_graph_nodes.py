@@ -102,7 +102,12 @@ def test_killed_node_respawns_and_controller_holds_meanwhile(graph, tmp_path):
     out = tmp_path / "probe.json"
     p = probe(graph, out, 40, "H", "C")
     graph.wait_for(r"\[dsp_controller\] .*executing H", timeout=30)
-    time.sleep(1.5)                                    # motion under way
+    heard = tmp_path / "probe.json.heard"     # the probe has received arm commands
+    end = time.monotonic() + 30
+    while not heard.exists() and time.monotonic() < end:
+        time.sleep(0.1)
+    assert heard.exists(), "the probe heard no arm command within 30 s of 'executing H'"
+    time.sleep(0.5)                                    # motion under way
     pid = graph.started_pids()["perception"][-1]
     holds = len([x for x in graph.lines if "HOLDING the arm" in x])
     t_kill = time.time()

@@ -42,6 +42,8 @@ def record(out: str, duration: float, force: list[str]) -> None:
     times = {"trajectory": [], "gripper": [], "trajectory_names": []}
 
     def on_traj(msg):
+        if not times["trajectory"]:     # tells a waiting test that commands reach the probe
+            open(out + ".heard", "w").close()
         times["trajectory"].append(time.time())
         times["trajectory_names"] = list(msg.joint_names)
 
@@ -100,8 +102,13 @@ def malformed() -> None:
         "controller_state": [String(data="{not json")],
     }
     pubs = {k: contract_publisher(node, k) for k in sends}
-    _spin_for(node, 2.0)       # discovery
-    for _ in range(3):
+    # Volatile messages sent before a subscriber has matched are lost, and on loaded cores
+    # discovery can take longer than any fixed wait: wait for every topic's subscribers, then
+    # give the subscriber side (which matches on its own schedule) a moment more.
+    for pub in pubs.values():
+        _wait_subscribers(node, pub)
+    _spin_for(node, 1.0)
+    for _ in range(5):
         for k, msgs in sends.items():
             for m in msgs:
                 pubs[k].publish(m)

@@ -17,7 +17,9 @@ Message <-> numpy converters are ROS-free and live in ``sil_common.msg_convert``
 from __future__ import annotations
 
 import dataclasses
+import faulthandler
 import os
+import signal
 import sys
 import typing
 
@@ -369,6 +371,14 @@ def run_node(node_cls, args=None, executor: str | None = None, **node_kwargs) ->
     """Init rclpy, build ``node_cls(**node_kwargs)``, spin until SIGINT / SIGTERM / shutdown,
     clean up, and return the process exit code: 0 on a signal or a clean stop, 2 for a bad
     config (NodeConfigError), 1 for any other error (logged with its traceback)."""
+    # rclpy's own SIGINT handler shuts the context down (spin then raises
+    # ExternalShutdownException) and then chains to the Python handler found at init. Python's
+    # default raises KeyboardInterrupt at whatever bytecode runs next, even inside a __del__,
+    # where it is printed as an ignored exception with a traceback (seen in CI). A no-op handler
+    # installed first leaves the shutdown to rclpy alone.
+    signal.signal(signal.SIGINT, lambda *_: None)
+    # `kill -USR1 <pid>` prints every thread's stack: how a node that hangs is debugged.
+    faulthandler.register(signal.SIGUSR1, all_threads=True)
     rclpy.init(args=sys.argv if args is None else args)
     node, code = None, 0
     prof = _start_profile()
