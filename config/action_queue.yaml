@@ -2,4 +2,10 @@ action_queue:
   ros__parameters:
     rule: paper
     min_repeats: 2
-    max_length: 16
+    # Only the newest change of prediction waits (symbol_predictor/action_queue.py): with the
+    # paper's unbounded queue, 10-16 stale symbols piled up behind one long primitive and ran
+    # afterwards, out of date (ablation row queue_fifo: max_length 16).
+    max_length: 1
+    retry_failed: true
+    recover_home: true      # a failed primitive is retried from home (`#` first)
+    max_retries: 3          # ... at most 3 times in a row per symbol

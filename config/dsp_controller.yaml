@@ -12,3 +12,8 @@ dsp_controller:
     # Perception sees a held cup partly hidden by the hand, 5-9 cm off its grasp point while it
     # is firmly held (false "grasp lost" on D in closed loop); a dropped object lands farther.
     controller.lost_distance: 0.15
+    # The cabinet opening's plane (x, panda_link0; sim_bridge.assets.CAB_FRONT). Unset, the
+    # controller skips every "enter" phase (come level in front of the opening first) and
+    # reaches for an object inside straight through the cabinet's side/roof: the closed loop's
+    # H/G/B reach stalls (failed_no_progress 0.19 m short) came from this.
+    controller.cabinet_front_x: 0.60

@@ -126,6 +126,8 @@ def build_rows(cfg: EvalConfig, suites, models: Path, scenarios: Path,
         # Our two closed-loop rules off, one at a time: the paper's queue exactly (a failed
         # primitive is not retried), and the predictor free to repeat the action just done.
         "queue_no_retry": {"args": ("-p", "action_queue.retry_failed:=false")},
+        "queue_no_home": {"args": ("-p", "action_queue.recover_home:=false")},
+        "queue_fifo": {"args": ("-p", "action_queue.max_length:=16")},
         "no_completed_mask": {"args": ("-p", "symbol_predictor.mask_completed:=false")},
     }
     rows = []

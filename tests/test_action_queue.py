@@ -58,7 +58,7 @@ def test_unknown_symbol_is_rejected():
 
 
 def test_a_failed_primitive_lets_the_same_prediction_queue_again():
-    q = ActionQueue()
+    q = ActionQueue(QueueConfig(recover_home=False))
     assert q.offer("H") and q.pop() == "H"
     assert not q.offer("H")                       # the paper's rule: no change, no push
     assert q.primitive_failed() and q.retries == 1
@@ -67,3 +67,26 @@ def test_a_failed_primitive_lets_the_same_prediction_queue_again():
     strict = ActionQueue(QueueConfig(retry_failed=False))
     assert strict.offer("H") and strict.pop() == "H"
     assert not strict.primitive_failed() and not strict.offer("H")
+
+
+def test_a_failure_is_retried_from_home_and_only_so_often():
+    q = ActionQueue(QueueConfig(max_length=1, max_retries=2))
+    assert q.offer("H") and q.pop() == "H"
+    q.offer("B")                                   # pending while H runs
+    assert q.primitive_failed("H") and q.pending == ("#",) and q.recoveries == 1
+    assert q.pop() == "#" and q.offer("H") and q.pop() == "H"
+    assert q.primitive_failed("H")                 # the second failure in a row
+    q.pop()
+    assert q.offer("H") and q.pop() == "H"
+    assert not q.primitive_failed("H") and q.gave_up == ["H"] and q.pending == ()
+    assert not q.offer("H")                        # no retry: waits for a change
+    q.primitive_done("H")                          # a success ends the streak
+    assert q.primitive_failed("H") and q.pending == ("#",)
+    q.pop()
+    assert q.primitive_failed("#") and q.pending == ()     # no home after a failed home
+
+
+def test_the_newest_change_replaces_what_waits():
+    q = ActionQueue(QueueConfig(max_length=1))
+    feed(q, "GAHB")
+    assert q.pending == ("B",) and q.dropped == 3

@@ -16,7 +16,23 @@ Push rules (``QueueConfig.rule``):
 After a failed primitive (``QueueConfig.retry_failed``, on by default; the paper does not say
 what happens then) the queue forgets the last symbol pushed, so the predictor's current symbol is
 queued again: a missed grasp is retried as soon as the images still ask for it, instead of
-waiting for the prediction to change. Off, the queue is the paper's rule exactly.
+waiting for the prediction to change. Off, the queue is the paper's rule exactly. Two rules
+shape that retry:
+
+* ``recover_home``: the retry starts from home. Whatever was pending is dropped and ``#`` runs
+  first: a primitive that stalled left the arm where it could not go on (an elbow against the
+  cabinet, a hand hiding its target from the camera), and starting the same DS from there
+  stalls the same way. Home is a known-clear posture with the scene in full view, and what to
+  do next is predicted again from there. A failed ``#`` is not followed by another.
+* ``max_retries``: after this many failures of one symbol in a row (counted by the controller's
+  own outcomes; a success of that symbol resets it) that symbol is no longer retried: the
+  queue logs that it gave up and waits for the prediction to change, instead of cycling a
+  primitive that cannot succeed until the episode's time runs out.
+
+``max_length`` bounds what is pending; beyond it the OLDEST entries are dropped. With 1 (the
+shipped config/action_queue.yaml) the queue holds only the newest change of prediction: while a
+long primitive runs, the predictor's changes of mind do not pile up to be executed later, out of
+date, one after another (ablation row ``queue_fifo``: the paper's unbounded first-in first-out).
 
 ``_`` (no action) is never queued: it resets nothing and asks the controller for nothing, but it
 does count as a change, so ``H _ H`` pushes ``H`` twice (the scene asked for it again).
@@ -26,7 +42,7 @@ from __future__ import annotations
 from collections import deque
 from dataclasses import dataclass, field
 
-from sil_common.contract import MANIP_TABLE, NO_ACTION, SymbolTable
+from sil_common.contract import MANIP_TABLE, NO_ACTION, TERMINAL, SymbolTable
 
 RULES = ("paper", "debounce")
 
@@ -37,6 +53,8 @@ class QueueConfig:
     min_repeats: int = 2       # used by the debounce rule only
     max_length: int = 16       # oldest entries are dropped beyond this (and counted)
     retry_failed: bool = True  # a failed primitive lets the current prediction be queued again
+    recover_home: bool = True  # ... after `#` has taken the arm home (with retry_failed only)
+    max_retries: int = 3       # failures of one symbol in a row before it is no longer retried
 
     def __post_init__(self) -> None:
         if self.rule not in RULES:
@@ -45,6 +63,8 @@ class QueueConfig:
             raise ValueError(f"QueueConfig.min_repeats must be >= 1, got {self.min_repeats}")
         if self.max_length < 1:
             raise ValueError(f"QueueConfig.max_length must be >= 1, got {self.max_length}")
+        if self.max_retries < 0:
+            raise ValueError(f"QueueConfig.max_retries must be >= 0, got {self.max_retries}")
 
 
 @dataclass
@@ -60,6 +80,9 @@ class ActionQueue:
         self.pushed: list[str] = []            # history of queued symbols, for summaries
         self.dropped = 0
         self.retries = 0
+        self.recoveries = 0
+        self.gave_up: list[str] = []           # symbols no longer retried
+        self._fail_streak: tuple[str | None, int] = (None, 0)
 
     def offer(self, symbol: str) -> bool:
         """Offer one prediction; returns True when it was queued. Unknown symbols raise."""
@@ -88,15 +111,33 @@ class ActionQueue:
         self.pushed.append(symbol)
         self._last_pushed = symbol
 
-    def primitive_failed(self) -> bool:
-        """The controller's current action failed: with ``retry_failed`` the next prediction
-        counts as new even if it repeats the last one pushed. Returns whether it applied."""
+    def primitive_failed(self, symbol: str | None = None) -> bool:
+        """The controller's action ``symbol`` failed: with ``retry_failed`` the next prediction
+        counts as new even if it repeats the last one pushed, after ``#`` when
+        ``recover_home`` (module docstring). Returns whether a retry was allowed."""
         if not self.config.retry_failed:
+            return False
+        last, n = self._fail_streak
+        n = n + 1 if symbol == last else 1
+        self._fail_streak = (symbol, n)
+        if symbol is not None and n > self.config.max_retries:
+            if symbol not in self.gave_up:
+                self.gave_up.append(symbol)
             return False
         self._last_pushed = self._candidate = None
         self._repeats = 0
         self.retries += 1
+        if self.config.recover_home and symbol != TERMINAL:
+            self._queue.clear()
+            self._queue.append(TERMINAL)
+            self.pushed.append(TERMINAL)
+            self.recoveries += 1
         return True
+
+    def primitive_done(self, symbol: str | None) -> None:
+        """The controller finished ``symbol``: its failure streak ends."""
+        if symbol == self._fail_streak[0]:
+            self._fail_streak = (None, 0)
 
     def pop(self) -> str | None:
         """The next action for the controller, or None when nothing is queued."""

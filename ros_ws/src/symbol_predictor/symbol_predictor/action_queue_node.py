@@ -86,12 +86,20 @@ class ActionQueueNode(Node):
             self.log.warn("controller_state", f"dropped {e}")
             return
         key = (st.symbol, st.executed)
+        if st.status == "done":
+            self.queue.primitive_done(st.symbol)
         # The state repeats at 20 Hz: act once per failed action.
         if st.failed and key != self._failed_key:
             self._failed_key = key
-            if self.queue.primitive_failed():
-                self.get_logger().info(f"{key[0]} failed: the next prediction may queue it again")
-                self.publish_state()
+            if self.queue.primitive_failed(st.symbol):
+                home = " after # (home)" if self.queue.config.recover_home else ""
+                self.get_logger().info(f"{key[0]} failed: the next prediction may queue it "
+                                       f"again{home}")
+            elif st.symbol in self.queue.gave_up:
+                self.get_logger().warning(
+                    f"{key[0]} failed {self.queue.config.max_retries + 1} times in a row: gave "
+                    f"up retrying it (it runs again only when the prediction changes to it)")
+            self.publish_state()
 
     def on_next(self, request, response):
         symbol = self.queue.pop()
@@ -112,7 +120,8 @@ class ActionQueueNode(Node):
             "pending": list(self.queue.pending), "last_prediction": self.last_prediction,
             "prediction_stamp_ns": self.last_stamp_ns, "pushed": self.queue.pushed[-50:],
             "popped": self.popped[-50:], "dropped": self.queue.dropped,
-            "retries": self.queue.retries})))
+            "retries": self.queue.retries, "recoveries": self.queue.recoveries,
+            "gave_up": self.queue.gave_up})))
         self.diag.set_value("pending", "".join(self.queue.pending) or "-")
 
 
