@@ -130,6 +130,9 @@ def build_rows(cfg: EvalConfig, suites, models: Path, scenarios: Path,
         "queue_fifo": {"args": ("-p", "action_queue.max_length:=16")},
         "no_completed_mask": {"args": ("-p", "symbol_predictor.mask_completed:=false")},
     }
+    # Perception reports the manipulation objects unless told otherwise (its config); the block
+    # primitives target the blocks ("no recent pose of 'block_yellow'").
+    blocks = "[" + ",".join(contract.BLOCK_OBJECTS) + "]"
     rows = []
     for suite in suites:
         if suite == "main":
@@ -139,6 +142,11 @@ def build_rows(cfg: EvalConfig, suites, models: Path, scenarios: Path,
                 rows += [row("ablation", name, t, v.get("predictor") and
                              models / t / f"{v['predictor']}.pt", args=v.get("args", ()))
                          for t in cfg.tasks]
+            # BLOCKS with only the last completed block masked (run_episode masks every one)
+            rows.append(row("ablation", "blocks_mask_last", "BLOCKS",
+                            models / "BLOCKS" / f"{cfg.blocks_model}.pt",
+                            args=("-p", f"perception.objects:={blocks}",
+                                  "-p", "symbol_predictor.mask_all_done:=false")))
         elif suite == "multi":
             rows += [row("multi", "multi_seq2seq_sl20", t, models / "MULTI" / f"{MAIN_ROW}.pt")
                      for t in cfg.tasks]
@@ -147,9 +155,6 @@ def build_rows(cfg: EvalConfig, suites, models: Path, scenarios: Path,
             rows += [row("wrong", f"forced_{w}", t, scale=cfg.extra_time, forced=w,
                          args=("--force", w)) for t in cfg.tasks]
         elif suite == "blocks":
-            # Perception reports the manipulation objects unless told otherwise (its config);
-            # the block primitives target the blocks ("no recent pose of 'block_yellow'").
-            blocks = "[" + ",".join(contract.BLOCK_OBJECTS) + "]"
             rows.append(row("blocks", cfg.blocks_model, "BLOCKS",
                             models / "BLOCKS" / f"{cfg.blocks_model}.pt",
                             args=("-p", f"perception.objects:={blocks}")))

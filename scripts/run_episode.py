@@ -81,6 +81,11 @@ def parse(argv=None):
     if a.task == "BLOCKS" and not any(x.startswith("perception.objects:=") for x in a.param):
         blocks = ",".join(f"block_{c}" for c in contract.BLOCK_COLOURS.values())
         a.param.append(f"perception.objects:=[{blocks}]")
+    # Each block is placed once: the predictor masks every block already done (not only the
+    # last), which stopped it re-placing finished blocks (docs/evaluation.md).
+    if a.task == "BLOCKS" and not any(x.startswith("symbol_predictor.mask_all_done:=")
+                                      for x in a.param):
+        a.param.append("symbol_predictor.mask_all_done:=true")
     need = [a.embedding, a.predictor] + ([f"{a.models}/primitives"] if a.primitives == "learned"
                                          else [])
     missing = [p for p in need if not Path(p).exists()]

@@ -52,9 +52,9 @@ class StreamingPredictor:
         """emb: (B, E) embeddings of the newest frame -> (B,) symbol indices for the next frame
         (after the flicker filter when configured; ``self.probs`` keeps the raw probabilities).
 
-        ``exclude``: (B,) symbol index per stream that must not be predicted (-1: none), e.g.
-        the action the robot has just completed (see ``symbol_predictor_node``). The masked
-        choice is also what the decoder reads next, as any own prediction."""
+        ``exclude``: (B,) or (B, K) symbol indices per stream that must not be predicted (-1:
+        none), e.g. the action the robot has just completed (see ``symbol_predictor_node``).
+        The masked choice is also what the decoder reads next, as any own prediction."""
         e = torch.as_tensor(np.asarray(emb, dtype=np.float32)).reshape(self.batch, -1)
         if e.shape[1] != self.cfg.embed_dim:
             raise ValueError(f"expected {self.cfg.embed_dim}-d embeddings, got {tuple(e.shape)}")
@@ -70,12 +70,14 @@ class StreamingPredictor:
         self.probs = torch.softmax(logits, dim=-1).numpy()
         probs = self.probs
         if exclude is not None:
-            ex = np.asarray(exclude).reshape(self.batch)
-            rows = np.flatnonzero(ex >= 0)
+            ex = np.asarray(exclude).reshape(self.batch, -1)
+            rows, cols = np.nonzero(ex >= 0)
             if len(rows):
-                probs = probs.copy()
-                probs[rows, ex[rows]] = 0.0
-                probs /= probs.sum(1, keepdims=True)
+                masked = probs.copy()
+                masked[rows, ex[rows, cols]] = 0.0
+                total = masked.sum(1, keepdims=True)
+                # a stream with every symbol excluded keeps its unmasked prediction
+                probs = np.where(total > 0, masked / np.maximum(total, 1e-30), probs)
         self.next_raw = torch.as_tensor(probs.argmax(1))
         return self.flicker.step(probs) if self.flicker else self.next_raw.numpy().copy()
 

@@ -44,6 +44,10 @@ class PredictorNodeConfig:
     # the action's last frames: the model may keep predicting it and the loop stalls. With this
     # on, an action the controller reports done is not predicted again until another starts.
     mask_completed: bool = True
+    # ... and every action done so far in the episode, not only the last one: for BLOCKS, where
+    # each block is placed once (run_episode turns it on there). The manipulation tasks keep it
+    # off: a person may undo an action (ball put back), which must then be done again.
+    mask_all_done: bool = False
 
     def __post_init__(self) -> None:
         contract.task_spec(self.task)
@@ -89,6 +93,7 @@ class SymbolPredictorNode(Node):
         contract_subscription(self, "embedding", self.on_embedding)
         contract_subscription(self, "controller_state", self.on_controller_state)
         self._completed = -1        # symbol index the controller last finished (-1: none)
+        self._done: set[int] = set()  # every symbol index finished in this episode
         self._last_ns, self._last_slot = -1, None
         self.get_logger().info(f"symbol_predictor: {self.cfg.model_path} (task {self.cfg.task}, "
                                f"SL {model.cfg.window}, flicker {self.cfg.flicker()})")
@@ -102,6 +107,7 @@ class SymbolPredictorNode(Node):
             return
         if st.status == "done" and st.symbol not in (contract.TERMINAL, None):
             self._completed = index
+            self._done.add(index)
         elif st.status == "running" and index != self._completed:
             self._completed = -1
 
@@ -120,11 +126,15 @@ class SymbolPredictorNode(Node):
                 self.get_logger().info("stamps went back in time: predictor reset")
                 self.sp.reset()
                 self._last_slot, self._completed = None, -1
+                self._done.clear()
             else:
                 return                      # a duplicate frame
         self._last_ns = ns
         self.diag.input(msg.header.stamp)
-        exclude = np.array([self._completed if self.cfg.mask_completed else -1])
+        masked = {self._completed} if self.cfg.mask_completed else set()
+        if self.cfg.mask_all_done:
+            masked |= self._done
+        exclude = np.array([sorted(masked - {-1}) or [-1]])
         index = int(self.sp.step(emb[None], exclude)[0])
         slot = int(ns * 1e-9 * self.cfg.publish_hz)
         if slot == self._last_slot or index < 0:    # index -1: flicker filter has no symbol yet
