@@ -66,6 +66,46 @@ def test_tiny_training_really_lowers_the_loss():
     assert after < 0.5 and after < before - 0.3
 
 
+def test_decoder_fed_the_filtered_symbols():
+    torch.manual_seed(0)
+    model = build("seq2seq", n_symbols=4, hidden=8, window=4).eval()
+    emb = [np.random.default_rng(1).normal(size=(12, 16)).astype(np.float32)]
+    assert np.array_equal(train.predict_filtered(model, emb, None, FlickerConfig(0.5, 3))[0],
+                          predict_episodes(model, emb, None, FlickerConfig(0.5, 3))[0])
+    # A threshold nothing reaches: the first symbol is held, and the decoder reads only it
+    # (and BOS), never its raw arg-max.
+    never = FlickerConfig(threshold=1.0, min_len=1, feed_decoder=True)
+    sp = train._FedPredictor(model, 1, None, never)
+    out = [int(sp.step(e[None])[0]) for e in emb[0]]
+    assert len(set(out)) == 1 and set(sp.sym[0].tolist()) <= {out[0], model.cfg.bos}
+    assert train.predict_filtered(model, emb, None, never)[0].tolist() == out[:-1]
+    # Still causal: other future frames leave every earlier prediction unchanged.
+    fed = FlickerConfig(0.4, 1, True)
+    other = emb[0].copy()
+    other[7:] += 3.0
+    a, b = train.predict_filtered(model, [emb[0], other], None, fed)
+    assert np.array_equal(a[:7], b[:7])
+    with pytest.raises(ValueError, match="feed_decoder"):
+        FlickerConfig(feed_decoder=1)
+
+
+def test_budgets_and_job_plan():
+    cfg = train.TrainConfig()
+    jobs = train.plan_jobs(cfg)
+    # 5 tasks x 3 SL x 3 kinds, 2 more headline seeds, multi-task at 3 SL; defaults first.
+    assert len(jobs) == 45 + 2 + 3
+    assert [j[0] for j in jobs[:6]] == ["MULTI", "ABCDEF", "BLOCKS", "ABCD", "ABC", "C"]
+    assert all(j[1:3] == ("seq2seq", 20) for j in jobs[:8])
+    assert cfg.fit_for("attn_lstm", 30).max_steps_per_epoch == train.SEQ_BUDGET[
+        "attn_lstm_sl30"][1]
+    assert cfg.fit_for("seq2seq", 20) == cfg.seq          # the shipped models' budget
+    assert train.TrainConfig(seq_budget={}).fit_for("tcn", 30) == cfg.seq
+    with pytest.raises(ValueError, match="seq_budget"):
+        train.TrainConfig(seq_budget={"gru_sl30": (8, 27)})
+    with pytest.raises(ValueError, match="seq_budget"):
+        train.TrainConfig(seq_budget={"tcn_sl30": (0, 27)})
+
+
 def test_fit_config_validation():
     with pytest.raises(ValueError, match="epochs"):
         train.FitConfig(epochs=0)
@@ -122,6 +162,23 @@ def test_train_all_then_offline_eval_end_to_end(tmp_path):
     line = eval_offline.headline(res)
     assert line["cells_total"] == 0 and line["abcdef_sl20_symbol_error"] is None
     json.dumps(line)
+
+    # The cost projection covers every planned model and stage; checkpoints carry CPU seconds.
+    est = train.estimate_cost(ds, tmp_path / "models", cfg, tmp_path / "cache", probe=1)
+    assert set(est["models"]) == {"C/seq2seq_sl4", "ABC/seq2seq_sl4", "MULTI/seq2seq_sl4"}
+    assert all(v > 0 for c in est["models"].values() for v in c.values())
+    assert set(est["stages"]) == {"cnn_manip", "embed_manip", "sequence_models"}
+    assert est["total_cpu_s"] == pytest.approx(sum(est["stages"].values()))
+    assert set(meta["cpu_s"]) == {"fit_cpu_s", "val_cpu_s", "test_cpu_s", "total_cpu_s"}
+    # Filter tuning reads the validation split only and picks the best mean score.
+    grid = (FlickerConfig(0.5, 3), FlickerConfig(0.9, 1, True))
+    tune = eval_offline.tune_filter(ds, tmp_path / "models", tmp_path / "cache", grid, window=4)
+    assert {r["task"] for r in tune["rows"]} == {"C", "ABC"} and tune["split"] == "val"
+    assert tune["best_mean_score"] == min(list(tune["mean_score"].values())[1:])
+    fed = eval_offline.evaluate_all(ds, tmp_path / "models", grid[1], tmp_path / "cache")
+    assert fed["flicker"]["feed_decoder"] is True
+    assert fed["cells"]["C"]["seq2seq"]["raw"][4]["edit_distance"] == \
+        c["seq2seq"]["raw"][4]["edit_distance"]
 
     # A data set of another seed was never trained on: every split of it is scored.
     assert eval_offline.splits_for(ds, tmp_path / "models", "auto") == ("test",)

@@ -14,6 +14,7 @@ import json
 import re
 import sys
 import time
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -150,10 +151,53 @@ def evaluate_all(dataset, models: Path, flicker: FlickerConfig, cache: Path | No
     if timing_ref is not None:
         res["timing"] = _timing(cnns[domain_of(timing_ref.task)], load_checkpoint(head)[0],
                                 timing_ref.load_rgb()[:30])
-    res["flicker"] = {"threshold": flicker.threshold, "min_len": flicker.min_len}
+    res["flicker"] = asdict(flicker)
     res["test_episodes"] = {t: len(e) for t, e in test_eps.items()}
     res["splits"] = list(splits)
     return res
+
+
+#: Flicker-filter settings tried by ``tune_filter`` (FlickerConfig's defaults come from it).
+TUNE_GRID = (FlickerConfig(0.5, 3),) + tuple(FlickerConfig(t, n, True) for n in (1, 3)
+                                             for t in (0.5, 0.8, 0.9, 0.95, 0.98))
+
+
+#: The `+filter` rows' setting: the best of TUNE_GRID on the validation split of full-seed0
+#: (`eval_offline --data data/full-seed0 --tune-filter`; results/offline/full-seed0/
+#: filter_tuning.md): mean score 0.147 against 0.363 raw.
+TUNED_FILTER = FlickerConfig(threshold=0.95, min_len=1, feed_decoder=True)
+
+
+def tune_filter(dataset, models: Path, cache: Path | None, grid=TUNE_GRID,
+                window: int = HEADLINE[1]) -> dict:
+    """Score each flicker-filter setting on the VALIDATION split with the shipped model of every
+    task (seq2seq, SL ``window``); the best is the one with the lowest mean over tasks of symbol error +
+    structure error + edit distance. The test split is never read."""
+    models = Path(models)
+    rows, cnns = [], {}
+    for task in TABLE_TASKS:
+        path = models / task / f"seq2seq_sl{window}.pt"
+        if not path.is_file():
+            continue
+        dom = domain_of(task)
+        if dom not in cnns:
+            cnns[dom] = load_checkpoint(models / f"embedding_{dom}.pt", "embedding")[0]
+        eps = embed_episodes(cnns[dom], episodes_of(dataset, "val", [task]), DOMAINS[dom], cache,
+                             f"embed {task}/val")
+        model, _ = load_checkpoint(path, "seq2seq")
+        for fc in (None,) + tuple(grid):
+            m = stream_metrics(model, eps, symbol_table_for(task), None, fc)
+            rows.append({"task": task, "filter": None if fc is None else asdict(fc),
+                         **{k: m[k] for k in PAPER_METRICS},
+                         "score": sum(m[k] for k in PAPER_METRICS)})
+    if not rows:
+        raise FileNotFoundError(f"no {models}/<TASK>/seq2seq_sl{window}.pt to tune on")
+    keys = [None] + [asdict(fc) for fc in grid]
+    mean = [float(np.mean([r["score"] for r in rows if r["filter"] == k])) for k in keys]
+    best = int(np.argmin(mean[1:])) + 1
+    return {"rows": rows, "mean_score": dict(zip(map(json.dumps, keys), mean)),
+            "best": keys[best], "best_mean_score": mean[best], "raw_mean_score": mean[0],
+            "split": "val"}
 
 
 def splits_for(dataset, models: Path, choice: str) -> tuple[str, ...]:
@@ -199,7 +243,10 @@ def render_markdown(res: dict, title: str) -> str:
         f"{ROW_NAME[t]} {n}" for t, n in res.get("test_episodes", {}).items()))
     f = res["flicker"]
     L += [f"- `+filter`: flicker filter, threshold {f['threshold']}, min segment "
-          f"{f['min_len']} frames (causal)", ""]
+          f"{f['min_len']} frames (causal)" + (
+              "; the seq2seq decoder reads the filtered symbols" if f.get("feed_decoder")
+              else "") + ("; chosen on the validation split (filter_tuning.md)"
+                          if f == asdict(TUNED_FILTER) else ""), ""]
     head = ("| Method | Task | " + " | ".join(f"{m} SL{sl}" for m in ("Symbol", "Structure", "Edit")
                                             for sl in (10, 20, 30)) + " |")
     L += [head, "|" + "---|" * 11]
@@ -266,14 +313,43 @@ def headline(res: dict) -> dict:
     return line
 
 
+def _print_tuning(tune: dict, out: Path) -> int:
+    L = ["# Flicker-filter tuning on the validation split (seq2seq SL20, shipped models)", "",
+         "Score = symbol error + structure error + edit distance (fractions); per task, then "
+         "the mean. `feed`: the decoder reads the emitted symbol.", "",
+         "| filter | " + " | ".join(TABLE_TASKS) + " | mean |", "|" + "---|" * 7]
+    for key, mean in tune["mean_score"].items():
+        per = {r["task"]: r["score"] for r in tune["rows"] if json.dumps(r["filter"]) == key}
+        f = json.loads(key)
+        name = "raw" if f is None else (f"thr {f['threshold']}, min {f['min_len']}" +
+                                        (", feed" if f["feed_decoder"] else ""))
+        L.append(f"| {name} | " + " | ".join(f"{per[t]:.3f}" if t in per else "-"
+                                              for t in TABLE_TASKS) + f" | {mean:.3f} |")
+    L += ["", f"Best: {tune['best']} (mean {tune['best_mean_score']:.3f}; raw "
+          f"{tune['raw_mean_score']:.3f})", ""]
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "filter_tuning.md").write_text("\n".join(L))
+    save_json(out / "filter_tuning.json", tune)
+    print("\n".join(L))
+    print(json.dumps({"best_filter": tune["best"], "best_mean_score": tune["best_mean_score"],
+                      "raw_mean_score": tune["raw_mean_score"]}))
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--data", required=True)
     ap.add_argument("--models", default="models")
     ap.add_argument("--out", default="results/offline")
     ap.add_argument("--cache", default="runs/cache/embeddings")
-    ap.add_argument("--flicker-threshold", type=float, default=FlickerConfig.threshold)
-    ap.add_argument("--flicker-min-len", type=int, default=FlickerConfig.min_len)
+    ap.add_argument("--flicker-threshold", type=float, default=TUNED_FILTER.threshold)
+    ap.add_argument("--flicker-min-len", type=int, default=TUNED_FILTER.min_len)
+    ap.add_argument("--flicker-feed", action=argparse.BooleanOptionalAction,
+                    default=TUNED_FILTER.feed_decoder,
+                    help="the seq2seq decoder reads the filtered symbols (FlickerConfig)")
+    ap.add_argument("--tune-filter", action="store_true",
+                    help="score the flicker-filter grid on the val split of --data (the "
+                         "models' training data set) and print the best setting")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--splits", default="auto",
                     help="comma-separated splits to score, or auto: the test split of the "
@@ -283,8 +359,11 @@ def main(argv=None) -> int:
     from sil_common.dataset import Dataset
     try:
         ds = Dataset(a.data)
+        if a.tune_filter:
+            return _print_tuning(tune_filter(ds, Path(a.models), Path(a.cache) if a.cache
+                                             else None), Path(a.out) / Path(a.data).resolve().name)
         res = evaluate_all(ds, Path(a.models), FlickerConfig(a.flicker_threshold,
-                                                             a.flicker_min_len),
+                                                             a.flicker_min_len, a.flicker_feed),
                            Path(a.cache) if a.cache else None,
                            splits_for(ds, Path(a.models), a.splits))
     except (ValueError, FileNotFoundError) as e:

@@ -16,8 +16,17 @@ import numpy as np
 class FlickerConfig:
     threshold: float = 0.5
     min_len: int = 3
+    # The seq2seq decoder reads the emitted (filtered) symbol instead of its raw arg-max
+    # (train.predict_filtered). Why: the decoder copies its own history, so a raw first guess
+    # (the demonstrator draws the first action at random) locks in for ~3 s while the images
+    # show the other action; holding the previous symbol until the model is sure keeps the
+    # guess out of the decoder, too.
+    feed_decoder: bool = False
 
     def __post_init__(self) -> None:
+        if not isinstance(self.feed_decoder, bool):
+            raise ValueError(f"FlickerConfig.feed_decoder must be a bool, got "
+                             f"{self.feed_decoder!r}")
         if not 0.0 <= self.threshold <= 1.0:
             raise ValueError(f"FlickerConfig.threshold must be in [0, 1], got {self.threshold!r}")
         if not isinstance(self.min_len, int) or self.min_len < 1:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
 import time
 from dataclasses import asdict, dataclass, field, replace
@@ -28,9 +29,15 @@ from .checkpoint import load_checkpoint, save_checkpoint
 from .data import DOMAINS, Episode, Windows, domain_of, embed_episodes, episodes_of, \
     frame_accuracy, frame_samples, next_action_targets, save_json
 from .models import SEQ_KINDS, EmbeddingConfig, EmbeddingNet, build, resize_frames
-from .streaming import predict_episodes
+from .streaming import StreamingPredictor, predict_episodes
 
 HEADLINE = ("ABCDEF", 20)
+#: Per (kind, SL) budgets (epochs, max_steps_per_epoch) of TrainConfig.seq_budget; the others use
+#: FitConfig's (8 x 40, what the shipped SL20 models had). SL30: 27 batches per epoch give as
+#: many scored window positions (27 x 30) as SL20's 40 x 20, and cut the step cost that grows
+#: with SL (x1.2 seq2seq, x1.8 attention LSTM over SL20); `make train` then projects to
+#: ~100 CPU-min (`train --estimate`, docs/models.md).
+SEQ_BUDGET: dict[str, tuple[int, int]] = {f"{k}_sl30": (8, 27) for k in SEQ_KINDS}
 MULTI = "MULTI"
 NEXT_SUFFIX = "_next"
 
@@ -90,8 +97,26 @@ class TrainConfig:
     # labels; their files and the summary get NEXT_SUFFIX, so they never replace the Table 1
     # models. For robots driven by IMU-labelled tasks (BLOCKS).
     next_action_targets: bool = False
+    # Optimisation budget per sequence model: "<kind>_sl<SL>" -> (epochs, max_steps_per_epoch)
+    # replacing those of `seq`; models without an entry use `seq`. See SEQ_BUDGET.
+    seq_budget: dict = field(default_factory=lambda: dict(SEQ_BUDGET))
+
+    def fit_for(self, kind: str, window: int) -> FitConfig:
+        """The FitConfig a sequence model of this kind and SL is trained with."""
+        budget = self.seq_budget.get(f"{kind}_sl{window}")
+        return replace(self.seq, epochs=budget[0], max_steps_per_epoch=budget[1]) if budget \
+            else self.seq
 
     def __post_init__(self) -> None:
+        for key, val in self.seq_budget.items():
+            ok = re.fullmatch(r"(\w+?)_sl(\d+)", str(key))
+            if not ok or ok[1] not in SEQ_KINDS:
+                raise ValueError(f"TrainConfig.seq_budget: key {key!r} is not '<kind>_sl<SL>' "
+                                 f"with kind in {SEQ_KINDS}")
+            if (len(val) != 2 or not all(isinstance(v, int) for v in val) or val[0] < 1
+                    or val[1] < 0):
+                raise ValueError(f"TrainConfig.seq_budget[{key!r}] must be (epochs >= 1, "
+                                 f"max_steps_per_epoch >= 0), got {val!r}")
         object.__setattr__(self, "tasks", tuple(self.tasks))
         object.__setattr__(self, "windows", tuple(int(w) for w in self.windows))
         object.__setattr__(self, "kinds", tuple(self.kinds))
@@ -145,10 +170,12 @@ def train_loop(model, n: int, loss_fn, val_fn, cfg: FitConfig, desc: str, val_fr
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, cfg.lr, total_steps=steps * cfg.epochs,
                                                 pct_start=0.15)
-    hist = {"loss": [], "val_score": []}
+    # CPU seconds of this process (load-independent, unlike wall time on shared cores).
+    hist = {"loss": [], "val_score": [], "fit_cpu_s": 0.0, "val_cpu_s": 0.0}
     best, best_state = float("inf"), None
     bar = tqdm(total=cfg.epochs, desc=desc, unit="ep", leave=False)
     for epoch in range(1, cfg.epochs + 1):
+        c0 = time.process_time()
         model.train()
         perm = torch.randperm(n, generator=gen)
         total = 0.0
@@ -161,7 +188,10 @@ def train_loop(model, n: int, loss_fn, val_fn, cfg: FitConfig, desc: str, val_fr
             sched.step()
             total += float(loss.detach())
         model.eval()
+        c1 = time.process_time()
         score = float(val_fn()) if epoch >= min(val_from, cfg.epochs) else float("nan")
+        hist["fit_cpu_s"] += c1 - c0
+        hist["val_cpu_s"] += time.process_time() - c1
         hist["loss"].append(total / steps)
         hist["val_score"].append(score)
         bar.update()
@@ -196,10 +226,36 @@ def fit_cnn(cnn: EmbeddingNet, train_xy, val_xy, cfg: FitConfig, desc: str = "cn
     return train_loop(cnn, len(x), loss_fn, val_fn, cfg, desc)
 
 
+class _FedPredictor(StreamingPredictor):
+    """StreamingPredictor whose decoder reads the symbols it emits (FlickerConfig.feed_decoder)."""
+
+    def step(self, emb, exclude=None):
+        out = super().step(emb, exclude)
+        self.next_raw = torch.as_tensor(out)
+        return out
+
+
+def predict_filtered(model, embeddings: list[np.ndarray], tasks=None, flicker=None
+                     ) -> list[np.ndarray]:
+    """streaming.predict_episodes, honouring FlickerConfig.feed_decoder.
+
+    The streaming module (the ROS node's) has no such option yet; until it has, this loop
+    stands in for predict_episodes when the decoder is fed (same padding, all episodes side
+    by side)."""
+    if not (flicker and flicker.feed_decoder):
+        return predict_episodes(model, embeddings, tasks, flicker)
+    T = max(len(e) for e in embeddings)
+    pad = np.stack([np.concatenate([e, np.repeat(e[-1:], T - len(e), 0)]) for e in embeddings])
+    sp = _FedPredictor(model, len(embeddings), None if tasks is None else np.asarray(tasks),
+                       flicker)
+    preds = np.stack([sp.step(pad[:, t]) for t in range(T - 1)], axis=1)
+    return [p[:len(e) - 1] for p, e in zip(preds, embeddings)]
+
+
 def stream_metrics(model, episodes: list[Episode], table, task_index=None, flicker=None) -> dict:
     """Streaming predictions over whole episodes, scored on frames 1..T-1 (docs/metrics.md)."""
     tasks = None if task_index is None else [task_index[e.task] for e in episodes]
-    preds = predict_episodes(model, [e.emb for e in episodes], tasks, flicker)
+    preds = predict_filtered(model, [e.emb for e in episodes], tasks, flicker)
     return metrics.evaluate([table.decode(p) for p in preds],
                             [table.decode(e.labels[1:]) for e in episodes])
 
@@ -240,19 +296,21 @@ def _fit_embedding(dataset, dom: str, out: Path, cfg: TrainConfig, cache: Path |
     ecfg = EmbeddingConfig(n_classes=len(table), **cfg.embedding)
     torch.manual_seed(cfg.cnn.seed)
     cnn = EmbeddingNet(ecfg)
-    t0 = time.time()
+    t0, c0 = time.time(), time.process_time()
     resize = lambda f: resize_frames(f, ecfg.input_size)  # noqa: E731
     tr = frame_samples(refs["train"], table, resize, cfg.cnn.frame_stride, f"frames {dom}/train")
     va = frame_samples(refs["val"], table, resize, cfg.cnn.frame_stride, f"frames {dom}/val")
     hist = fit_cnn(cnn, tr, va, cfg.cnn, f"cnn {dom}")
     n_train = len(tr[0])
     del tr, va
-    train_s = round(time.time() - t0, 1)
+    train_s, cpu = round(time.time() - t0, 1), {"cnn_cpu_s": time.process_time() - c0}
+    c0 = time.process_time()
     embedded = {sp: embed_episodes(cnn, rs, table, cache, f"embed {dom}/{sp}")
                 for sp, rs in refs.items()}
+    cpu["embed_cpu_s"] = time.process_time() - c0
     meta = {"data": dmeta, "domain": dom, "symbols": "".join(table.symbols),
             "fit": asdict(cfg.cnn), "history": hist, "train_frames": n_train,
-            "train_s": train_s,
+            "train_s": train_s, "cpu_s": {k: round(v, 1) for k, v in cpu.items()},
             "metrics": {"val_frame_accuracy": 1 - float(np.nanmin(hist["val_score"])),
                         "test_frame_accuracy": frame_accuracy(cnn, embedded["test"])}}
     save_checkpoint(out / f"embedding_{dom}.pt", cnn, meta)
@@ -293,22 +351,27 @@ def _fit_sequence_job(args) -> tuple[str, dict, str]:
     torch.manual_seed(seed)
     model = build(kind, n_symbols=len(table), window=w,
                   n_tasks=len(MANIP_TASKS) if group == MULTI else 0, **cfg.seq_model)
-    fcfg = replace(cfg.seq, seed=seed)
-    t0 = time.time()
+    fcfg = replace(cfg.fit_for(kind, w), seed=seed)
+    t0, c0 = time.time(), time.process_time()
     hist = fit_sequence(model, eps["train"], eps["val"], fcfg, table, task_index,
                         f"{group}/{name}")
+    c1 = time.process_time()
     test = {t: stream_metrics(model, [e for e in eps["test"] if e.task == t], table, task_index)
             for t in tasks if any(e.task == t for e in eps["test"])}
+    cpu = {"fit_cpu_s": hist["fit_cpu_s"], "val_cpu_s": hist["val_cpu_s"],
+           "test_cpu_s": time.process_time() - c1, "total_cpu_s": time.process_time() - c0}
     meta = {"data": dmeta, "task": group, "tasks": list(tasks), "symbols":
             "".join(table.symbols), "task_index": task_index, "fit": asdict(fcfg),
             "history": hist, "train_s": round(time.time() - t0, 1), "metrics": test,
+            "cpu_s": {k: round(v, 1) for k, v in cpu.items()},
             "targets": "next_action" if cfg.next_action_targets else "labels"}
     save_checkpoint(out / group / f"{name}.pt", model, meta)
     plot_curves(out / "curves" / f"{group}_{name}.png", f"{group} {name}", hist)
     first = next(iter(test.values()), {})
     line = (f"{group}/{name}: test symbol {first.get('symbol_error', float('nan')):.4f} "
             f"structure {first.get('structure_error', float('nan')):.4f} "
-            f"edit {first.get('edit_distance', float('nan')):.4f} ({meta['train_s']} s)")
+            f"edit {first.get('edit_distance', float('nan')):.4f} ({meta['train_s']} s, "
+            f"{meta['cpu_s']['total_cpu_s']} CPU-s)")
     return f"{group}/{name}", test, line
 
 
@@ -327,6 +390,47 @@ def _pool(jobs: int):
     import multiprocessing as mp
     # fork: workers inherit the embedded episodes instead of pickling them per job.
     return mp.get_context("fork").Pool(jobs, initializer=_worker_init, maxtasksperchild=4)
+
+
+def plan_jobs(cfg: TrainConfig) -> list[tuple]:
+    """Every sequence model of ``cfg`` as (group, kind, window, seed, tasks), in training order:
+    the shipped defaults (seq2seq SL20 per task: what the graph runs) first, then the other
+    headline seeds, then the rest longest first (multi-task, long windows, long tasks), so a run
+    cut short leaves usable models and parallel workers finish together."""
+    todo = []
+    for task in cfg.tasks:
+        for w in cfg.windows:
+            for kind in cfg.kinds:
+                seeds = cfg.headline_seeds if (task, w) == HEADLINE and kind == "seq2seq" \
+                    else cfg.headline_seeds[:1]
+                todo += [(task, kind, w, s, (task,)) for s in seeds]
+    manip = tuple(t for t in cfg.tasks if t in MANIP_TASKS)
+    if cfg.multitask and len(manip) > 1:
+        todo += [(MULTI, "seq2seq", w, cfg.headline_seeds[0], MANIP_TASKS) for w in cfg.windows]
+
+    def priority(j):
+        group, kind, w, seed, tasks = j
+        headline = kind == "seq2seq" and w == HEADLINE[1]
+        return (not (headline and seed == cfg.headline_seeds[0]), not headline,
+                -(len(tasks) * 4 + w / 10 + len(group)))
+    return sorted(todo, key=priority)
+
+
+def _load_embedded(dataset, out: Path, domains, cache: Path | None, embedded: dict | None = None
+                   ) -> dict:
+    """Fill _SPLIT_EPS with every episode's embeddings (from ``embedded``, else the cache, else
+    computed) by the CNNs saved in ``out``; -> domain -> CNN checkpoint meta."""
+    _SPLIT_EPS.clear()
+    metas = {}
+    for dom in domains:
+        cnn, metas[dom] = load_checkpoint(out / f"embedding_{dom}.pt", "embedding")
+        eps = (embedded or {}).get(dom) or {
+            sp: embed_episodes(cnn, rs, DOMAINS[dom], cache, f"embed {dom}/{sp}")
+            for sp, rs in _cnn_refs(dataset, dom).items()}
+        for sp, es in eps.items():
+            for e in es:
+                _SPLIT_EPS.setdefault(e.task, {}).setdefault(sp, []).append(e)
+    return metas
 
 
 def train_all(dataset, out: Path, cfg: TrainConfig = TrainConfig(), cache: Path | None = None,
@@ -353,45 +457,19 @@ def train_all(dataset, out: Path, cfg: TrainConfig = TrainConfig(), cache: Path 
                                           for d in fresh])
     else:
         embedded = {d: _fit_embedding(dataset, d, out, cfg, cache, dmeta) for d in fresh}
-    _SPLIT_EPS.clear()
-    for dom in domains:
-        cnn, meta = load_checkpoint(out / f"embedding_{dom}.pt", "embedding")
+    for dom, meta in _load_embedded(dataset, out, domains, cache, embedded).items():
         summary["models"][f"embedding_{dom}"] = meta["metrics"]
         tqdm.write(f"embedding {dom}: val acc {meta['metrics']['val_frame_accuracy']:.4f} "
                    f"test acc {meta['metrics']['test_frame_accuracy']:.4f} "
                    f"({meta['train_s']} s, {meta['train_frames']} frames)")
-        eps = embedded.get(dom) or {
-            sp: embed_episodes(cnn, rs, DOMAINS[dom], cache, f"embed {dom}/{sp}")
-            for sp, rs in _cnn_refs(dataset, dom).items()}
-        for sp, es in eps.items():
-            for e in es:
-                _SPLIT_EPS.setdefault(e.task, {}).setdefault(sp, []).append(e)
 
-    todo = []   # (group, kind, window, seed, tasks)
-    for task in cfg.tasks:
-        for w in cfg.windows:
-            for kind in cfg.kinds:
-                seeds = cfg.headline_seeds if (task, w) == HEADLINE and kind == "seq2seq" \
-                    else cfg.headline_seeds[:1]
-                todo += [(task, kind, w, s, (task,)) for s in seeds]
-    manip = tuple(t for t in cfg.tasks if t in MANIP_TASKS)
-    if cfg.multitask and len(manip) > 1:
-        todo += [(MULTI, "seq2seq", w, cfg.headline_seeds[0], MANIP_TASKS) for w in cfg.windows]
+    todo = plan_jobs(cfg)
     for job in list(todo):
         path = out / job[0] / f"{_job_name(job, cfg)}.pt"
         if resume and path.is_file():
             summary["models"][f"{job[0]}/{path.stem}"] = load_checkpoint(path, job[1])[1][
                 "metrics"]
             todo.remove(job)
-    # The shipped defaults (seq2seq SL20 per task: what the graph runs) first, then the other
-    # headline seeds, then the rest longest first (multi-task, long windows, long tasks), so a
-    # run cut short leaves usable models and the workers finish together.
-    def priority(j):
-        group, kind, w, seed, tasks = j
-        headline = kind == "seq2seq" and w == HEADLINE[1]
-        return (not (headline and seed == cfg.headline_seeds[0]), not headline,
-                -(len(tasks) * 4 + w / 10 + len(group)))
-    todo.sort(key=priority)
     args = [(job, out, cfg, dmeta) for job in todo]
     bar = tqdm(total=len(todo), desc="sequence models", unit="model")
     if jobs > 1:
@@ -414,6 +492,112 @@ def train_all(dataset, out: Path, cfg: TrainConfig = TrainConfig(), cache: Path 
     return summary
 
 
+def _cpu(fn, *args) -> float:
+    c0 = time.process_time()
+    fn(*args)
+    return time.process_time() - c0
+
+
+def estimate_cost(dataset, out: Path, cfg: TrainConfig = TrainConfig(), cache: Path | None = None,
+                  probe: int = 3) -> dict:
+    """Projected CPU seconds of a fresh ``train_all(dataset, out, cfg)`` (one process, one torch
+    thread), per stage and per sequence model, from short probes on this machine: ``probe``
+    CNN batches and episode decodes, and per (kind, SL) ``probe`` training steps and 30
+    streaming steps at the batch sizes validation and test use. The probes read the CNNs in
+    ``out`` and their cached embeddings; nothing is written."""
+    out = Path(out)
+    domains = sorted({domain_of(t) for t in cfg.tasks})
+    _load_embedded(dataset, out, domains, cache)
+    res: dict = {"stages": {}, "models": {}}
+    for dom in domains:
+        cnn, _ = load_checkpoint(out / f"embedding_{dom}.pt", "embedding")
+        refs = _cnn_refs(dataset, dom)
+        frames = {sp: sum(r.length for r in rs) for sp, rs in refs.items()}
+        some = refs["train"][:probe]
+        decode = sum(_cpu(r.load_rgb) for r in some) / sum(r.length for r in some)
+        rgb = some[0].load_rgb()[:256]
+        embed = _cpu(cnn.embed_frames, rgb) / len(rgb)
+        x = torch.from_numpy(resize_frames(rgb[:cfg.cnn.batch], cnn.cfg.input_size))
+        y = torch.zeros(len(x), dtype=torch.long)
+        opt = torch.optim.AdamW(cnn.parameters(), lr=1e-9)
+        cnn.train()
+
+        def cnn_step():
+            opt.zero_grad()
+            F.cross_entropy(cnn(x.float()), y).backward()
+            opt.step()
+        cnn_step()
+        step = sum(_cpu(cnn_step) for _ in range(probe)) / probe
+        n_train = frames["train"] / cfg.cnn.frame_stride
+        n_steps = -(-int(n_train) // cfg.cnn.batch)
+        if cfg.cnn.max_steps_per_epoch:
+            n_steps = min(n_steps, cfg.cnn.max_steps_per_epoch)
+        res["stages"][f"cnn_{dom}"] = (decode * (frames["train"] + frames["val"])
+                                       + cfg.cnn.epochs * n_steps * step
+                                       + cfg.cnn.epochs * frames["val"] / cfg.cnn.frame_stride
+                                       * embed)
+        res["stages"][f"embed_{dom}"] = sum(frames.values()) * (decode + embed)
+    probes: dict = {}
+    ref_task, ref_eps = next(iter(_SPLIT_EPS.items()))
+    for job in plan_jobs(cfg):
+        group, kind, w, seed, tasks = job
+        fcfg = cfg.fit_for(kind, w)
+        eps = {sp: [e for t in tasks for e in _SPLIT_EPS.get(t, {}).get(sp, [])]
+               for sp in ("val", "test")}
+        n_win = sum((len(e.labels) - 1 + fcfg.window_stride - 1) // fcfg.window_stride
+                    for t in tasks for e in _SPLIT_EPS.get(t, {}).get("train", []))
+        n_tasks = len(MANIP_TASKS) if group == MULTI else 0
+        if (kind, w, n_tasks) not in probes:
+            probes[(kind, w, n_tasks)] = _probe_sequence(
+                kind, w, n_tasks, ref_eps, len(symbol_table_for(ref_task)), fcfg, probe, cfg.seq_model)
+        p = probes[(kind, w, n_tasks)]
+        steps = min(-(-n_win // fcfg.batch), fcfg.max_steps_per_epoch or n_win)
+        val = eps["val"][:64]
+        stream = lambda es: p["stream_a"] + p["stream_b"] * len(es)  # noqa: E731
+        passes = fcfg.epochs - min(fcfg.epochs // 2 + 1, fcfg.epochs) + 1
+        cost = {"fit": fcfg.epochs * steps * p["step"],
+                "val": passes * max(len(e.labels) for e in val) * stream(val),
+                "test": sum(max(len(e.labels) for e in es) * stream(es) for t in tasks
+                            if (es := [e for e in eps["test"] if e.task == t]))}
+        res["models"][f"{group}/{_job_name(job, cfg)}"] = cost
+    res["stages"]["sequence_models"] = sum(sum(c.values()) for c in res["models"].values())
+    res["total_cpu_s"] = sum(res["stages"].values())
+    return res
+
+
+def _probe_sequence(kind: str, w: int, n_tasks: int, ref_eps: dict, table_n: int,
+                    fcfg: FitConfig, probe: int, seq_model: dict) -> dict:
+    """CPU seconds of one training step, and of one streaming step as a + b * streams."""
+    model = build(kind, n_symbols=table_n, window=w, n_tasks=n_tasks, **seq_model)
+    win = Windows(ref_eps["train"], w, fcfg.window_stride, None)
+    opt = torch.optim.AdamW(model.parameters(), lr=1e-9)
+    gen = torch.Generator().manual_seed(0)
+    task = torch.zeros(fcfg.batch, dtype=torch.long) if n_tasks else None
+
+    def step():
+        x, sym, tgt, _ = win.batch(torch.randint(0, len(win), (fcfg.batch,), generator=gen),
+                                   model.cfg.bos, fcfg.sym_noise, fcfg.sym_lag, table_n, gen,
+                                   fcfg.sym_span)
+        loss = F.cross_entropy(model(x, sym, task).reshape(-1, table_n), tgt.reshape(-1),
+                               ignore_index=Windows.IGNORE)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    model.train()
+    step()
+    out = {"step": sum(_cpu(step) for _ in range(probe)) / probe}
+    model.eval()
+    cost = {}
+    for b in (16, 64):
+        sp = StreamingPredictor(model, b, 0 if n_tasks else None)
+        e = np.zeros((b, model.cfg.embed_dim), np.float32)
+        sp.step(e)
+        cost[b] = sum(_cpu(sp.step, e) for _ in range(30)) / 30
+    out["stream_b"] = (cost[64] - cost[16]) / 48
+    out["stream_a"] = cost[16] - 16 * out["stream_b"]
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--data", required=True, help="data set root (sil_common.dataset format)")
@@ -429,10 +613,14 @@ def main(argv=None) -> int:
                     help="train on the next action to run instead of the labels (a robot-driving "
                     "BLOCKS predictor); files are named <kind>_sl<SL>_next.pt")
     ap.add_argument("--resume", action="store_true", help="keep model files already in --out")
-    ap.add_argument("--epochs", type=int, default=FitConfig.epochs,
-                    help="epochs of each sequence model")
-    ap.add_argument("--steps", type=int, default=FitConfig.max_steps_per_epoch,
-                    help="at most this many mini-batches per sequence-model epoch (0: all)")
+    ap.add_argument("--epochs", type=int, default=None,
+                    help="epochs of every sequence model (default: FitConfig, SEQ_BUDGET)")
+    ap.add_argument("--steps", type=int, default=None,
+                    help="at most this many mini-batches per sequence-model epoch, every model "
+                         "(0: all; default: FitConfig, SEQ_BUDGET)")
+    ap.add_argument("--estimate", action="store_true",
+                    help="print the projected CPU cost of a fresh run (short probes; needs the "
+                         "CNNs in --out) instead of training")
     ap.add_argument("--cnn-epochs", type=int, default=TrainConfig.cnn.epochs)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--jobs", type=int, default=1,
@@ -449,11 +637,26 @@ def main(argv=None) -> int:
                           multitask=not a.no_multitask, headline_seeds=tuple(a.seeds),
                           next_action_targets=a.next_action_targets,
                           cnn=replace(TrainConfig.cnn, epochs=a.cnn_epochs),
-                          seq=replace(FitConfig(), epochs=a.epochs,
-                                      max_steps_per_epoch=a.steps))
+                          # An explicit --epochs/--steps applies to every model.
+                          seq=replace(FitConfig(), **{k: v for k, v in (
+                              ("epochs", a.epochs), ("max_steps_per_epoch", a.steps))
+                              if v is not None}),
+                          seq_budget={} if (a.epochs, a.steps) != (None, None) else SEQ_BUDGET)
+        if a.estimate:
+            est = estimate_cost(ds, Path(a.out), cfg, Path(a.cache) if a.cache else None)
     except (ValueError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    if a.estimate:
+        for name, c in est["models"].items():
+            print(f"{name:32s} " + " ".join(f"{k} {v:6.0f}" for k, v in c.items()) +
+                  f"  = {sum(c.values()):6.0f} CPU-s")
+        for name, v in est["stages"].items():
+            print(f"{name:32s} {v / 60:7.1f} CPU-min")
+        print(json.dumps({"projected_cpu_min": round(est["total_cpu_s"] / 60, 1),
+                          **{f"{k}_cpu_min": round(v / 60, 1) for k, v in est["stages"].items()},
+                          "models": len(est["models"])}))
+        return 0
     s = train_all(ds, Path(a.out), cfg, Path(a.cache) if a.cache else None, a.resume, a.jobs)
     import resource
     # ru_maxrss is in KiB on Linux; workers are reaped children, so RUSAGE_CHILDREN is their max.
