@@ -135,3 +135,12 @@ def test_domain_ids_are_claimed_once_per_host():
     for f in mine + other:
         f.close()
     assert E.claim_domains(225, 1, mine) == [min(a + b)]
+
+
+def test_the_graph_controller_knows_the_cabinet_opening():
+    # Unset, every "enter" phase is skipped and reaches into the cabinet stall against its walls.
+    import yaml
+    from sim_bridge import assets
+    params = yaml.safe_load((REPO / "config" / "dsp_controller.yaml").read_text())
+    assert params["dsp_controller"]["ros__parameters"]["controller.cabinet_front_x"] == \
+        pytest.approx(assets.CAB_FRONT)
