@@ -106,3 +106,16 @@ def test_evaluate_perfect_and_bad_input():
         m.structure_error("AB", "AB")
     with pytest.raises(ValueError, match="equally many"):
         m.edit_distance(["AB"], [])
+
+
+def test_first_action_error_splits_the_structure_error():
+    true = "__GGGHH__#"
+    preds = ["__HHGHH__#",      # starts with the other action: first-action and structure error
+             "__GGGHHG_#",      # right start, a stray segment later: structure error only
+             "____GHH__#",      # late but right: no error of either kind
+             "_________#"]      # no action at all: the first foreground symbol is '#'
+    trues = [true] * 4
+    assert m.first_action_error(preds, trues) == 0.5
+    assert m.structure_error(preds, trues) == 0.75
+    assert m.first_action_error(["____"], ["____"]) == 0.0     # neither has an action
+    assert m.evaluate(preds, trues)["first_action_error"] == 0.5

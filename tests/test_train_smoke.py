@@ -92,10 +92,16 @@ def test_decoder_fed_the_filtered_symbols():
 def test_budgets_and_job_plan():
     cfg = train.TrainConfig()
     jobs = train.plan_jobs(cfg)
-    # 5 tasks x 3 SL x 3 kinds, 2 more headline seeds, multi-task at 3 SL; defaults first.
-    assert len(jobs) == 45 + 2 + 3
-    assert [j[0] for j in jobs[:6]] == ["MULTI", "ABCDEF", "BLOCKS", "ABCD", "ABC", "C"]
-    assert all(j[1:3] == ("seq2seq", 20) for j in jobs[:8])
+    # 5 tasks x 3 SL x 3 kinds, 2 more headline seeds, multi-task at 3 SL, the next-action
+    # BLOCKS model; the shipped ones first.
+    assert len(jobs) == 45 + 2 + 3 + 1
+    assert [j[0] for j in jobs[:7]] == ["MULTI", "ABCDEF", "BLOCKS", "BLOCKS", "ABCD", "ABC",
+                                        "C"]
+    assert [j[5] for j in jobs].count(True) == 1 and jobs[3][5]
+    assert all(j[1:3] == ("seq2seq", 20) for j in jobs[:9])
+    assert not any(j[5] for j in train.plan_jobs(train.TrainConfig(windows=(10,))))
+    with pytest.raises(ValueError, match="next_action_models"):
+        train.TrainConfig(next_action_models=(("BLOCKS", "gru", 20),))
     assert cfg.fit_for("attn_lstm", 30).max_steps_per_epoch == train.SEQ_BUDGET[
         "attn_lstm_sl30"][1]
     assert cfg.fit_for("seq2seq", 20) == cfg.seq          # the shipped models' budget

@@ -281,6 +281,24 @@ def render_markdown(res: dict, title: str) -> str:
                 vals += [f"{m['over_segmentation']:.2f}", "-" if d is None or np.isnan(d)
                          else f"{d:.1f}"]
                 L.append(f"| {name} | {ROW_NAME[task]} | " + " | ".join(vals) + " |")
+    L += ["", "## Structure errors: first action or later (seq2seq, SL20)", "",
+          "The demonstrator draws the first action at random among the valid ones; a model "
+          "that starts with the other one fails the structure metric. `first` counts test "
+          "sequences whose first predicted action is wrong, `later` the other structure errors "
+          "(extra, split or wrong segments). Percent of sequences.", "",
+          "| Task | raw structure | raw first | raw later | +filter structure | "
+          "+filter first | +filter later |", "|" + "---|" * 7]
+    for task in TABLE_TASKS:
+        per = res["cells"].get(task, {}).get("seq2seq", {})
+        if 20 not in per.get("raw", {}):
+            continue
+        vals = []
+        for filt in ("raw", "filtered"):
+            m = per.get(filt, {}).get(20, {})
+            first = m.get("first_action_error")
+            vals += [_fmt(m.get("structure_error")), _fmt(first), _fmt(
+                None if first is None else m["structure_error"] - first)]
+        L.append(f"| {ROW_NAME[task]} | " + " | ".join(vals) + " |")
     if res["seeds"]:
         L += ["", "## Headline model over training seeds (seq2seq, ABCDEF, SL20)", "",
               "| metric | " + " | ".join(f"seed {s}" for s in sorted(res["seeds"])) +

@@ -170,12 +170,26 @@ def switch_delay(preds: Sequence[str], trues: Sequence[str], stable: int = 3
     return (float(np.mean(delays)) if delays else float("nan"), missed / n if n else 0.0)
 
 
+def first_action_error(preds: Sequence[str], trues: Sequence[str],
+                       background: Sequence[str] = (NO_ACTION,)) -> float:
+    """Fraction of sequences whose first foreground (non-background) predicted symbol is not the
+    true first action (None when a side has none). A diagnostic of the structure error: each
+    such sequence is a structure error, and structure_error - first_action_error is the share
+    that fails later (wrong, extra or split segments)."""
+    _check_lists(preds, trues)
+
+    def first(seq: str):
+        return next((s for s, _, _ in _fg_segments(seq, background)), None)
+    return float(np.mean([first(p) != first(t) for p, t in zip(preds, trues)]))
+
+
 def evaluate(preds: Sequence[str], trues: Sequence[str]) -> dict[str, float]:
     """Every metric at once, keyed as in the results tables."""
     delay, miss = switch_delay(preds, trues)
     out = {
         "symbol_error": symbol_error(preds, trues),
         "structure_error": structure_error(preds, trues),
+        "first_action_error": first_action_error(preds, trues),
         "edit_distance": edit_distance(preds, trues),
         "edit_distance_raw": edit_distance(preds, trues, raw=True),
         "edit_score": edit_score(preds, trues),

@@ -33,11 +33,12 @@ from .streaming import StreamingPredictor, predict_episodes
 
 HEADLINE = ("ABCDEF", 20)
 #: Per (kind, SL) budgets (epochs, max_steps_per_epoch) of TrainConfig.seq_budget; the others use
-#: FitConfig's (8 x 40, what the shipped SL20 models had). SL30: 27 batches per epoch give as
-#: many scored window positions (27 x 30) as SL20's 40 x 20, and cut the step cost that grows
-#: with SL (x1.2 seq2seq, x1.8 attention LSTM over SL20); `make train` then projects to
-#: ~100 CPU-min (`train --estimate`, docs/models.md).
-SEQ_BUDGET: dict[str, tuple[int, int]] = {f"{k}_sl30": (8, 27) for k in SEQ_KINDS}
+#: FitConfig's (8 x 40: what the shipped SL20 models had). Only the attention LSTM at SL30 is cut
+#: (27 batches/epoch): its step costs 1.8x SL20's (attention is quadratic in SL), it is the
+#: paper's weakest baseline, and the cut keeps `make train` under 120 CPU-min with a margin
+#: (`train --estimate`; docs/models.md). Seq2seq SL30 at 27 batches/epoch was measured and
+#: rejected: still converging at epoch 8, ABCDEF test 5.87 / 35.0 / 6.82 % (sym/struct/edit).
+SEQ_BUDGET: dict[str, tuple[int, int]] = {"attn_lstm_sl30": (8, 27)}
 MULTI = "MULTI"
 NEXT_SUFFIX = "_next"
 
@@ -97,6 +98,9 @@ class TrainConfig:
     # labels; their files and the summary get NEXT_SUFFIX, so they never replace the Table 1
     # models. For robots driven by IMU-labelled tasks (BLOCKS).
     next_action_targets: bool = False
+    # (task, kind, SL) models trained with next-action targets besides the Table 1 models (all
+    # in one run: the robot-driving BLOCKS predictor), when that task, kind and SL are trained.
+    next_action_models: tuple = (("BLOCKS", "seq2seq", 20),)
     # Optimisation budget per sequence model: "<kind>_sl<SL>" -> (epochs, max_steps_per_epoch)
     # replacing those of `seq`; models without an entry use `seq`. See SEQ_BUDGET.
     seq_budget: dict = field(default_factory=lambda: dict(SEQ_BUDGET))
@@ -118,6 +122,12 @@ class TrainConfig:
                 raise ValueError(f"TrainConfig.seq_budget[{key!r}] must be (epochs >= 1, "
                                  f"max_steps_per_epoch >= 0), got {val!r}")
         object.__setattr__(self, "tasks", tuple(self.tasks))
+        object.__setattr__(self, "next_action_models",
+                           tuple(tuple(m) for m in self.next_action_models))
+        for m in self.next_action_models:
+            if len(m) != 3 or m[0] not in ALL_TASKS or m[1] not in SEQ_KINDS:
+                raise ValueError(f"TrainConfig.next_action_models: {m!r} is not (task, kind, SL) "
+                                 f"with task in {ALL_TASKS} and kind in {SEQ_KINDS}")
         object.__setattr__(self, "windows", tuple(int(w) for w in self.windows))
         object.__setattr__(self, "kinds", tuple(self.kinds))
         bad = [t for t in self.tasks if t not in ALL_TASKS]
@@ -336,12 +346,12 @@ _SPLIT_EPS: dict[str, dict[str, list[Episode]]] = {}
 def _fit_sequence_job(args) -> tuple[str, dict, str]:
     """Train, test and save one sequence model; -> (summary key, test metrics, log line)."""
     job, out, cfg, dmeta = args
-    group, kind, w, seed, tasks = job
+    group, kind, w, seed, tasks, next_action = job
     table = symbol_table_for(tasks[0])
     task_index = {t: i for i, t in enumerate(MANIP_TASKS)} if group == MULTI else None
     eps = {sp: [e for t in tasks for e in _SPLIT_EPS.get(t, {}).get(sp, [])]
            for sp in ("train", "val", "test")}
-    if cfg.next_action_targets:     # validation and test are scored on the same targets
+    if next_action:     # validation and test are scored on the same targets
         no_action = table.index(NO_ACTION)
         eps = {sp: [replace(e, labels=next_action_targets(e.labels, no_action)) for e in es]
                for sp, es in eps.items()}
@@ -364,7 +374,7 @@ def _fit_sequence_job(args) -> tuple[str, dict, str]:
             "".join(table.symbols), "task_index": task_index, "fit": asdict(fcfg),
             "history": hist, "train_s": round(time.time() - t0, 1), "metrics": test,
             "cpu_s": {k: round(v, 1) for k, v in cpu.items()},
-            "targets": "next_action" if cfg.next_action_targets else "labels"}
+            "targets": "next_action" if next_action else "labels"}
     save_checkpoint(out / group / f"{name}.pt", model, meta)
     plot_curves(out / "curves" / f"{group}_{name}.png", f"{group} {name}", hist)
     first = next(iter(test.values()), {})
@@ -376,9 +386,9 @@ def _fit_sequence_job(args) -> tuple[str, dict, str]:
 
 
 def _job_name(job, cfg: TrainConfig) -> str:
-    _, kind, w, seed, _ = job
+    _, kind, w, seed, _, next_action = job
     return f"{kind}_sl{w}" + (f"_seed{seed}" if seed != cfg.headline_seeds[0] else "") + (
-        NEXT_SUFFIX if cfg.next_action_targets else "")
+        NEXT_SUFFIX if next_action else "")
 
 
 def _worker_init() -> None:
@@ -393,26 +403,32 @@ def _pool(jobs: int):
 
 
 def plan_jobs(cfg: TrainConfig) -> list[tuple]:
-    """Every sequence model of ``cfg`` as (group, kind, window, seed, tasks), in training order:
-    the shipped defaults (seq2seq SL20 per task: what the graph runs) first, then the other
-    headline seeds, then the rest longest first (multi-task, long windows, long tasks), so a run
-    cut short leaves usable models and parallel workers finish together."""
+    """Every sequence model of ``cfg`` as (group, kind, window, seed, tasks, next_action), in
+    training order: the shipped defaults (seq2seq SL20 per task and the next-action models:
+    what the graph runs) first, then the other headline seeds, then the rest longest first
+    (multi-task, long windows, long tasks), so a run cut short leaves usable models and parallel
+    workers finish together."""
+    nxt = cfg.next_action_targets
     todo = []
     for task in cfg.tasks:
         for w in cfg.windows:
             for kind in cfg.kinds:
                 seeds = cfg.headline_seeds if (task, w) == HEADLINE and kind == "seq2seq" \
                     else cfg.headline_seeds[:1]
-                todo += [(task, kind, w, s, (task,)) for s in seeds]
+                todo += [(task, kind, w, s, (task,), nxt) for s in seeds]
+                if not nxt and (task, kind, w) in cfg.next_action_models:
+                    todo.append((task, kind, w, cfg.headline_seeds[0], (task,), True))
     manip = tuple(t for t in cfg.tasks if t in MANIP_TASKS)
     if cfg.multitask and len(manip) > 1:
-        todo += [(MULTI, "seq2seq", w, cfg.headline_seeds[0], MANIP_TASKS) for w in cfg.windows]
+        todo += [(MULTI, "seq2seq", w, cfg.headline_seeds[0], MANIP_TASKS, nxt)
+                 for w in cfg.windows]
 
     def priority(j):
-        group, kind, w, seed, tasks = j
+        group, kind, w, seed, tasks, next_action = j
+        shipped = (kind == "seq2seq" and w == HEADLINE[1] and seed == cfg.headline_seeds[0]) \
+            or next_action
         headline = kind == "seq2seq" and w == HEADLINE[1]
-        return (not (headline and seed == cfg.headline_seeds[0]), not headline,
-                -(len(tasks) * 4 + w / 10 + len(group)))
+        return (not shipped, not headline, -(len(tasks) * 4 + w / 10 + len(group)))
     return sorted(todo, key=priority)
 
 
@@ -540,7 +556,7 @@ def estimate_cost(dataset, out: Path, cfg: TrainConfig = TrainConfig(), cache: P
     probes: dict = {}
     ref_task, ref_eps = next(iter(_SPLIT_EPS.items()))
     for job in plan_jobs(cfg):
-        group, kind, w, seed, tasks = job
+        group, kind, w, seed, tasks, _ = job
         fcfg = cfg.fit_for(kind, w)
         eps = {sp: [e for t in tasks for e in _SPLIT_EPS.get(t, {}).get(sp, [])]
                for sp in ("val", "test")}
