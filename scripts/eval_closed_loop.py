@@ -129,6 +129,7 @@ def build_rows(cfg: EvalConfig, suites, models: Path, scenarios: Path,
         "queue_no_home": {"args": ("-p", "action_queue.recover_home:=false")},
         "queue_fifo": {"args": ("-p", "action_queue.max_length:=16")},
         "no_completed_mask": {"args": ("-p", "symbol_predictor.mask_completed:=false")},
+        "mask_last_only": {"args": ("-p", "symbol_predictor.mask_through_approach:=false")},
     }
     # Perception reports the manipulation objects unless told otherwise (its config); the block
     # primitives target the blocks ("no recent pose of 'block_yellow'").

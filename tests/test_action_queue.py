@@ -41,7 +41,9 @@ def test_force_bypasses_rule_and_overflow_is_counted():
     feed(q, "ABC")
     assert q.pending == ("B", "C") and q.dropped == 1
     q.force("C")
-    assert q.pending == ("B", "C", "C")
+    assert q.pending == ("C", "B", "C")           # a forced symbol runs next ...
+    feed(q, "ABA")
+    assert q.pop() == "C" and q.dropped == 4       # ... whatever is pushed after it
 
 
 @pytest.mark.parametrize("kwargs, match", [({"rule": "vote"}, "rule"),
@@ -74,7 +76,8 @@ def test_a_failure_is_retried_from_home_and_only_so_often():
     assert q.offer("H") and q.pop() == "H"
     q.offer("B")                                   # pending while H runs
     assert q.primitive_failed("H") and q.pending == ("#",) and q.recoveries == 1
-    assert q.pop() == "#" and q.offer("H") and q.pop() == "H"
+    assert q.offer("H") and q.pending == ("#", "H")   # the next prediction waits behind home
+    assert q.pop() == "#" and q.pop() == "H"
     assert q.primitive_failed("H")                 # the second failure in a row
     q.pop()
     assert q.offer("H") and q.pop() == "H"

@@ -74,6 +74,7 @@ class ActionQueue:
 
     def __post_init__(self) -> None:
         self._queue: deque[str] = deque()
+        self._forced: deque[str] = deque()     # force()d symbols: served first
         self._last_pushed: str | None = None   # last symbol that counted (incl. `_`)
         self._candidate: str | None = None
         self._repeats = 0
@@ -105,9 +106,10 @@ class ActionQueue:
         return True
 
     def force(self, symbol: str) -> None:
-        """Queue a symbol regardless of the rule (used to inject a wrong action in evaluation)."""
+        """Queue a symbol regardless of the rule (used to inject a wrong action in evaluation).
+        It runs next: neither ``max_length`` nor a newer prediction can push it out."""
         self.table.index(symbol)
-        self._queue.append(symbol)
+        self._forced.append(symbol)
         self.pushed.append(symbol)
         self._last_pushed = symbol
 
@@ -128,8 +130,9 @@ class ActionQueue:
         self._repeats = 0
         self.retries += 1
         if self.config.recover_home and symbol != TERMINAL:
+            # in the forced lane: a prediction arriving next must not push it out
             self._queue.clear()
-            self._queue.append(TERMINAL)
+            self._forced.append(TERMINAL)
             self.pushed.append(TERMINAL)
             self.recoveries += 1
         return True
@@ -141,16 +144,20 @@ class ActionQueue:
 
     def pop(self) -> str | None:
         """The next action for the controller, or None when nothing is queued."""
-        return self._queue.popleft() if self._queue else None
+        for q in (self._forced, self._queue):
+            if q:
+                return q.popleft()
+        return None
 
     def clear(self) -> None:
         self._queue.clear()
+        self._forced.clear()
         self._last_pushed = self._candidate = None
         self._repeats = 0
 
     @property
     def pending(self) -> tuple[str, ...]:
-        return tuple(self._queue)
+        return tuple(self._forced) + tuple(self._queue)
 
     def __len__(self) -> int:
-        return len(self._queue)
+        return len(self._forced) + len(self._queue)

@@ -48,6 +48,10 @@ class PredictorNodeConfig:
     # each block is placed once (run_episode turns it on there). The manipulation tasks keep it
     # off: a person may undo an action (ball put back), which must then be done again.
     mask_all_done: bool = False
+    # The last completed action (not an approach) stays masked while approaches run, until
+    # another action starts: after B (ball out), the approach H must lead to C, and a B
+    # predicted while H ran was queued and ran again ("H B H B H C", every ABC episode).
+    mask_through_approach: bool = True
 
     def __post_init__(self) -> None:
         contract.task_spec(self.task)
@@ -94,6 +98,9 @@ class SymbolPredictorNode(Node):
         contract_subscription(self, "controller_state", self.on_controller_state)
         self._completed = -1        # symbol index the controller last finished (-1: none)
         self._done: set[int] = set()  # every symbol index finished in this episode
+        self._last_action = -1      # the last action finished that is not an approach
+        self._approaches = {self.table.index(s) for s in contract.APPROACHES
+                            if s in self.table.symbols}
         self._last_ns, self._last_slot = -1, None
         self.get_logger().info(f"symbol_predictor: {self.cfg.model_path} (task {self.cfg.task}, "
                                f"SL {model.cfg.window}, flicker {self.cfg.flicker()})")
@@ -108,8 +115,12 @@ class SymbolPredictorNode(Node):
         if st.status == "done" and st.symbol not in (contract.TERMINAL, None):
             self._completed = index
             self._done.add(index)
+            if index not in self._approaches:
+                self._last_action = index
         elif st.status == "running" and index != self._completed:
             self._completed = -1
+            if index not in self._approaches and st.symbol != contract.TERMINAL:
+                self._last_action = -1
 
     def on_embedding(self, msg) -> None:
         try:
@@ -125,13 +136,15 @@ class SymbolPredictorNode(Node):
             if ns < self._last_ns:          # the clock went back (world reset): a new episode
                 self.get_logger().info("stamps went back in time: predictor reset")
                 self.sp.reset()
-                self._last_slot, self._completed = None, -1
+                self._last_slot, self._completed, self._last_action = None, -1, -1
                 self._done.clear()
             else:
                 return                      # a duplicate frame
         self._last_ns = ns
         self.diag.input(msg.header.stamp)
         masked = {self._completed} if self.cfg.mask_completed else set()
+        if self.cfg.mask_completed and self.cfg.mask_through_approach:
+            masked.add(self._last_action)
         if self.cfg.mask_all_done:
             masked |= self._done
         exclude = np.array([sorted(masked - {-1}) or [-1]])
