@@ -616,9 +616,10 @@ def main(argv=None) -> int:
                                         for r in rows if r.missing()}
     for k, v in skipped.items():
         print(f"eval: skipping {k}: missing {', '.join(v)}")
+    # Index-major: an evaluation stopped early leaves every cell with about the same count.
     jobs = [Job(r, i, cfg.seed + i, runs_dir / r.suite / r.name / r.task / f"{i:03d}")
-            for r in rows if f"{r.suite}/{r.name}/{r.task}" not in skipped
-            for i in range(cfg.runs)]
+            for i in range(cfg.runs)
+            for r in rows if f"{r.suite}/{r.name}/{r.task}" not in skipped]
     if a.report_only:
         jobs = [j for j in jobs if j.run_dir.is_dir()]
     todo = [] if a.report_only else [j for j in jobs if not done(j.run_dir)]
