@@ -7,5 +7,5 @@ action_queue:
     # afterwards, out of date (ablation row queue_fifo: max_length 16).
     max_length: 1
     retry_failed: true
-    recover_home: true      # a failed primitive is retried from home (`#` first)
+    recover_home: true      # a failed approach is retried from home (`#` first)
     max_retries: 3          # ... at most 3 times in a row per symbol

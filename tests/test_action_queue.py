@@ -86,7 +86,8 @@ def test_a_failure_is_retried_from_home_and_only_so_often():
     q.primitive_done("H")                          # a success ends the streak
     assert q.primitive_failed("H") and q.pending == ("#",)
     q.pop()
-    assert q.primitive_failed("#") and q.pending == ()     # no home after a failed home
+    assert q.primitive_failed("#") and q.pending == ()     # no home after a failed home ...
+    assert q.primitive_failed("A") and q.pending == ()     # ... nor after a failed action
 
 
 def test_the_newest_change_replaces_what_waits():

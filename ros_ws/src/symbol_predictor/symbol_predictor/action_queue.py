@@ -19,11 +19,14 @@ queued again: a missed grasp is retried as soon as the images still ask for it, 
 waiting for the prediction to change. Off, the queue is the paper's rule exactly. Two rules
 shape that retry:
 
-* ``recover_home``: the retry starts from home. Whatever was pending is dropped and ``#`` runs
-  first: a primitive that stalled left the arm where it could not go on (an elbow against the
-  cabinet, a hand hiding its target from the camera), and starting the same DS from there
-  stalls the same way. Home is a known-clear posture with the scene in full view, and what to
-  do next is predicted again from there. A failed ``#`` is not followed by another.
+* ``recover_home``: after a failed APPROACH (G, H, I, J) the retry starts from home. Whatever
+  was pending is dropped and ``#`` runs first: a reach that stalled left the arm where it could
+  not go on (an elbow against the cabinet), and starting the same DS from there stalls the same
+  way. Home is a known-clear posture with the scene in full view, and what to do next is
+  predicted again from there. A failed action (a grasp that missed, fingers that did not
+  settle) is retried where it stopped, next to its object: sent home after those, the models
+  saw a resting arm beside objects moved and predicted ``#`` (done) for good (2 of 13 episodes
+  of a first main run, docs/evaluation.md).
 * ``max_retries``: after this many failures of one symbol in a row (counted by the controller's
   own outcomes; a success of that symbol resets it) that symbol is no longer retried: the
   queue logs that it gave up and waits for the prediction to change, instead of cycling a
@@ -42,7 +45,7 @@ from __future__ import annotations
 from collections import deque
 from dataclasses import dataclass, field
 
-from sil_common.contract import MANIP_TABLE, NO_ACTION, TERMINAL, SymbolTable
+from sil_common.contract import APPROACHES, MANIP_TABLE, NO_ACTION, TERMINAL, SymbolTable
 
 RULES = ("paper", "debounce")
 
@@ -53,7 +56,7 @@ class QueueConfig:
     min_repeats: int = 2       # used by the debounce rule only
     max_length: int = 16       # oldest entries are dropped beyond this (and counted)
     retry_failed: bool = True  # a failed primitive lets the current prediction be queued again
-    recover_home: bool = True  # ... after `#` has taken the arm home (with retry_failed only)
+    recover_home: bool = True  # ... after `#` has taken the arm home, for a failed approach
     max_retries: int = 3       # failures of one symbol in a row before it is no longer retried
 
     def __post_init__(self) -> None:
@@ -129,7 +132,7 @@ class ActionQueue:
         self._last_pushed = self._candidate = None
         self._repeats = 0
         self.retries += 1
-        if self.config.recover_home and symbol != TERMINAL:
+        if self.config.recover_home and symbol in APPROACHES:
             # in the forced lane: a prediction arriving next must not push it out
             self._queue.clear()
             self._forced.append(TERMINAL)
