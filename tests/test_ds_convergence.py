@@ -1,5 +1,7 @@
 """CLF-DS final approach at 20 Hz: a well-conditioned Lyapunov function lets every control step
 make progress, so rollouts reach the target instead of chattering in a thin valley of V."""
+import json
+
 import numpy as np
 import pytest
 
@@ -25,3 +27,30 @@ def test_clf_rollouts_from_lasa_spoon_reach_the_target():
 def test_v_cond_weight_is_validated():
     with pytest.raises(ValueError, match="v_cond_weight"):
         ds.CLFDSConfig(v_cond_weight=-1.0)
+
+
+def test_kernel_residual_follows_the_training_demos_closer():
+    # heee: the 7 GMM components alone leave about half the demo speed unexplained (RMSE 3.6
+    # vs mean speed 7.7, normalised units); the kernel residual is what lets fh follow them
+    demos = lasa_bench.load_shape("heee")
+    train = [demos[i] for i in lasa_bench.TRAIN]
+    err = {}
+    for w in (0.0, ds.CLFDSConfig().kernel_width):
+        m = ds.fit_ds("clf", [d[0] for d in train], [d[2] for d in train], kernel_width=w)
+        assert (len(m.params["kc"]) == 0) == (w == 0)
+        pos, vel = np.concatenate([d[0] for d in train]), np.concatenate([d[1] for d in train])
+        err[w] = np.sqrt(np.mean(np.sum((m.velocity(pos) - vel) ** 2, axis=1)))
+    assert err[ds.CLFDSConfig().kernel_width] < 0.8 * err[0.0], err
+
+
+def test_clf_file_with_kernel_centres_but_no_width_is_rejected(tmp_path):
+    demos = lasa_bench.load_shape("Angle")
+    m = ds.fit_ds("clf", [demos[i][0] for i in lasa_bench.TRAIN], [demos[i][2] for i in lasa_bench.TRAIN])
+    path = m.save(tmp_path / "k.npz")
+    r = dict(np.load(path, allow_pickle=False))
+    meta = json.loads(str(r["__meta__"]))
+    meta["config"]["kernel_width"] = 0.0
+    r["__meta__"] = np.array(json.dumps(meta))
+    np.savez(tmp_path / "k0.npz", **r)
+    with pytest.raises(ValueError, match="k0.npz.*kernel_width"):
+        ds.load_ds(tmp_path / "k0.npz")

@@ -72,7 +72,7 @@ def test_configs_reject_bad_values():
                       ({"cos_weight": -1.0}, "cos_weight")):
         with pytest.raises(ValueError, match=field):
             ds.LPVDSConfig(**kw)
-    for kw, field in (({"n_asym": -1}, "n_asym"), ({"rho0": 1.5}, "rho0"), ({"v_floor": 0.0}, "v_floor"),
+    for kw, field in (({"n_asym": -1}, "n_asym"), ({"kernel_width": -0.1}, "kernel_width"), ({"rho0": 1.5}, "rho0"), ({"v_floor": 0.0}, "v_floor"),
                       ({"warp_iters": -1}, "warp_iters"), ({"warp_contraction": 1.0}, "warp_contraction"),
                       ({"warp_radii": (0.1, -1.0)}, "warp_radii")):
         with pytest.raises(ValueError, match=field):

@@ -77,13 +77,14 @@ def test_clf_with_random_parameters_is_stable():
         params = {"A": 3 * rng.standard_normal((K, d, d)), "b": 3 * rng.standard_normal((K, d)),
                   "mu": rng.standard_normal((K, d)), "Lg": np.linalg.cholesky(pd(K)),
                   "logpi": np.log(np.full(K, 1 / K)), "P0": pd(1)[0], "Pl": pd(L),
-                  "ml": rng.standard_normal((L, d))}
+                  "ml": rng.standard_normal((L, d)),
+                  "kc": rng.standard_normal((20, d)), "ka": 5 * rng.standard_normal((20, d))}
         for warp in (False, True):   # V = W(x), and V = W(phi(x)) for a random diffeomorphism
             w = {}
             if warp:
                 r = random_diffeo(d, seed=d).params
                 w = {"wc": r["centers"], "wr": r["radii"], "wv": r["shifts"], "wo": r["origin"]}
-            model = ds.CLFDS(ds.CLFDSConfig(K=K, n_asym=L), {**params, **w}, 1.0, 1.0, 10.0)
+            model = ds.CLFDS(ds.CLFDSConfig(K=K, n_asym=L, kernel_width=0.3), {**params, **w}, 1.0, 1.0, 10.0)
             model._check_params()
             x = random_starts(300, 3.0, d)
             assert np.all(model.lyapunov_rate(x) < 0)

@@ -580,14 +580,18 @@ class CLFDSConfig:
     iters: int = 60                 # L-BFGS iterations for fh
     v_iters: int = 60               # L-BFGS iterations for V
     n_asym: int = 3                 # asymmetric quadratic terms in V
-    margin: float = 0.2             # V is fitted so that cos(grad V, xdot_demo) <= -margin
+    margin: float = 0.35            # V is fitted so that cos(grad V, xdot_demo) <= -margin
     v_cond_weight: float = 0.01     # pulls log-eigenvalues of P0, P_l to 0: no thin valleys in V
     rho0: float = 0.05              # required decrease: grad V . f <= -|grad V| (rho0 |fh| + v_floor |x|)
-    v_floor: float = 1.0            # floor on the approach rate: V decays at least like exp(-2 t / T_demo)
+    v_floor: float = 0.5            # floor on the approach rate: V decays at least like exp(-t / T_demo)
     bias_radius: float = 0.1        # fh's affine terms fade out inside this radius (normalised)
     terminal_radius: float = 0.25   # inside ~this radius (normalised) f blends into -terminal_gain x
     terminal_gain: float = 2.0
     cos_weight: float = 0.5
+    # fh += a Gaussian-kernel ridge regression of the demos' residual velocities (width, in
+    # normalised units; 0: off): follows the demo nearest the state, not the components' mean
+    kernel_width: float = 0.07
+    kernel_reg: float = 1.0         # ridge, relative to the kernel matrix's unit diagonal
     # V = W(phi(x)): a WSAQF W of a learned diffeomorphism phi that straightens every demo
     # (``warp_iters`` kernels, as DiffeoDS's; 0: V = W(x)), so V can follow curved demos
     warp_iters: int = 0
@@ -612,13 +616,19 @@ class CLFDSConfig:
             _require(isinstance(v, int) and lo <= v <= hi, n, f, v, f"must be an int in [{lo}, {hi}]")
         _require(self.terminal_radius > 0, n, "terminal_radius", self.terminal_radius, "must be > 0")
         _require(self.terminal_gain > 0, n, "terminal_gain", self.terminal_gain, "must be > 0")
-        for f in ("margin", "bias_radius", "cos_weight", "v_cond_weight"):
+        for f in ("margin", "bias_radius", "cos_weight", "v_cond_weight", "kernel_width",
+                  "kernel_reg"):
             v = getattr(self, f)
             _require(isinstance(v, (int, float)) and math.isfinite(v) and v >= 0, n, f, v,
                      "must be a finite number >= 0")
         _require(0 < self.rho0 < 1, n, "rho0", self.rho0, "must be in (0, 1)")
         _require(self.v_floor > 0, n, "v_floor", self.v_floor, "must be > 0")
         _check_common(self)
+
+
+def _kernel(x, c, width: float) -> np.ndarray:
+    d2 = (x ** 2).sum(1)[:, None] + (c ** 2).sum(1)[None] - 2 * x @ c.T
+    return np.exp(-np.maximum(d2, 0) / (2 * width ** 2))
 
 
 def _clf_regression(A, b, mu, Lg, logpi, x, radius: float):
@@ -644,6 +654,10 @@ class CLFDS(StableDS):
         n = self.params.setdefault("wc", np.zeros((0, d))).shape[0]   # files from before the warp
         self.params.setdefault("wr", np.zeros(0)), self.params.setdefault("wv", np.zeros((0, d)))
         self.params.setdefault("wo", np.zeros(d))
+        self.params.setdefault("kc", np.zeros((0, d))), self.params.setdefault("ka", np.zeros((0, d)))
+        _check_shapes(self.params, {"ka": self.params["kc"].shape})   # no kernel in older files
+        if len(self.params["kc"]) and not self.config.kernel_width > 0:
+            raise ValueError(f"kernel centres need kernel_width > 0, config has {self.config.kernel_width!r}")
         _check_shapes(self.params, {"wc": (n, d), "wr": (n,), "wv": (n, d), "wo": (d,)})
         p = self.params
         if np.any(p["wr"] <= 0) or np.any(np.linalg.norm(p["wv"], axis=1) * _GRAD_MAX / p["wr"] >= 1):
@@ -676,6 +690,8 @@ class CLFDS(StableDS):
             fh = _clf_regression(*self._tensors(), torch.from_numpy(np.ascontiguousarray(z)),
                                  self.config.bias_radius).numpy()
         p, c = self.params, self.config
+        if len(p["kc"]):
+            fh = fh + _kernel(z, p["kc"], c.kernel_width) @ p["ka"]
         # Near the target the regression only extrapolates (every demo arrives from one side, at
         # rest) and tends to circle it; blend into x_dot = -k x there, before the correction, so
         # the result descends V whatever V is.
@@ -742,7 +758,12 @@ class CLFDS(StableDS):
             _clf_regression(*parts(), xt, config.bias_radius), vt, config.cos_weight), config.iters)
         with torch.no_grad():
             A, b, mu, Lg, logpi = parts()
-        params = {"A": A.numpy(), "b": b.numpy(), "mu": mu.numpy(), "Lg": Lg.numpy(),
+            res = (vt - _clf_regression(A, b, mu, Lg, logpi, xt, config.bias_radius)).numpy()
+        kc, ka = np.zeros((0, d)), np.zeros((0, d))
+        if config.kernel_width > 0:
+            kc = D.x
+            ka = np.linalg.solve(_kernel(kc, kc, config.kernel_width) + config.kernel_reg * np.eye(len(kc)), res)
+        params = {"kc": kc, "ka": ka, "A": A.numpy(), "b": b.numpy(), "mu": mu.numpy(), "Lg": Lg.numpy(),
                   "logpi": logpi.numpy(), "P0": P0.numpy(), "Pl": Pl.numpy(), "ml": ml.numpy(), **warp}
         ds = cls(config, params, D.pos_scale, D.time_scale, config.step.speed_cap_factor * D.max_speed)
         ds.fit_seconds, ds.fit_cpu_seconds = time.perf_counter() - t0, time.process_time() - c0

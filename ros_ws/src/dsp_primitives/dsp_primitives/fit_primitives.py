@@ -17,7 +17,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import numpy as np
@@ -26,6 +26,10 @@ from . import ds as dsmod
 from .demos import load_demos
 
 DT = 0.05   # the demos' sample period: one control tick
+# The config the shipped models were fitted and closed-loop benchmarked with (docs/ds.md): the
+# CLFDSConfig defaults moved on with the LASA tuning (kernel residual, margin 0.35, v_floor 0.5),
+# which the robot primitives have not been re-benchmarked with yet.
+PRIMITIVE_CONFIG = dsmod.CLFDSConfig(margin=0.2, v_floor=1.0, kernel_width=0.0)
 
 
 def complete_demo(x: np.ndarray, min_ratio: float = 0.5, max_ratio: float = 0.9,
@@ -58,7 +62,7 @@ def fit_metrics(model, demos) -> dict:
             "max_end_dist_mm": 1e3 * float(np.max(end))}
 
 
-def fit_all(demo_dir, out_dir, config: dsmod.CLFDSConfig = dsmod.CLFDSConfig(), names=None,
+def fit_all(demo_dir, out_dir, config: dsmod.CLFDSConfig = PRIMITIVE_CONFIG, names=None,
             progress: bool = True) -> dict:
     """Fit, save and describe every DS with demos in ``demo_dir``; returns {name: record}."""
     from tqdm import tqdm
@@ -182,10 +186,10 @@ def main(argv=None) -> dict:
     ap.add_argument("--demos", default="data/primitive_demos")
     ap.add_argument("--out", default="models/primitives")
     ap.add_argument("--plots", default="results/primitives")
-    ap.add_argument("--v-floor", type=float, default=dsmod.CLFDSConfig().v_floor,
+    ap.add_argument("--v-floor", type=float, default=PRIMITIVE_CONFIG.v_floor,
                     help="CLF-DS floor on the approach rate near the target (CLFDSConfig.v_floor)")
     args = ap.parse_args(argv)
-    records = fit_all(args.demos, args.out, dsmod.CLFDSConfig(v_floor=args.v_floor))
+    records = fit_all(args.demos, args.out, replace(PRIMITIVE_CONFIG, v_floor=args.v_floor))
     print(f"{'DS':>16} {'fit s':>6} {'vel RMSE mm/s':>14} {'path err mm':>12} {'end mm':>7}")
     for n, r in records.items():
         m = r["metrics"]
