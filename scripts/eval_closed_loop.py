@@ -130,6 +130,7 @@ def build_rows(cfg: EvalConfig, suites, models: Path, scenarios: Path,
         "queue_fifo": {"args": ("-p", "action_queue.max_length:=16")},
         "no_completed_mask": {"args": ("-p", "symbol_predictor.mask_completed:=false")},
         "mask_last_only": {"args": ("-p", "symbol_predictor.mask_through_approach:=false")},
+        "approach_grammar": {"args": ("-p", "symbol_predictor.approach_grammar:=true")},
     }
     # Perception reports the manipulation objects unless told otherwise (its config); the block
     # primitives target the blocks ("no recent pose of 'block_yellow'").
@@ -568,6 +569,8 @@ def parse(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--suite", default="main",
                     help=f"comma-separated, from {', '.join(SUITES)} (or 'all')")
+    ap.add_argument("--rows", default="", help="comma-separated row names to keep (default: "
+                    "every row of the suites), e.g. approach_grammar")
     ap.add_argument("--runs", type=int, default=20, help="episodes per table cell")
     ap.add_argument("--tasks", default=",".join(contract.MANIP_TASKS))
     ap.add_argument("--seed", type=int, default=1000, help="base seed of the scenes")
@@ -599,6 +602,11 @@ def parse(argv=None):
                                                        "blocks_model")})
         rows = build_rows(cfg, suites, Path(a.models), Path(a.scenarios),
                           tuple(a.episode_args.split()))
+        keep = {x for x in a.rows.split(",") if x}
+        if keep - {r.name for r in rows}:
+            raise ValueError(f"--rows: no row {', '.join(sorted(keep - {r.name for r in rows}))} "
+                             f"in suites {', '.join(suites)}")
+        rows = [r for r in rows if not keep or r.name in keep]
     except ValueError as e:
         ap.error(str(e))
     return a, cfg, rows

@@ -35,7 +35,7 @@ def test_rows_of_each_suite(tmp_path):
         by.setdefault(r.suite, []).append(r)
     assert [(r.name, r.task, r.limit) for r in by["main"]] == [("seq2seq_sl20", "C", 30.0),
                                                                ("seq2seq_sl20", "ABC", 60.0)]
-    assert len(by["ablation"]) == 11 * 2 + 1 and len(by["multi"]) == 2 and len(by["wrong"]) == 2
+    assert len(by["ablation"]) == 12 * 2 + 1 and len(by["multi"]) == 2 and len(by["wrong"]) == 2
     strict = next(r for r in by["ablation"] if r.name == "queue_no_retry")
     assert strict.args == ("-p", "action_queue.retry_failed:=false")
     unmasked = next(r for r in by["ablation"] if r.name == "no_completed_mask")

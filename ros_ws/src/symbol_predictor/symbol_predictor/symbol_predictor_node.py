@@ -52,6 +52,11 @@ class PredictorNodeConfig:
     # another action starts: after B (ball out), the approach H must lead to C, and a B
     # predicted while H ran was queued and ran again ("H B H B H C", every ABC episode).
     mask_through_approach: bool = True
+    # From the start of an approach (G H I J) until another symbol starts, only the approach
+    # and its own actions may be predicted (contract.APPROACH_OF: G -> A or D, H -> B or C,
+    # I -> E, J -> F): an approach prepares one of those; the model still chooses among them.
+    # Off by default until measured (ablation row approach_grammar).
+    approach_grammar: bool = False
 
     def __post_init__(self) -> None:
         contract.task_spec(self.task)
@@ -99,8 +104,15 @@ class SymbolPredictorNode(Node):
         self._completed = -1        # symbol index the controller last finished (-1: none)
         self._done: set[int] = set()  # every symbol index finished in this episode
         self._last_action = -1      # the last action finished that is not an approach
-        self._approaches = {self.table.index(s) for s in contract.APPROACHES
-                            if s in self.table.symbols}
+        # Approaches exist in the manipulation table only (BLOCKS' G is the green block).
+        manip = self.table.name == contract.MANIP_TABLE.name
+        self._approaches = {self.table.index(s) for s in contract.APPROACHES} if manip else set()
+        # approach index -> the symbol indices that are neither it nor one of its actions
+        self._not_after = {
+            self.table.index(a): sorted(set(range(len(self.table))) - {self.table.index(a)} - {
+                self.table.index(x) for x, ap in contract.APPROACH_OF.items() if ap == a})
+            for a in contract.APPROACHES} if manip else {}
+        self._approach_on = -1      # the approach last started, until another symbol starts
         self._last_ns, self._last_slot = -1, None
         self.get_logger().info(f"symbol_predictor: {self.cfg.model_path} (task {self.cfg.task}, "
                                f"SL {model.cfg.window}, flicker {self.cfg.flicker()})")
@@ -119,6 +131,8 @@ class SymbolPredictorNode(Node):
                 self._last_action = index
         elif st.status == "running" and index != self._completed:
             self._completed = -1
+        if st.status == "running":
+            self._approach_on = index if index in self._approaches else -1
             if index not in self._approaches and st.symbol != contract.TERMINAL:
                 self._last_action = -1
 
@@ -137,6 +151,7 @@ class SymbolPredictorNode(Node):
                 self.get_logger().info("stamps went back in time: predictor reset")
                 self.sp.reset()
                 self._last_slot, self._completed, self._last_action = None, -1, -1
+                self._approach_on = -1
                 self._done.clear()
             else:
                 return                      # a duplicate frame
@@ -147,6 +162,8 @@ class SymbolPredictorNode(Node):
             masked.add(self._last_action)
         if self.cfg.mask_all_done:
             masked |= self._done
+        if self.cfg.approach_grammar and self._approach_on >= 0:
+            masked |= set(self._not_after[self._approach_on])
         exclude = np.array([sorted(masked - {-1}) or [-1]])
         index = int(self.sp.step(emb[None], exclude)[0])
         slot = int(ns * 1e-9 * self.cfg.publish_hz)
