@@ -214,13 +214,14 @@ def _fmt(v) -> str:
     return "-" if v is None or (isinstance(v, float) and np.isnan(v)) else f"{100 * v:.2f}"
 
 
-def compare(res: dict) -> dict:
-    """Cells (task, SL, metric) where our model is strictly better than the paper's."""
+def compare(res: dict, filt: str = "raw") -> dict:
+    """Cells (task, SL, metric) where our model (``filt``: raw or filtered) is strictly better
+    than the paper's."""
     out = {}
     for family in PAPER:
         n = beat = 0
         for task, per in PAPER[family].items():
-            ours = res["cells"].get(task, {}).get(family, {}).get("raw", {})
+            ours = res["cells"].get(task, {}).get(family, {}).get(filt, {})
             for metric, by_sl in per.items():
                 for sl, p in by_sl.items():
                     if sl in ours:
@@ -307,9 +308,9 @@ def render_markdown(res: dict, title: str) -> str:
             v = [res["seeds"][s][metric] for s in sorted(res["seeds"])]
             L.append(f"| {metric} | " + " | ".join(_fmt(x) for x in v) +
                      f" | {_fmt(float(np.mean(v)))} | {_fmt(float(np.std(v)))} |")
-    beat = compare(res)
-    L += ["", "Cells better than the paper: " + ", ".join(
-        f"{MODEL_LABEL[f]} {b}/{n}" for f, (b, n) in beat.items()), ""]
+    L += [""] + [f"Cells better than the paper{' (+filter)' if filt == 'filtered' else ''}: "
+                 + ", ".join(f"{MODEL_LABEL[f]} {b}/{n}" for f, (b, n) in
+                             compare(res, filt).items()) for filt in ("raw", "filtered")] + [""]
     return "\n".join(L)
 
 
@@ -319,6 +320,9 @@ def headline(res: dict) -> dict:
     line = {f"abcdef_sl20_{m}": cell.get(m) for m in PAPER_METRICS}
     line["cells_beating_paper"], line["cells_total"] = beat["seq2seq"]
     line["lstm_cells_beating_paper"], line["lstm_cells_total"] = beat["attn_lstm"]
+    line["cells_beating_paper_filtered"] = compare(res, "filtered")["seq2seq"][0]
+    filt = res["cells"].get("ABCDEF", {}).get("seq2seq", {}).get("filtered", {}).get(20, {})
+    line.update({f"abcdef_sl20_{m}_filtered": filt.get(m) for m in PAPER_METRICS})
     if len(res["seeds"]) > 1:
         for m in PAPER_METRICS:
             v = [s[m] for s in res["seeds"].values()]
