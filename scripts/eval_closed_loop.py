@@ -130,7 +130,10 @@ def build_rows(cfg: EvalConfig, suites, models: Path, scenarios: Path,
         "queue_fifo": {"args": ("-p", "action_queue.max_length:=16")},
         "no_completed_mask": {"args": ("-p", "symbol_predictor.mask_completed:=false")},
         "mask_last_only": {"args": ("-p", "symbol_predictor.mask_through_approach:=false")},
-        "approach_grammar": {"args": ("-p", "symbol_predictor.approach_grammar:=true")},
+        # both rules of ours measured after the main run: the task's approach grammar, and no
+        # "done" right after a recovery home (docs/evaluation.md)
+        "approach_grammar": {"args": ("-p", "symbol_predictor.approach_grammar:=true",
+                                      "-p", "symbol_predictor.no_done_after_recovery:=true")},
     }
     # Perception reports the manipulation objects unless told otherwise (its config); the block
     # primitives target the blocks ("no recent pose of 'block_yellow'").

@@ -57,6 +57,11 @@ class PredictorNodeConfig:
     # I -> E, J -> F): an approach prepares one of those; the model still chooses among them.
     # Off by default until measured (ablation row approach_grammar).
     approach_grammar: bool = False
+    # A `#` that ran right after a failed primitive (the queue's recovery home) is not the end
+    # of the task: `#` is masked from then until another symbol starts. Unmasked, the models
+    # read a resting arm beside unfinished work as "done" and the robot idled for the rest of
+    # the episode. Off by default until measured (ablation row approach_grammar).
+    no_done_after_recovery: bool = False
 
     def __post_init__(self) -> None:
         contract.task_spec(self.task)
@@ -113,6 +118,8 @@ class SymbolPredictorNode(Node):
                 self.table.index(x) for x, ap in contract.APPROACH_OF.items() if ap == a})
             for a in contract.APPROACHES} if manip else {}
         self._approach_on = -1      # the approach last started, until another symbol starts
+        self._failed = False        # the last primitive that ended had failed
+        self._recovery = 0          # 1: a recovery `#` runs; 2: it is done (`#` masked)
         self._last_ns, self._last_slot = -1, None
         self.get_logger().info(f"symbol_predictor: {self.cfg.model_path} (task {self.cfg.task}, "
                                f"SL {model.cfg.window}, flicker {self.cfg.flicker()})")
@@ -133,6 +140,15 @@ class SymbolPredictorNode(Node):
             self._completed = -1
         if st.status == "running":
             self._approach_on = index if index in self._approaches else -1
+            if st.symbol != contract.TERMINAL:
+                self._recovery = 0
+            elif self._failed:          # (the state repeats while `#` runs: set it once)
+                self._recovery = 1
+            self._failed = False
+        elif st.failed:
+            self._failed = True
+        elif st.status == "done" and st.symbol == contract.TERMINAL and self._recovery:
+            self._recovery = 2
             if index not in self._approaches and st.symbol != contract.TERMINAL:
                 self._last_action = -1
 
@@ -151,7 +167,7 @@ class SymbolPredictorNode(Node):
                 self.get_logger().info("stamps went back in time: predictor reset")
                 self.sp.reset()
                 self._last_slot, self._completed, self._last_action = None, -1, -1
-                self._approach_on = -1
+                self._approach_on, self._failed, self._recovery = -1, False, 0
                 self._done.clear()
             else:
                 return                      # a duplicate frame
@@ -164,6 +180,8 @@ class SymbolPredictorNode(Node):
             masked |= self._done
         if self.cfg.approach_grammar and self._approach_on >= 0:
             masked |= set(self._not_after[self._approach_on])
+        if self.cfg.no_done_after_recovery and self._recovery == 2:
+            masked.add(self.table.index(contract.TERMINAL))
         exclude = np.array([sorted(masked - {-1}) or [-1]])
         index = int(self.sp.step(emb[None], exclude)[0])
         slot = int(ns * 1e-9 * self.cfg.publish_hz)
