@@ -413,7 +413,8 @@ def write_tables(recs, out: Path, cfg: EvalConfig, skipped: dict) -> dict:
     J: dict = {"config": asdict(cfg), "time_limits": dict(TIME_LIMITS), "main": {},
                "perturb": {}, "wrong": {}, "ablation": {}, "multi": {}, "blocks": {},
                "errors": sum(r["status"] == "error" for r in recs), "not_run": skipped}
-    L += ["## Table 2: robot task execution (seq2seq SL20, paper queue rule)", "",
+    L += ["## Table 2: robot task execution (seq2seq SL20, the paper's push rule, the shipped "
+          "closed-loop rules of docs/evaluation.md)", "",
           "| Method | #Success | #Recovered | #Failure | Accuracy | runs | paper S/R/F | paper accuracy |",
           "|---|---|---|---|---|---|---|---|"]
     for t in tasks_order:
