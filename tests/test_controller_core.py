@@ -543,3 +543,69 @@ def test_a_lowered_object_blocked_by_its_support_is_released_there(kin, settle_t
         return
     assert out.status is Status.DONE, out.message
     assert [o.gripper for o in outs if o.gripper is not None] == [0.0, 0.08]
+
+
+class TiltingFloorArm(FloorArm):
+    """As FloorArm, and the support's contact turns the blocked hand by ``tilt`` rad (joint 7),
+    as a cup set down on its place tilted the hand in the world."""
+
+    def __init__(self, tilt):
+        super().__init__()
+        self.tilt, self.tilted = tilt, False
+
+    def apply(self, out):
+        blocked = out.q_target is not None and out.phase == "lower" and \
+            self.kin.fk(np.concatenate([out.q_target, self.q[7:]]))[0][2] < self.floor
+        super().apply(out)
+        if blocked and not self.tilted:
+            self.q[6] += self.tilt
+            self.tilted = True
+
+
+@pytest.mark.parametrize("tilt, settle_rot_tol, done", [(0.15, 0.25, True), (0.15, 0.1, False),
+                                                        (0.35, 0.25, False)])
+def test_a_lowered_object_blocked_and_tilted_is_released_within_settle_rot_tol(kin, tilt, settle_rot_tol, done):
+    ctrl = Controller({n: LinearDS() for n in all_ds_names()}, places_from_layout(),
+                      ControllerConfig(settle_rot_tol=settle_rot_tol), kinematics=kin)
+    arm = TiltingFloorArm(tilt)
+    arm.objects["ball"] = np.array([0.42, -0.05, 0.021])
+    ctrl.start("H")
+    run(ctrl, arm, arm.seen)
+    arm.object_width = 0.042
+    ctrl.start("B")
+    out, _ = run(ctrl, arm, arm.seen, t0=10.0, max_s=40.0)
+    assert arm.tilted
+    if done:
+        assert out.status is Status.DONE, out.message
+    else:
+        assert out.status is Status.FAILED_NO_PROGRESS and out.phase == "lower", out.message
+
+
+@pytest.mark.parametrize("clearance", [0.04, 0.0])
+def test_after_a_release_the_next_motion_does_not_come_down_beside_it(kin, clearance):
+    ctrl = Controller({n: LinearDS() for n in all_ds_names()}, places_from_layout(),
+                      ControllerConfig(release_clearance=clearance), kinematics=kin)
+    arm = KinematicArm()
+    arm.objects["ball"] = np.array([0.42, -0.05, 0.021])
+    ctrl.start("H")
+    run(ctrl, arm, arm.seen)
+    arm.object_width = 0.042
+    ctrl.start("B")
+    out, _ = run(ctrl, arm, arm.seen, t0=10.0, max_s=40.0)
+    assert out.status is Status.DONE and ctrl._release[0] == "ball"   # a real release records it
+    # as if a cup had just been let go 2 cm below the hand: a reach for a ball 30 cm away and
+    # 5 cm lower must not descend until the hand is release_radius away horizontally
+    start = kin.fk(arm.q)[0]
+    ctrl._release = ("cup", start - [0, 0, 0.02])
+    arm.objects = {"ball": start + [0.0, 0.30, -0.05 - 0.06]}
+    arm.object_width = 0.0
+    ctrl.start("H")
+    near_z = []
+    out, _ = run(ctrl, arm, arm.seen, t0=60.0, on_tick=lambda t, a, o: near_z.append(
+        kin.fk(a.q)[0][2]) if np.linalg.norm(kin.fk(a.q)[0][:2] - start[:2]) < 0.07 else None)
+    assert out.status is Status.DONE, out.message
+    assert len(near_z) > 3
+    if clearance:
+        assert min(near_z) >= start[2] - 1e-4
+    else:
+        assert min(near_z) < start[2] - 0.005

@@ -121,7 +121,7 @@ def main(argv=None) -> dict:
     per_sym = defaultdict(lambda: {"n": 0, "ok": 0, "err": [], "fail": defaultdict(int)})
     goal_ok, step_times, step_cpu = defaultdict(list), [], []
     jobs = [t for t in tasks for _ in range(args.episodes)]
-    for task in tqdm(jobs, desc="episodes"):
+    for k, task in enumerate(tqdm(jobs, desc="episodes")):
         sc = sample_scenario(task, rng)
         world.reset(sc)
         table = contract.symbol_table_for(task).name
@@ -140,7 +140,7 @@ def main(argv=None) -> dict:
                 # status@phase: which phase of the primitive failed, for the diagnosis
                 rec["fail"][f"{out.status.value}@{out.phase}" if out else "timeout"] += 1
                 if out is not None:
-                    tqdm.write(f"{task} {sym}: {out.status.value} - {out.message}")
+                    tqdm.write(f"episode {k} {task} {sym}: {out.status.value} - {out.message}")
                 ok = False
                 break
         world.step(60)

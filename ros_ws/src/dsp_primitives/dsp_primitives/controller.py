@@ -106,6 +106,10 @@ class ControllerConfig:
     rate_hz: float = contract.CONTROL_HZ
     pos_tol: float = 0.01             # m: a phase has converged within this radius ...
     rot_tol: float = 0.1              # rad: ... and this orientation error
+    # rad: a phase blocked at its goal by contact (the library's settle_tol) ends within this
+    # orientation error: a cup set down on its support tilts the hand 0.14-0.19 rad, which
+    # rot_tol alone turned into no-progress failures although the cup stood at its place
+    settle_rot_tol: float = 0.25
     no_progress_s: float = 3.0        # fail when the error has not shrunk for this long
     progress_eps: float = 0.005       # m (+ rad * rot_weight): what counts as progress
     rot_weight: float = 0.1           # m per rad in the progress measure
@@ -127,13 +131,19 @@ class ControllerConfig:
     # fingers on the cup's rim: 7 mm of slack per side)
     final_lateral_gain: float = 7.5
     place_clearance: float = 0.12     # m a chosen place spot keeps from other objects
+    # After a release, until the tool is ``release_radius`` (m) away horizontally, motions that
+    # target anything else do not take the tool below the release point + ``release_clearance``
+    # (0: off): an approach starting over a cup just set down came down into it with open
+    # fingers and dragged it along (3 of the failures over 80 bench episodes)
+    release_clearance: float = 0.04
+    release_radius: float = 0.07
     wrist_margin: float = 0.3         # rad: grasp variants keep joint 7 this far inside its range
     cabinet_front_x: float | None = None  # the cabinet opening's plane (x); None: no cabinet
     home_q: tuple[float, ...] = HOME_Q  # where '#' takes the arm (e.g. the world's rest pose)
     ik: IKConfig = IKConfig()
 
     def __post_init__(self) -> None:
-        for name in ("rate_hz", "pos_tol", "rot_tol", "no_progress_s", "progress_eps",
+        for name in ("rate_hz", "pos_tol", "rot_tol", "settle_rot_tol", "no_progress_s", "progress_eps",
                      "max_pose_age_s", "max_joint_age_s", "max_hold_s", "open_width",
                      "gripper_settle_s", "gripper_settle_eps", "gripper_timeout_s",
                      "lost_distance", "max_tool_speed", "place_clearance", "final_gain",
@@ -142,7 +152,8 @@ class ControllerConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
                 raise ValueError(f"ControllerConfig.{name} must be a finite number > 0, got {v!r}")
-        for name in ("rot_weight", "close_width", "min_grasp_width", "final_radius"):
+        for name in ("rot_weight", "close_width", "min_grasp_width", "final_radius",
+                     "release_clearance", "release_radius"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0):
                 raise ValueError(f"ControllerConfig.{name} must be a finite number >= 0, got {v!r}")
@@ -252,6 +263,8 @@ class Controller:
         self._hold_since: float | None = None
         self._last_cmd: np.ndarray | None = None
         self._held_offset = np.zeros(3)
+        self._let_go: str | None = None                     # what the last "open" released
+        self._release: tuple[str, np.ndarray] | None = None  # (object, tool position there)
         # Recent tool positions: a held object's perceived pose is compared with where the tool
         # was when that image was taken, not where it is now. At carrying speed (~0.4 m/s) the
         # camera-to-controller delay alone (0.1-0.2 s) would otherwise read as a lost grasp.
@@ -288,6 +301,7 @@ class Controller:
         self._seen.clear()
         self._tool_track.clear()
         self.holding, self._last_cmd = None, None
+        self._let_go, self._release = None, None
 
     def _observe(self, objects: Mapping[str, ObjectObs], now: float) -> None:
         for name, ob in objects.items():
@@ -353,6 +367,9 @@ class Controller:
         if self._tool_track and self._tool_track[-1][0] > now:   # the clock went back
             self._tool_track.clear()
         self._tool_track.append((now, tool_pos))
+        if self._release is not None and \
+                np.linalg.norm(tool_pos[:2] - self._release[1][:2]) > self.config.release_radius:
+            self._release = None
         width = float(q[N_ARM] + q[N_ARM + 1])
         gripper = None
         frame = self._target_frame(ps, now, tool_pos)
@@ -386,7 +403,7 @@ class Controller:
         stalled = now - ps.best_t > self.config.no_progress_s
         # Blocked near the goal by contact (the object set down on its support): that ends it.
         settled = stalled and ps.spec.settle_tol is not None and err <= ps.spec.settle_tol
-        if (err <= tol or settled) and ang <= self.config.rot_tol:
+        if (err <= tol and ang <= self.config.rot_tol) or (settled and ang <= self.config.settle_rot_tol):
             if ps.spec.on_end:
                 ps.gripper_since, ps.widths = now, [(now, width)]
                 out["gripper"] = self._gripper_event(ps.spec.on_end)
@@ -421,8 +438,18 @@ class Controller:
         n = float(np.linalg.norm(dx))
         if n > self.config.max_tool_speed * dt:
             x_next = x + dx * (self.config.max_tool_speed * dt / n)
+        p_cmd = goal + R_f @ x_next
+        rel = self._release
+        r = self.config.release_radius
+        # only for a goal away from the release point (F lets the handle go beside the cup G
+        # then reaches for: clamped, that reach stalled 6.5 cm short)
+        if rel is not None and self.config.release_clearance > 0 and ps.spec.target != rel[0] and \
+                np.linalg.norm(p_cmd[:2] - rel[1][:2]) < r and np.linalg.norm(goal[:2] - rel[1][:2]) >= r:
+            # no descent below the clearance plane; never a command above the tool (no jump)
+            tool_z = (goal + R_f @ x)[2]
+            p_cmd[2] = max(p_cmd[2], min(tool_z, rel[1][2] + self.config.release_clearance))
         ik = self._ik_home if ps.spec.style == "home" else self.config.ik
-        self._last_cmd = self.kin.diff_ik_step(q, goal + R_f @ x_next, R_next, dt, ik)
+        self._last_cmd = self.kin.diff_ik_step(q, p_cmd, R_next, dt, ik)
         return None
 
     @staticmethod
@@ -475,7 +502,7 @@ class Controller:
 
     def _gripper_event(self, event: str) -> float:
         if event == "open":
-            self.holding = None
+            self._let_go, self.holding = self.holding, None
             return self.config.open_width
         return self.config.close_width
 
@@ -523,6 +550,8 @@ class Controller:
 
     def _next_phase(self, out: dict) -> ControlOutput:
         done = self._phases.pop(0)
+        if done.spec.on_end == "open" and self._let_go is not None and self._tool_track:
+            self._release = (self._let_go, self._tool_track[-1][1].copy())
         if self._phases:
             if self._phases[0].spec.follow:
                 self._phases[0].frame = done.last_frame
