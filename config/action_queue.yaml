@@ -8,4 +8,4 @@ action_queue:
     max_length: 1
     retry_failed: true
     recover_home: true      # a failed approach is retried from home (`#` first)
-    max_retries: 3          # ... at most 3 times in a row per symbol
+    max_retries: 3          # ... at most 3 times per symbol since it last succeeded

@@ -94,3 +94,11 @@ def test_the_newest_change_replaces_what_waits():
     q = ActionQueue(QueueConfig(max_length=1))
     feed(q, "GAHB")
     assert q.pending == ("B",) and q.dropped == 3
+
+
+def test_the_retry_cap_holds_when_failures_alternate():
+    # a trapped arm: H stalls, the recovery home stalls, H again ... (H#H#H#H, main ABC-003)
+    q = ActionQueue(QueueConfig(max_retries=2))
+    assert q.primitive_failed("H") and q.primitive_failed("#") and q.primitive_failed("H")
+    assert q.primitive_failed("#")                       # `#` has a count of its own
+    assert not q.primitive_failed("H") and q.gave_up == ["H"]

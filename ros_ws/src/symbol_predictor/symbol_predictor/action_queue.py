@@ -27,8 +27,9 @@ shape that retry:
   settle) is retried where it stopped, next to its object: sent home after those, the models
   saw a resting arm beside objects moved and predicted ``#`` (done) for good (2 of 13 episodes
   of a first main run, docs/evaluation.md).
-* ``max_retries``: after this many failures of one symbol in a row (counted by the controller's
-  own outcomes; a success of that symbol resets it) that symbol is no longer retried: the
+* ``max_retries``: after this many failures of one symbol since it last succeeded (counted by
+  the controller's own outcomes; other symbols failing in between, such as a recovery ``#``
+  stalled beside a trapped arm, do not reset it) that symbol is no longer retried: the
   queue logs that it gave up and waits for the prediction to change, instead of cycling a
   primitive that cannot succeed until the episode's time runs out.
 
@@ -57,7 +58,7 @@ class QueueConfig:
     max_length: int = 16       # oldest entries are dropped beyond this (and counted)
     retry_failed: bool = True  # a failed primitive lets the current prediction be queued again
     recover_home: bool = True  # ... after `#` has taken the arm home, for a failed approach
-    max_retries: int = 3       # failures of one symbol in a row before it is no longer retried
+    max_retries: int = 3       # failures of one symbol (since it succeeded) that are retried
 
     def __post_init__(self) -> None:
         if self.rule not in RULES:
@@ -86,7 +87,7 @@ class ActionQueue:
         self.retries = 0
         self.recoveries = 0
         self.gave_up: list[str] = []           # symbols no longer retried
-        self._fail_streak: tuple[str | None, int] = (None, 0)
+        self._fails: dict[str | None, int] = {}   # failures per symbol since its last success
 
     def offer(self, symbol: str) -> bool:
         """Offer one prediction; returns True when it was queued. Unknown symbols raise."""
@@ -122,9 +123,7 @@ class ActionQueue:
         ``recover_home`` (module docstring). Returns whether a retry was allowed."""
         if not self.config.retry_failed:
             return False
-        last, n = self._fail_streak
-        n = n + 1 if symbol == last else 1
-        self._fail_streak = (symbol, n)
+        n = self._fails[symbol] = self._fails.get(symbol, 0) + 1
         if symbol is not None and n > self.config.max_retries:
             if symbol not in self.gave_up:
                 self.gave_up.append(symbol)
@@ -141,9 +140,8 @@ class ActionQueue:
         return True
 
     def primitive_done(self, symbol: str | None) -> None:
-        """The controller finished ``symbol``: its failure streak ends."""
-        if symbol == self._fail_streak[0]:
-            self._fail_streak = (None, 0)
+        """The controller finished ``symbol``: its failure count starts again."""
+        self._fails.pop(symbol, None)
 
     def pop(self) -> str | None:
         """The next action for the controller, or None when nothing is queued."""

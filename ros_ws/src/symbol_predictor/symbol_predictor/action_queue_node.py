@@ -92,12 +92,13 @@ class ActionQueueNode(Node):
         if st.failed and key != self._failed_key:
             self._failed_key = key
             if self.queue.primitive_failed(st.symbol):
-                home = " after # (home)" if self.queue.config.recover_home else ""
+                home = " after # (home)" if (self.queue.config.recover_home
+                                             and key[0] in contract.APPROACHES) else ""
                 self.get_logger().info(f"{key[0]} failed: the next prediction may queue it "
                                        f"again{home}")
             elif st.symbol in self.queue.gave_up:
                 self.get_logger().warning(
-                    f"{key[0]} failed {self.queue.config.max_retries + 1} times in a row: gave "
+                    f"{key[0]} failed {self.queue.config.max_retries + 1} times: gave "
                     f"up retrying it (it runs again only when the prediction changes to it)")
             self.publish_state()
 
