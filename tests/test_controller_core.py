@@ -523,6 +523,15 @@ class FloorArm(KinematicArm):
         super().apply(out)
 
 
+def _reach_ball_then_start_B(ctrl, arm):
+    """Ball on the floor, reached (H); B started: the set-up of the release tests below."""
+    arm.objects["ball"] = np.array([0.42, -0.05, 0.021])
+    ctrl.start("H")
+    run(ctrl, arm, arm.seen)
+    arm.object_width = 0.042
+    ctrl.start("B")
+
+
 @pytest.mark.parametrize("settle_tol", [None, 0.025])
 def test_a_lowered_object_blocked_by_its_support_is_released_there(kin, settle_tol):
     import dataclasses
@@ -531,11 +540,7 @@ def test_a_lowered_object_blocked_by_its_support_is_released_there(kin, settle_t
     phases = tuple(dataclasses.replace(p, settle_tol=settle_tol) if p.name == "lower" else p
                    for p in spec.phases)
     arm = FloorArm()
-    arm.objects["ball"] = np.array([0.42, -0.05, 0.021])
-    ctrl.start("H")
-    run(ctrl, arm, arm.seen)
-    arm.object_width = 0.042
-    ctrl.start("B")
+    _reach_ball_then_start_B(ctrl, arm)
     ctrl._phases = [type(ctrl._phases[0])(p) for p in phases]   # B with this lower phase
     out, outs = run(ctrl, arm, arm.seen, t0=10.0, max_s=40.0)
     if settle_tol is None:                             # without it the stall is a failure
@@ -568,11 +573,7 @@ def test_a_lowered_object_blocked_and_tilted_is_released_within_settle_rot_tol(k
     ctrl = Controller({n: LinearDS() for n in all_ds_names()}, places_from_layout(),
                       ControllerConfig(settle_rot_tol=settle_rot_tol), kinematics=kin)
     arm = TiltingFloorArm(tilt)
-    arm.objects["ball"] = np.array([0.42, -0.05, 0.021])
-    ctrl.start("H")
-    run(ctrl, arm, arm.seen)
-    arm.object_width = 0.042
-    ctrl.start("B")
+    _reach_ball_then_start_B(ctrl, arm)
     out, _ = run(ctrl, arm, arm.seen, t0=10.0, max_s=40.0)
     assert arm.tilted
     if done:
@@ -586,11 +587,7 @@ def test_after_a_release_the_next_motion_does_not_come_down_beside_it(kin, clear
     ctrl = Controller({n: LinearDS() for n in all_ds_names()}, places_from_layout(),
                       ControllerConfig(release_clearance=clearance), kinematics=kin)
     arm = KinematicArm()
-    arm.objects["ball"] = np.array([0.42, -0.05, 0.021])
-    ctrl.start("H")
-    run(ctrl, arm, arm.seen)
-    arm.object_width = 0.042
-    ctrl.start("B")
+    _reach_ball_then_start_B(ctrl, arm)
     out, _ = run(ctrl, arm, arm.seen, t0=10.0, max_s=40.0)
     assert out.status is Status.DONE and ctrl._release[0] == "ball"   # a real release records it
     # as if a cup had just been let go 2 cm below the hand: a reach for a ball 30 cm away and
