@@ -70,20 +70,18 @@ def test_decoder_fed_the_filtered_symbols():
     torch.manual_seed(0)
     model = build("seq2seq", n_symbols=4, hidden=8, window=4).eval()
     emb = [np.random.default_rng(1).normal(size=(12, 16)).astype(np.float32)]
-    assert np.array_equal(train.predict_filtered(model, emb, None, FlickerConfig(0.5, 3))[0],
-                          predict_episodes(model, emb, None, FlickerConfig(0.5, 3))[0])
     # A threshold nothing reaches: the first symbol is held, and the decoder reads only it
     # (and BOS), never its raw arg-max.
     never = FlickerConfig(threshold=1.0, min_len=1, feed_decoder=True)
-    sp = train._FedPredictor(model, 1, None, never)
+    sp = StreamingPredictor(model, 1, None, never)
     out = [int(sp.step(e[None])[0]) for e in emb[0]]
     assert len(set(out)) == 1 and set(sp.sym[0].tolist()) <= {out[0], model.cfg.bos}
-    assert train.predict_filtered(model, emb, None, never)[0].tolist() == out[:-1]
+    assert predict_episodes(model, emb, None, never)[0].tolist() == out[:-1]
     # Still causal: other future frames leave every earlier prediction unchanged.
     fed = FlickerConfig(0.4, 1, True)
     other = emb[0].copy()
     other[7:] += 3.0
-    a, b = train.predict_filtered(model, [emb[0], other], None, fed)
+    a, b = predict_episodes(model, [emb[0], other], None, fed)
     assert np.array_equal(a[:7], b[:7])
     with pytest.raises(ValueError, match="feed_decoder"):
         FlickerConfig(feed_decoder=1)

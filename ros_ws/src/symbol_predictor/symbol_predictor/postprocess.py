@@ -17,7 +17,7 @@ class FlickerConfig:
     threshold: float = 0.5
     min_len: int = 3
     # The seq2seq decoder reads the emitted (filtered) symbol instead of its raw arg-max
-    # (train.predict_filtered). Why: the decoder copies its own history, so a raw first guess
+    # (streaming.StreamingPredictor.step). Why: the decoder copies its own history, so a raw first guess
     # (the demonstrator draws the first action at random) locks in for ~3 s while the images
     # show the other action; holding the previous symbol until the model is sure keeps the
     # guess out of the decoder, too.

@@ -79,7 +79,12 @@ class StreamingPredictor:
                 # a stream with every symbol excluded keeps its unmasked prediction
                 probs = np.where(total > 0, masked / np.maximum(total, 1e-30), probs)
         self.next_raw = torch.as_tensor(probs.argmax(1))
-        return self.flicker.step(probs) if self.flicker else self.next_raw.numpy().copy()
+        if not self.flicker:
+            return self.next_raw.numpy().copy()
+        out = self.flicker.step(probs)
+        if self.flicker.cfg.feed_decoder:    # the decoder reads what was emitted, not its guess
+            self.next_raw = torch.as_tensor(out)
+        return out
 
 
 def predict_episodes(model: nn.Module, embeddings: list[np.ndarray],

@@ -236,36 +236,10 @@ def fit_cnn(cnn: EmbeddingNet, train_xy, val_xy, cfg: FitConfig, desc: str = "cn
     return train_loop(cnn, len(x), loss_fn, val_fn, cfg, desc)
 
 
-class _FedPredictor(StreamingPredictor):
-    """StreamingPredictor whose decoder reads the symbols it emits (FlickerConfig.feed_decoder)."""
-
-    def step(self, emb, exclude=None):
-        out = super().step(emb, exclude)
-        self.next_raw = torch.as_tensor(out)
-        return out
-
-
-def predict_filtered(model, embeddings: list[np.ndarray], tasks=None, flicker=None
-                     ) -> list[np.ndarray]:
-    """streaming.predict_episodes, honouring FlickerConfig.feed_decoder.
-
-    The streaming module (the ROS node's) has no such option yet; until it has, this loop
-    stands in for predict_episodes when the decoder is fed (same padding, all episodes side
-    by side)."""
-    if not (flicker and flicker.feed_decoder):
-        return predict_episodes(model, embeddings, tasks, flicker)
-    T = max(len(e) for e in embeddings)
-    pad = np.stack([np.concatenate([e, np.repeat(e[-1:], T - len(e), 0)]) for e in embeddings])
-    sp = _FedPredictor(model, len(embeddings), None if tasks is None else np.asarray(tasks),
-                       flicker)
-    preds = np.stack([sp.step(pad[:, t]) for t in range(T - 1)], axis=1)
-    return [p[:len(e) - 1] for p, e in zip(preds, embeddings)]
-
-
 def stream_metrics(model, episodes: list[Episode], table, task_index=None, flicker=None) -> dict:
     """Streaming predictions over whole episodes, scored on frames 1..T-1 (docs/metrics.md)."""
     tasks = None if task_index is None else [task_index[e.task] for e in episodes]
-    preds = predict_filtered(model, [e.emb for e in episodes], tasks, flicker)
+    preds = predict_episodes(model, [e.emb for e in episodes], tasks, flicker)
     return metrics.evaluate([table.decode(p) for p in preds],
                             [table.decode(e.labels[1:]) for e in episodes])
 
