@@ -28,6 +28,7 @@ from sil_common.node_utils import (Diagnostics, NodeConfigError, ThrottledLog,
                                    declare_params_from_dataclass, run_node)
 
 from .embedding_node import load_model
+from .masking import MaskConfig, SymbolMasker
 from .postprocess import FlickerConfig
 from .streaming import StreamingPredictor
 
@@ -40,28 +41,13 @@ class PredictorNodeConfig:
     flicker_min_len: int = 0        # 0: no flicker filter; else FlickerConfig.min_len
     flicker_threshold: float = 0.5
     threads: int = 1
-    # The robot waits for the next symbol once an action is done, and the scene then looks like
-    # the action's last frames: the model may keep predicting it and the loop stalls. With this
-    # on, an action the controller reports done is not predicted again until another starts.
-    mask_completed: bool = True
-    # ... and every action done so far in the episode, not only the last one: for BLOCKS, where
-    # each block is placed once (run_episode turns it on there). The manipulation tasks keep it
-    # off: a person may undo an action (ball put back), which must then be done again.
-    mask_all_done: bool = False
-    # The last completed action (not an approach) stays masked while approaches run, until
-    # another action starts: after B (ball out), the approach H must lead to C, and a B
-    # predicted while H ran was queued and ran again ("H B H B H C", every ABC episode).
-    mask_through_approach: bool = True
-    # From the start of an approach (G H I J) until another symbol starts, only the approach
-    # and its own actions may be predicted (contract.APPROACH_OF: G -> A or D, H -> B or C,
-    # I -> E, J -> F): an approach prepares one of those; the model still chooses among them.
-    # Off by default until measured (ablation row approach_grammar).
-    approach_grammar: bool = False
-    # A `#` that ran right after a failed primitive (the queue's recovery home) is not the end
-    # of the task: `#` is masked from then until another symbol starts. Unmasked, the models
-    # read a resting arm beside unfinished work as "done" and the robot idled for the rest of
-    # the episode. Off by default until measured (ablation row approach_grammar).
-    no_done_after_recovery: bool = False
+    # The closed-loop masking rules (masking.MaskConfig: why each one exists).
+    mask_completed: bool = MaskConfig.mask_completed
+    mask_all_done: bool = MaskConfig.mask_all_done
+    mask_through_approach: bool = MaskConfig.mask_through_approach
+    approach_grammar: bool = MaskConfig.approach_grammar
+    no_done_after_recovery: bool = MaskConfig.no_done_after_recovery
+    idle_no_action_s: float = MaskConfig.idle_no_action_s
 
     def __post_init__(self) -> None:
         contract.task_spec(self.task)
@@ -75,6 +61,10 @@ class PredictorNodeConfig:
                              f"{self.flicker_min_len!r}")
         if not 1 <= self.threads <= 64:
             raise ValueError(f"PredictorNodeConfig.threads must be in 1..64, got {self.threads!r}")
+        self.masks()
+
+    def masks(self) -> MaskConfig:
+        return MaskConfig(**{f: getattr(self, f) for f in MaskConfig.__dataclass_fields__})
 
     def flicker(self) -> FlickerConfig | None:
         return (FlickerConfig(self.flicker_threshold, self.flicker_min_len)
@@ -106,20 +96,7 @@ class SymbolPredictorNode(Node):
         self.pub_stamped = contract_publisher(self, "symbol_stamped")
         contract_subscription(self, "embedding", self.on_embedding)
         contract_subscription(self, "controller_state", self.on_controller_state)
-        self._completed = -1        # symbol index the controller last finished (-1: none)
-        self._done: set[int] = set()  # every symbol index finished in this episode
-        self._last_action = -1      # the last action finished that is not an approach
-        # Approaches exist in the manipulation table only (BLOCKS' G is the green block).
-        manip = self.table.name == contract.MANIP_TABLE.name
-        self._approaches = {self.table.index(s) for s in contract.APPROACHES} if manip else set()
-        # approach index -> the symbol indices that are neither it nor one of its actions
-        self._not_after = {
-            self.table.index(a): sorted(set(range(len(self.table))) - {self.table.index(a)} - {
-                self.table.index(x) for x, ap in contract.APPROACH_OF.items() if ap == a})
-            for a in contract.APPROACHES} if manip else {}
-        self._approach_on = -1      # the approach last started, until another symbol starts
-        self._failed = False        # the last primitive that ended had failed
-        self._recovery = 0          # 1: a recovery `#` runs; 2: it is done (`#` masked)
+        self.masker = SymbolMasker(self.cfg.masks(), self.table)
         self._last_ns, self._last_slot = -1, None
         self.get_logger().info(f"symbol_predictor: {self.cfg.model_path} (task {self.cfg.task}, "
                                f"SL {model.cfg.window}, flicker {self.cfg.flicker()})")
@@ -127,30 +104,9 @@ class SymbolPredictorNode(Node):
     def on_controller_state(self, msg) -> None:
         try:
             st = controller_state_from_msg(msg)
-            index = self.table.index(st.symbol) if st.symbol else -1
+            self.masker.on_controller(st.symbol, st.status)
         except ValueError as e:         # MessageError, or a symbol not in the task's table
             self.log.warn("controller_state", f"dropped {e}")
-            return
-        if st.status == "done" and st.symbol not in (contract.TERMINAL, None):
-            self._completed = index
-            self._done.add(index)
-            if index not in self._approaches:
-                self._last_action = index
-        elif st.status == "running" and index != self._completed:
-            self._completed = -1
-        if st.status == "running":
-            self._approach_on = index if index in self._approaches else -1
-            if st.symbol != contract.TERMINAL:
-                self._recovery = 0
-            elif self._failed:          # (the state repeats while `#` runs: set it once)
-                self._recovery = 1
-            self._failed = False
-        elif st.failed:
-            self._failed = True
-        elif st.status == "done" and st.symbol == contract.TERMINAL and self._recovery:
-            self._recovery = 2
-            if index not in self._approaches and st.symbol != contract.TERMINAL:
-                self._last_action = -1
 
     def on_embedding(self, msg) -> None:
         try:
@@ -166,23 +122,13 @@ class SymbolPredictorNode(Node):
             if ns < self._last_ns:          # the clock went back (world reset): a new episode
                 self.get_logger().info("stamps went back in time: predictor reset")
                 self.sp.reset()
-                self._last_slot, self._completed, self._last_action = None, -1, -1
-                self._approach_on, self._failed, self._recovery = -1, False, 0
-                self._done.clear()
+                self._last_slot = None
+                self.masker.reset()
             else:
                 return                      # a duplicate frame
         self._last_ns = ns
         self.diag.input(msg.header.stamp)
-        masked = {self._completed} if self.cfg.mask_completed else set()
-        if self.cfg.mask_completed and self.cfg.mask_through_approach:
-            masked.add(self._last_action)
-        if self.cfg.mask_all_done:
-            masked |= self._done
-        if self.cfg.approach_grammar and self._approach_on >= 0:
-            masked |= set(self._not_after[self._approach_on])
-        if self.cfg.no_done_after_recovery and self._recovery == 2:
-            masked.add(self.table.index(contract.TERMINAL))
-        exclude = np.array([sorted(masked - {-1}) or [-1]])
+        exclude = np.array([self.masker.mask(ns * 1e-9) or [-1]])
         index = int(self.sp.step(emb[None], exclude)[0])
         slot = int(ns * 1e-9 * self.cfg.publish_hz)
         if slot == self._last_slot or index < 0:    # index -1: flicker filter has no symbol yet

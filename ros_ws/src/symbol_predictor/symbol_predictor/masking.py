@@ -1,0 +1,133 @@
+"""Which symbols the closed-loop predictor may not name right now (no ROS).
+
+The learned model chooses every action; these rules only take out symbols that the
+controller's own reports (``/dsp_controller/state``: which symbol runs and how it ended) show to
+be wrong at this moment. ``SymbolMasker`` follows those reports and gives, per camera frame, the
+symbol indices to exclude from the argmax (``StreamingPredictor.step``'s ``exclude``). Each rule
+is one ``MaskConfig`` field and one ablation row of the closed-loop evaluation
+(docs/evaluation.md, "Closed-loop rules").
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from sil_common import contract
+from sil_common.contract import SymbolTable
+
+
+@dataclass(frozen=True)
+class MaskConfig:
+    # The robot waits for the next symbol once an action is done, and the scene then looks like
+    # the action's last frames: the model may keep predicting it and the loop stalls. With this
+    # on, an action the controller reports done is not predicted again until another starts.
+    mask_completed: bool = True
+    # ... and every action done so far in the episode, not only the last one: for BLOCKS, where
+    # each block is placed once (run_episode turns it on there). The manipulation tasks keep it
+    # off: a person may undo an action (ball put back), which must then be done again.
+    mask_all_done: bool = False
+    # The last completed action (not an approach) stays masked while approaches run, until
+    # another action starts: after B (ball out), the approach H must lead to C, and a B
+    # predicted while H ran was queued and ran again ("H B H B H C", every ABC episode).
+    mask_through_approach: bool = True
+    # From the start of an approach (G H I J) until another symbol starts, only the approach
+    # and its own actions may be predicted (contract.APPROACH_OF: G -> A or D, H -> B or C,
+    # I -> E, J -> F): an approach prepares one of those; the model still chooses among them.
+    # Without it the models went "H G H" (to the cup, not the ball; 3 of 20 ABCDEF episodes).
+    approach_grammar: bool = False
+    # A `#` that ran right after a failed primitive (the queue's recovery home, or a `#`
+    # queued while the primitive failed) is not the end of the task: `#` is masked from then
+    # until another symbol starts. Unmasked, the models read a resting arm beside unfinished
+    # work as "done" and the robot idled for the rest of the episode (both ABCDEF failures of
+    # the session-3 Table 2).
+    no_done_after_recovery: bool = False
+    # > 0: once the arm has been at rest (no primitive running) this many sim seconds, `_` (no
+    # action) is masked unless every other symbol is: a robot at rest with work left does not
+    # finish it by doing nothing. For BLOCKS (run_episode sets it), whose table has no `#` to
+    # say "done": the model predicted `_` for good after two blocks (scene 1002). 0: off.
+    idle_no_action_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        for f in ("mask_completed", "mask_all_done", "mask_through_approach",
+                  "approach_grammar", "no_done_after_recovery"):
+            if not isinstance(getattr(self, f), bool):
+                raise ValueError(f"MaskConfig.{f} must be a bool, got {getattr(self, f)!r}")
+        if not 0.0 <= self.idle_no_action_s <= 600.0:
+            raise ValueError(f"MaskConfig.idle_no_action_s must be in [0, 600] s, got "
+                             f"{self.idle_no_action_s!r}")
+
+
+class SymbolMasker:
+    """Follows the controller's reports; ``mask(t)`` gives the indices excluded at sim time t."""
+
+    def __init__(self, cfg: MaskConfig, table: SymbolTable):
+        self.cfg, self.table = cfg, table
+        # Approaches exist in the manipulation table only (BLOCKS' G is the green block).
+        manip = table.name == contract.MANIP_TABLE.name
+        self._approaches = {table.index(s) for s in contract.APPROACHES} if manip else set()
+        # approach index -> the symbol indices that are neither it nor one of its actions
+        self._not_after = {
+            table.index(a): set(range(len(table))) - {table.index(a)} - {
+                table.index(x) for x, ap in contract.APPROACH_OF.items() if ap == a}
+            for a in contract.APPROACHES} if manip else {}
+        self._terminal = table.index(contract.TERMINAL) if contract.TERMINAL in table.symbols \
+            else -1
+        self._no_action = table.index(contract.NO_ACTION)
+        self.reset()
+
+    def reset(self) -> None:
+        """A new episode."""
+        self._completed = -1        # symbol index the controller last finished (-1: none)
+        self._done: set[int] = set()  # every symbol index finished in this episode
+        self._last_action = -1      # the last action finished that is not an approach
+        self._approach_on = -1      # the approach last started, until another symbol starts
+        self._failed = False        # the last primitive that ended had failed
+        self._recovery = 0          # 1: a recovery `#` runs; 2: it is done (`#` masked)
+        self._busy = False          # a primitive runs
+        self._rest_since: float | None = None  # sim s the arm came to rest (set by mask())
+
+    def on_controller(self, symbol: str | None, status: str) -> None:
+        """One controller report (it repeats at 20 Hz): ``status`` is ``running``, ``done``,
+        ``failed_*`` or anything else (idle). A symbol not in the table raises ValueError."""
+        index = self.table.index(symbol) if symbol else -1
+        running, failed = status == "running", status.startswith("failed")
+        if status == "done" and symbol not in (contract.TERMINAL, None):
+            self._completed = index
+            self._done.add(index)
+            if index not in self._approaches:
+                self._last_action = index
+        elif running and index != self._completed:
+            self._completed = -1
+        if running:
+            self._approach_on = index if index in self._approaches else -1
+            if symbol != contract.TERMINAL:
+                self._recovery = 0
+            elif self._failed:          # (the state repeats while `#` runs: set it once)
+                self._recovery = 1
+            self._failed = False
+        elif failed:
+            self._failed = True
+        elif status == "done" and symbol == contract.TERMINAL and self._recovery:
+            self._recovery = 2
+        if running != self._busy:
+            self._busy, self._rest_since = running, None
+
+    def mask(self, t_s: float) -> list[int]:
+        """The symbol indices not to predict for the frame at sim time ``t_s``, sorted."""
+        c = self.cfg
+        masked = {self._completed} if c.mask_completed else set()
+        if c.mask_completed and c.mask_through_approach:
+            masked.add(self._last_action)
+        if c.mask_all_done:
+            masked |= self._done
+        if c.approach_grammar and self._approach_on >= 0:
+            masked |= self._not_after[self._approach_on]
+        if c.no_done_after_recovery and self._recovery == 2:
+            masked.add(self._terminal)
+        if not self._busy and self._rest_since is None:
+            self._rest_since = t_s
+        if (c.idle_no_action_s and not self._busy
+                and t_s - self._rest_since >= c.idle_no_action_s
+                and len(masked - {-1, self._no_action}) < len(self.table) - 1):
+            masked.add(self._no_action)
+        masked.discard(-1)
+        return sorted(masked)

@@ -1,0 +1,110 @@
+"""The closed-loop masking rules (symbol_predictor.masking) on hand-made controller traces."""
+import pytest
+
+from sil_common import contract
+from symbol_predictor.masking import MaskConfig, SymbolMasker
+
+M, BL = contract.MANIP_TABLE, contract.BLOCK_TABLE
+OFF = dict(mask_completed=False, mask_through_approach=False, approach_grammar=False,
+           no_done_after_recovery=False)
+
+
+def run(masker, trace):
+    """trace: (symbol, status) controller reports, each one a frame; the masks after each."""
+    out = []
+    for t, (sym, status) in enumerate(trace):
+        masker.on_controller(sym, status)
+        out.append(set(masker.table.symbol(i) for i in masker.mask(0.1 * t)))
+    return out
+
+
+def masker(table=M, **kw):
+    return SymbolMasker(MaskConfig(**{**OFF, **kw}), table)
+
+
+def test_no_rule_masks_nothing():
+    got = run(masker(), [("H", "running"), ("H", "done"), ("B", "running"), ("B", "done")])
+    assert got == [set()] * 4
+
+
+def test_mask_completed_masks_the_action_done_until_another_starts():
+    got = run(masker(mask_completed=True),
+              [("B", "running"), ("B", "done"), ("B", "done"), ("H", "running"), ("#", "done")])
+    assert got == [set(), {"B"}, {"B"}, set(), set()]     # `#` done is never masked by it
+
+
+def test_mask_through_approach_keeps_the_last_action_masked_while_an_approach_runs():
+    trace = [("B", "done"), ("H", "running"), ("H", "done"), ("C", "running"), ("C", "done")]
+    got = run(masker(mask_completed=True, mask_through_approach=True), trace)
+    assert got == [{"B"}, {"B"}, {"H", "B"}, {"B"}, {"C"}]
+    # ... and not without mask_completed (it extends that rule)
+    assert run(masker(mask_through_approach=True), trace) == [set()] * 5
+
+
+def test_mask_all_done_keeps_every_block_placed():
+    got = run(masker(BL, mask_all_done=True),
+              [("Y", "running"), ("Y", "done"), ("G", "running"), ("G", "done")])
+    assert got == [set(), {"Y"}, {"Y"}, {"Y", "G"}]
+
+
+def test_approach_grammar_allows_only_the_approach_and_its_actions():
+    got = run(masker(approach_grammar=True),
+              [("H", "running"), ("H", "done"), ("C", "running"), ("I", "running")])
+    assert got[0] == got[1] == set(M.symbols) - {"H", "B", "C"}
+    assert got[2] == set()                      # an action started: the grammar lets go
+    assert got[3] == set(M.symbols) - {"I", "E"}
+
+
+def test_approach_grammar_does_not_apply_to_blocks_where_g_is_a_block():
+    assert run(masker(BL, approach_grammar=True), [("G", "running"), ("G", "done")]) == [
+        set(), set()]
+
+
+def test_no_done_after_recovery_masks_terminal_after_a_recovery_home_only():
+    m = masker(no_done_after_recovery=True)
+    got = run(m, [("G", "running"), ("G", "failed_no_progress"), ("#", "running"),
+                  ("#", "running"), ("#", "done"), ("#", "done"), ("G", "running"),
+                  ("G", "done")])
+    assert got == [set()] * 4 + [{"#"}, {"#"}, set(), set()]
+    # a `#` the model chose after a success is the end of the task: NOT masked
+    got = run(masker(no_done_after_recovery=True),
+              [("F", "running"), ("F", "done"), ("#", "running"), ("#", "done")])
+    assert got == [set()] * 4
+
+
+def test_a_failed_action_then_a_queued_home_counts_as_recovery_too():
+    # ABCDEF-001: the second C failed while `#` was pending; `#` ran and the model said # for good
+    got = run(masker(no_done_after_recovery=True),
+              [("C", "running"), ("C", "failed_grasp_lost"), ("#", "running"), ("#", "done")])
+    assert got[-1] == {"#"}
+
+
+def test_idle_no_action_masks_no_action_at_rest_only():
+    m = SymbolMasker(MaskConfig(mask_all_done=True, idle_no_action_s=2.0), BL)
+    m.on_controller("Y", "running")
+    assert m.mask(0.0) == [] and m.mask(5.0) == []             # busy: never
+    m.on_controller("Y", "done")
+    assert m.mask(6.0) == [BL.index("Y")]                      # at rest since 6.0 s
+    assert m.mask(7.9) == [BL.index("Y")]
+    assert m.mask(8.0) == sorted([BL.index("Y"), BL.index("_")])
+    m.on_controller("G", "running")
+    assert m.mask(8.5) == [BL.index("Y")]                      # a primitive runs again
+    for s in "GBRP":                                           # every block placed ...
+        m.on_controller(s, "done")
+    assert BL.index("_") not in m.mask(20.0) and BL.index("_") not in m.mask(30.0)  # ... `_` free
+
+
+def test_reset_forgets_the_episode():
+    m = masker(BL, mask_all_done=True)
+    run(m, [("Y", "done")])
+    m.reset()
+    assert m.mask(0.0) == []
+
+
+def test_unknown_symbol_and_bad_config_raise():
+    with pytest.raises(ValueError, match="unknown symbol"):
+        masker().on_controller("Z", "running")
+    with pytest.raises(ValueError, match="idle_no_action_s"):
+        MaskConfig(idle_no_action_s=-1.0)
+    with pytest.raises(ValueError, match="approach_grammar"):
+        MaskConfig(approach_grammar="yes")
