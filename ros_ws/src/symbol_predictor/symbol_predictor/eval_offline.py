@@ -20,8 +20,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from sil_common.contract import ALL_TASKS, symbol_table_for
+from sil_common.contract import ALL_TASKS, MANIP_TASKS, symbol_table_for
 
+from . import metrics
 from .checkpoint import load_checkpoint
 from .data import DOMAINS, domain_of, embed_episodes, episodes_of, frame_accuracy, save_json
 from .models import SEQ_KINDS
@@ -81,16 +82,22 @@ def _model_files(models: Path) -> list[tuple[str, str, int, int, Path]]:
     return out
 
 
-def _timing(cnn, seq_model, frames: np.ndarray) -> dict:
-    """Per-frame embedding and per-prediction-step latency at batch 1 (what the nodes run)."""
+def _embed_ms(cnn, frames: np.ndarray, n: int = 30) -> float:
+    """Wall ms per camera frame at batch 1, resize included (what the embedding node runs)."""
     with torch.no_grad():
         x = cnn.preprocess(frames[:1])
         for _ in range(3):
             cnn.embedding(x)
-        n, t = 30, time.perf_counter()
+        t = time.perf_counter()
         for i in range(n):
             cnn.embedding(cnn.preprocess(frames[i % len(frames):i % len(frames) + 1]))
-        emb_ms = (time.perf_counter() - t) / n * 1000
+        return (time.perf_counter() - t) / n * 1000
+
+
+def _timing(cnn, seq_model, frames: np.ndarray) -> dict:
+    """Per-frame embedding and per-prediction-step latency at batch 1 (what the nodes run)."""
+    emb_ms, n = _embed_ms(cnn, frames), 30
+    with torch.no_grad():
         sp = StreamingPredictor(seq_model)
         e = np.zeros((1, seq_model.cfg.embed_dim), np.float32)
         for _ in range(3):
@@ -200,12 +207,108 @@ def tune_filter(dataset, models: Path, cache: Path | None, grid=TUNE_GRID,
             "split": "val"}
 
 
+def embedding_errors(dataset, models: Path, cache: Path | None, splits: tuple[str, ...]
+                     ) -> dict:
+    """Per-frame errors of the embedding CNN(s) in ``models`` (``metrics.frame_errors``: by
+    symbol, by distance to a label change, confusion matrix) on ``splits`` of ``dataset``, with
+    the CPU seconds the CNN took to train and its batch-1 latency."""
+    res = {}
+    for dom in DOMAINS:
+        path = Path(models) / f"embedding_{dom}.pt"
+        if not path.is_file():
+            continue
+        cnn, meta = load_checkpoint(path, "embedding")
+        table = DOMAINS[dom]
+        refs = [r for sp in splits for r in episodes_of(dataset, sp, MANIP_TASKS if dom ==
+                                                         "manip" else ("BLOCKS",))]
+        if not refs:
+            continue
+        eps = embed_episodes(cnn, refs, table, cache, f"embed {dom}/{'+'.join(splits)}")
+        with torch.no_grad():
+            preds = [table.decode(cnn.head(torch.from_numpy(e.emb)).argmax(1).tolist())
+                     for e in eps]
+        res[dom] = {**metrics.frame_errors(preds, [table.decode(e.labels) for e in eps],
+                                           table.symbols),
+                    "per_task": {t: frame_accuracy(cnn, [e for e in eps if e.task == t])
+                                 for t in sorted({e.task for e in eps})},
+                    "config": asdict(cnn.cfg), "fit": meta.get("fit"),
+                    "cpu_s": meta.get("cpu_s"), "at_training": meta.get("metrics"),
+                    "ms_per_frame_batch1": _embed_ms(cnn, refs[0].load_rgb()[:30])}
+    if not res:
+        raise FileNotFoundError(f"no embedding_manip.pt / embedding_blocks.pt in {models}")
+    return res
+
+
+def render_embedding_errors(res: dict, title: str) -> str:
+    L = [f"# Embedding CNN per-frame errors: {title}", "",
+         "Every frame of the scored episodes, classified on its own by the CNN's head. `near k`: "
+         "errors on frames within k frames of a label change (1 = the two frames beside it). "
+         "`acc if near-k forgiven`: the accuracy if those errors were right.", ""]
+    for dom, r in res.items():
+        near = r["near"]
+        L += [f"## {dom}: accuracy {100 * r['accuracy']:.2f} % ({r['frames']} frames, "
+              f"{r['errors']} errors; CNN `{r['config']['input_size']}px "
+              f"{r['config']['channels']}`, batch-1 {r['ms_per_frame_batch1']:.2f} ms/frame)",
+              "", "Per task: " + ", ".join(f"{t} {100 * a:.2f} %"
+                                           for t, a in r["per_task"].items()), "",
+              "| true symbol | frames | errors | error % | " + " | ".join(
+                  f"errors near {k} (% of errors)" for k in near) + " | inside (> "
+              f"{near[-1]}) |", "|" + "---|" * (5 + len(near))]
+        for sym in r["symbols"] + ["all"]:
+            x = r["rows"][sym]
+            if not x["frames"]:
+                continue
+            e = max(1, x["errors"])
+            L.append(f"| {'**all**' if sym == 'all' else f'`{sym}`'} | {x['frames']} | "
+                     f"{x['errors']} | {100 * x['errors'] / x['frames']:.1f} | " + " | ".join(
+                         f"{x[f'errors_near_{k}']} ({100 * x[f'errors_near_{k}'] / e:.0f})"
+                         for k in near) + f" | {x['errors'] - x[f'errors_near_{near[-1]}']} |")
+        a = r["rows"]["all"]
+        L += ["", "Frames within k of a change: " + ", ".join(
+            f"k={k}: {100 * a[f'frames_near_{k}'] / a['frames']:.1f} % of frames, error "
+            f"{100 * a[f'errors_near_{k}'] / max(1, a[f'frames_near_{k}']):.1f} %, acc if "
+            f"forgiven {100 * (1 - (a['errors'] - a[f'errors_near_{k}']) / a['frames']):.2f} %"
+            for k in near), "", "Most frequent confusions (true -> predicted: frames): " + ", ".join(
+            f"`{r['symbols'][i]}`->`{r['symbols'][j]}` {n}" for n, i, j in sorted(
+                ((n, i, j) for i, row in enumerate(r["confusion"]) for j, n in enumerate(row)
+                 if i != j and n), reverse=True)[:10]), ""]
+    return "\n".join(L)
+
+
+def plot_confusion(res: dict, path: Path) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(res), figsize=(5.2 * len(res), 4.6), dpi=110,
+                             squeeze=False)
+    for ax, (dom, r) in zip(axes[0], res.items()):
+        c = np.array(r["confusion"], float)
+        norm = c / np.maximum(1, c.sum(1, keepdims=True))
+        ax.imshow(norm, cmap="Blues", vmin=0, vmax=1)
+        for i, j in zip(*np.nonzero(c)):
+            ax.text(j, i, int(c[i, j]), ha="center", va="center", fontsize=6,
+                    color="white" if norm[i, j] > 0.5 else "black")
+        ax.set_xticks(range(len(c)), r["symbols"])
+        ax.set_yticks(range(len(c)), r["symbols"])
+        ax.set_xlabel("predicted")
+        ax.set_ylabel("true")
+        ax.set_title(f"{dom}: {100 * r['accuracy']:.2f} % (row-normalised colour, counts)",
+                     fontsize=8)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+
+
 def splits_for(dataset, models: Path, choice: str) -> tuple[str, ...]:
     """``auto``: the test split of the models' own training data set, every split of any other
     (a fresh-seed data set: none of its episodes was trained or tuned on)."""
     if choice != "auto":
         return tuple(choice.split(","))
-    trained = load_checkpoint(Path(models) / "embedding_manip.pt", "embedding")[1].get("data", {})
+    cnn = next((p for p in (Path(models) / f"embedding_{d}.pt" for d in DOMAINS) if p.is_file()),
+               Path(models) / "embedding_manip.pt")
+    trained = load_checkpoint(cnn, "embedding")[1].get("data", {})
     same = all(trained.get(k) == dataset.meta.get(k) for k in ("seed", "scale"))
     return ("test",) if same else ("train", "val", "test")
 
@@ -358,6 +461,25 @@ def _print_tuning(tune: dict, out: Path) -> int:
     return 0
 
 
+def _print_embedding_errors(ds, a) -> int:
+    splits = splits_for(ds, Path(a.models), a.splits)
+    res = embedding_errors(ds, Path(a.models), Path(a.cache) if a.cache else None, splits)
+    models = Path(a.models).resolve()
+    tag = "" if models == Path("models").resolve() else f"_{models.name}"
+    out = Path(a.out) / Path(a.data).resolve().name
+    out.mkdir(parents=True, exist_ok=True)
+    md = render_embedding_errors(res, f"`{a.models}` on `{Path(a.data).resolve().name}` "
+                                 f"splits {'+'.join(splits)}")
+    (out / f"embedding_errors{tag}.md").write_text(md)
+    save_json(out / f"embedding_errors{tag}.json", {"splits": list(splits), **res})
+    plot_confusion(res, out / f"embedding_errors{tag}.png")
+    print(md)
+    print(json.dumps({f"{dom}_frame_accuracy": r["accuracy"] for dom, r in res.items()} |
+                     {f"{dom}_ms_per_frame": round(r["ms_per_frame_batch1"], 2)
+                      for dom, r in res.items()} | {"splits": "+".join(splits)}))
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--data", required=True)
@@ -372,6 +494,9 @@ def main(argv=None) -> int:
     ap.add_argument("--tune-filter", action="store_true",
                     help="score the flicker-filter grid on the val split of --data (the "
                          "models' training data set) and print the best setting")
+    ap.add_argument("--embedding-errors", action="store_true",
+                    help="only the per-frame errors of the embedding CNN(s) in --models: "
+                         "OUT/<data set>/embedding_errors[_<models folder>].{md,json,png}")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--splits", default="auto",
                     help="comma-separated splits to score, or auto: the test split of the "
@@ -381,6 +506,8 @@ def main(argv=None) -> int:
     from sil_common.dataset import Dataset
     try:
         ds = Dataset(a.data)
+        if a.embedding_errors:
+            return _print_embedding_errors(ds, a)
         if a.tune_filter:
             return _print_tuning(tune_filter(ds, Path(a.models), Path(a.cache) if a.cache
                                              else None), Path(a.out) / Path(a.data).resolve().name)

@@ -183,6 +183,54 @@ def first_action_error(preds: Sequence[str], trues: Sequence[str],
     return float(np.mean([first(p) != first(t) for p, t in zip(preds, trues)]))
 
 
+def boundary_distance(labels: Sequence) -> np.ndarray:
+    """Per frame, how far the nearest label change is: 1 for the two frames beside a change (the
+    last of one segment and the first of the next), 2 for the next ones out, ...; ``len + 1``
+    everywhere in a sequence without a change. Where exactly a label changes (the frame a grasp
+    begins) is ambiguous by about a frame, so per-frame errors are told apart by this."""
+    y = np.asarray(list(labels) if isinstance(labels, str) else labels)
+    if y.ndim != 1:
+        raise ValueError(f"boundary_distance: labels must be 1-D, got shape {y.shape}")
+    t = np.arange(len(y))[:, None]
+    change = (np.flatnonzero(y[1:] != y[:-1]) + 1)[None]    # between frames c-1 and c
+    if not change.size:
+        return np.full(len(y), len(y) + 1)
+    return np.where(t >= change, t - change + 1, change - t).min(1)
+
+
+def frame_errors(preds: Sequence[str], trues: Sequence[str], symbols: Sequence[str],
+                 near: Sequence[int] = (1, 2, 5)) -> dict:
+    """Errors of a per-frame classifier (every frame scored, no k-step shift), pooled over
+    sequences: per true symbol and overall, how many frames and errors there are and how many
+    of each lie within ``near`` frames of a label change (``boundary_distance``), plus the
+    confusion matrix (rows true, columns predicted, in ``symbols`` order)."""
+    _check_lists(preds, trues)
+    index = {s: i for i, s in enumerate(symbols)}
+    bad = sorted({s for seq in (*preds, *trues) for s in seq} - set(index))
+    if bad:
+        raise ValueError(f"frame_errors: symbols {bad} are not in the table {list(symbols)}")
+    conf = np.zeros((len(symbols), len(symbols)), np.int64)
+    rows = {s: {"frames": 0, "errors": 0, **{f"frames_near_{k}": 0 for k in near},
+                **{f"errors_near_{k}": 0 for k in near}} for s in (*symbols, "all")}
+    for p, t in zip(preds, trues):
+        y = np.array([index[s] for s in t])
+        q = np.array([index[s] for s in p])
+        np.add.at(conf, (y, q), 1)
+        d, wrong = boundary_distance(y), q != y
+        masks = {s: y == i for i, s in enumerate(symbols)} | {"all": np.ones(len(y), bool)}
+        for key, m in masks.items():
+            r = rows[key]
+            r["frames"] += int(m.sum())
+            r["errors"] += int((m & wrong).sum())
+            for k in near:
+                r[f"frames_near_{k}"] += int((m & (d <= k)).sum())
+                r[f"errors_near_{k}"] += int((m & wrong & (d <= k)).sum())
+    allr = rows["all"]
+    return {"frames": allr["frames"], "errors": allr["errors"],
+            "accuracy": 1 - allr["errors"] / allr["frames"], "near": list(near),
+            "rows": rows, "symbols": list(symbols), "confusion": conf.tolist()}
+
+
 def evaluate(preds: Sequence[str], trues: Sequence[str]) -> dict[str, float]:
     """Every metric at once, keyed as in the results tables."""
     delay, miss = switch_delay(preds, trues)

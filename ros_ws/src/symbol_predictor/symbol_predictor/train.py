@@ -59,9 +59,10 @@ class FitConfig:
     sym_lag: tuple[int, int] = (1, 3)
     sym_noise: float = 0.05
     sym_span: float = 0.3       # windows ending in a run of one wrong decoder input (data.Windows)
-    # CNN: every n-th frame, random shift (pixels) augmentation.
+    # CNN: every n-th frame, random shift (pixels) augmentation, label smoothing.
     frame_stride: int = 3
     shift: int = 3
+    label_smoothing: float = 0.0
 
     def __post_init__(self) -> None:
         for n in ("epochs", "batch", "window_stride", "frame_stride"):
@@ -77,7 +78,7 @@ class FitConfig:
         if len(self.sym_lag) != 2 or not 0 <= self.sym_lag[0] <= self.sym_lag[1]:
             raise ValueError(f"FitConfig.sym_lag must be (min, max) with 0 <= min <= max, got "
                              f"{self.sym_lag}")
-        for n in ("sym_noise", "sym_span"):
+        for n in ("sym_noise", "sym_span", "label_smoothing"):
             if not 0 <= getattr(self, n) < 1:
                 raise ValueError(f"FitConfig.{n} must be in [0, 1), got {getattr(self, n)}")
 
@@ -226,7 +227,7 @@ def fit_cnn(cnn: EmbeddingNet, train_xy, val_xy, cfg: FitConfig, desc: str = "cn
             dy, dx = (int(v) for v in torch.randint(-cfg.shift, cfg.shift + 1, (2,), generator=gen))
             xb = torch.roll(xb, (dy, dx), dims=(1, 2))
             xb = (xb * (0.85 + 0.3 * torch.rand(len(rows), 1, 1, 1, generator=gen))).clamp(0, 255)
-        return F.cross_entropy(cnn(xb), y[rows])
+        return F.cross_entropy(cnn(xb), y[rows], label_smoothing=cfg.label_smoothing)
 
     def val_fn():
         with torch.no_grad():
@@ -272,9 +273,11 @@ def dataset_meta(dataset) -> dict:
 
 
 def _fit_embedding(dataset, dom: str, out: Path, cfg: TrainConfig, cache: Path | None,
-                   dmeta: dict, keep: bool = True) -> dict | None:
+                   dmeta: dict, keep: bool = True, embed: bool = True) -> dict | None:
     """Train and save the CNN of one domain and embed all its episodes (into the cache);
-    -> split -> embedded episodes if ``keep`` (a worker process hands them over by the cache)."""
+    -> split -> embedded episodes if ``keep`` (a worker process hands them over by the cache).
+    ``embed=False`` (`train --cnn-only`: CNN experiments) saves the CNN with its validation
+    accuracy only; `eval_offline --embedding-errors` scores it."""
     table = DOMAINS[dom]
     refs = _cnn_refs(dataset, dom)
     ecfg = EmbeddingConfig(n_classes=len(table), **cfg.embedding)
@@ -283,23 +286,30 @@ def _fit_embedding(dataset, dom: str, out: Path, cfg: TrainConfig, cache: Path |
     t0, c0 = time.time(), time.process_time()
     resize = lambda f: resize_frames(f, ecfg.input_size)  # noqa: E731
     tr = frame_samples(refs["train"], table, resize, cfg.cnn.frame_stride, f"frames {dom}/train")
-    va = frame_samples(refs["val"], table, resize, cfg.cnn.frame_stride, f"frames {dom}/val")
+    # At least every 4th validation frame: a sparse training sample (experiments) is still
+    # ranked on the same, large enough validation set.
+    va = frame_samples(refs["val"], table, resize, min(cfg.cnn.frame_stride, 4),
+                       f"frames {dom}/val")
     hist = fit_cnn(cnn, tr, va, cfg.cnn, f"cnn {dom}")
     n_train = len(tr[0])
     del tr, va
     train_s, cpu = round(time.time() - t0, 1), {"cnn_cpu_s": time.process_time() - c0}
     c0 = time.process_time()
     embedded = {sp: embed_episodes(cnn, rs, table, cache, f"embed {dom}/{sp}")
-                for sp, rs in refs.items()}
+                for sp, rs in refs.items()} if embed else {}
     cpu["embed_cpu_s"] = time.process_time() - c0
+    scores = {"val_frame_accuracy": 1 - float(np.nanmin(hist["val_score"]))}
+    if embed:
+        scores["test_frame_accuracy"] = frame_accuracy(cnn, embedded["test"])
     meta = {"data": dmeta, "domain": dom, "symbols": "".join(table.symbols),
             "fit": asdict(cfg.cnn), "history": hist, "train_frames": n_train,
             "train_s": train_s, "cpu_s": {k: round(v, 1) for k, v in cpu.items()},
-            "metrics": {"val_frame_accuracy": 1 - float(np.nanmin(hist["val_score"])),
-                        "test_frame_accuracy": frame_accuracy(cnn, embedded["test"])}}
+            "metrics": scores}
     save_checkpoint(out / f"embedding_{dom}.pt", cnn, meta)
     plot_curves(out / "curves" / f"embedding_{dom}.png", f"embedding CNN ({dom})", hist,
                 "val per-frame error")
+    tqdm.write(f"embedding {dom}: val acc {scores['val_frame_accuracy']:.4f} "
+               f"({cpu['cnn_cpu_s']:.0f} CPU-s, {n_train} frames)")
     return embedded if keep else None
 
 
@@ -492,15 +502,17 @@ def estimate_cost(dataset, out: Path, cfg: TrainConfig = TrainConfig(), cache: P
                   probe: int = 3) -> dict:
     """Projected CPU seconds of a fresh ``train_all(dataset, out, cfg)`` (one process, one torch
     thread), per stage and per sequence model, from short probes on this machine: ``probe``
-    CNN batches and episode decodes, and per (kind, SL) ``probe`` training steps and 30
-    streaming steps at the batch sizes validation and test use. The probes read the CNNs in
-    ``out`` and their cached embeddings; nothing is written."""
+    CNN batches (of the CNN ``cfg`` configures) and episode decodes, and per (kind, SL)
+    ``probe`` training steps and 30 streaming steps at the batch sizes validation and test
+    use. The sequence probes read the CNNs in ``out`` and their cached embeddings (their cost
+    does not depend on the CNN); nothing is written."""
     out = Path(out)
     domains = sorted({domain_of(t) for t in cfg.tasks})
     _load_embedded(dataset, out, domains, cache)
     res: dict = {"stages": {}, "models": {}}
     for dom in domains:
-        cnn, _ = load_checkpoint(out / f"embedding_{dom}.pt", "embedding")
+        # The CNN a fresh run would train (cfg.embedding), not the one in ``out``.
+        cnn = EmbeddingNet(EmbeddingConfig(n_classes=len(DOMAINS[dom]), **cfg.embedding))
         refs = _cnn_refs(dataset, dom)
         frames = {sp: sum(r.length for r in rs) for sp, rs in refs.items()}
         some = refs["train"][:probe]
@@ -588,6 +600,21 @@ def _probe_sequence(kind: str, w: int, n_tasks: int, ref_eps: dict, table_n: int
     return out
 
 
+def _overrides(items: list[str], flag: str) -> dict:
+    """['input_size=96', 'channels=[8,16]'] -> {'input_size': 96, 'channels': [8, 16]}."""
+    out = {}
+    for item in items:
+        key, sep, val = item.partition("=")
+        if not sep or not key:
+            raise ValueError(f"{flag}: expected KEY=VALUE, got {item!r}")
+        try:
+            out[key] = json.loads(val)
+        except json.JSONDecodeError:
+            raise ValueError(f"{flag} {key}: value {val!r} is not JSON (e.g. 96, 0.1, "
+                             f"[16,32])") from None
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--data", required=True, help="data set root (sil_common.dataset format)")
@@ -612,6 +639,16 @@ def main(argv=None) -> int:
                     help="print the projected CPU cost of a fresh run (short probes; needs the "
                          "CNNs in --out) instead of training")
     ap.add_argument("--cnn-epochs", type=int, default=TrainConfig.cnn.epochs)
+    ap.add_argument("--cnn", nargs="+", action="extend", default=[], metavar="KEY=VALUE",
+                    help="FitConfig overrides of the CNN training, e.g. frame_stride=8 "
+                         "label_smoothing=0.1 (values are JSON)")
+    ap.add_argument("--embedding", nargs="+", action="extend", default=[], metavar="KEY=VALUE",
+                    help="EmbeddingConfig overrides, e.g. input_size=96 "
+                         "channels=[16,32,64,128] (values are JSON)")
+    ap.add_argument("--cnn-only", action="store_true",
+                    help="train only the embedding CNN(s) of --tasks' domains into --out, "
+                         "without embedding the data set (CNN experiments; score them with "
+                         "eval_offline --embedding-errors)")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--jobs", type=int, default=1,
                     help="worker processes (CNNs of both domains, then sequence models)")
@@ -626,15 +663,22 @@ def main(argv=None) -> int:
         cfg = TrainConfig(tasks=tuple(a.tasks), windows=tuple(a.windows), kinds=tuple(a.kinds),
                           multitask=not a.no_multitask, headline_seeds=tuple(a.seeds),
                           next_action_targets=a.next_action_targets,
-                          cnn=replace(TrainConfig.cnn, epochs=a.cnn_epochs),
+                          cnn=replace(TrainConfig.cnn, epochs=a.cnn_epochs,
+                                      **_overrides(a.cnn, "--cnn")),
+                          embedding=_overrides(a.embedding, "--embedding"),
                           # An explicit --epochs/--steps applies to every model.
                           seq=replace(FitConfig(), **{k: v for k, v in (
                               ("epochs", a.epochs), ("max_steps_per_epoch", a.steps))
                               if v is not None}),
                           seq_budget={} if (a.epochs, a.steps) != (None, None) else SEQ_BUDGET)
+        EmbeddingConfig(**cfg.embedding)       # a bad override fails here, before any work
         if a.estimate:
             est = estimate_cost(ds, Path(a.out), cfg, Path(a.cache) if a.cache else None)
-    except (ValueError, FileNotFoundError) as e:
+        elif a.cnn_only:
+            for dom in sorted({domain_of(t) for t in cfg.tasks}):
+                _fit_embedding(ds, dom, Path(a.out), cfg, None, dataset_meta(ds), False, False)
+            return 0
+    except (ValueError, FileNotFoundError, TypeError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     if a.estimate:
