@@ -90,12 +90,14 @@ bench: bench-data bench-perception bench-lasa bench-primitives bench-graph
 # Closed-loop evaluation through the launched graph (docs/evaluation.md): Table 2, perturbations
 # (Fig. 6), forced wrong symbol (Fig. 11), ablations, multi-task, blocks. Scenes come from seed
 # 1000 + SEED (the training data used seeds 0 and 7); finished episodes are not re-run.
-SUITE ?= main
+SUITE ?= main,perturb
+PERTURB_RUNS ?= 5
+EVAL_ARGS ?=
 RUNS  ?= 20
 TASKS ?= C,ABC,ABCD,ABCDEF
 eval-closed-loop: setup
-	nice -n 5 $(PY) scripts/eval_closed_loop.py --suite $(SUITE) --runs $(RUNS) --tasks $(TASKS) \
-		--seed $$((1000 + $(SEED))) --rtf $(RTF) --jobs $(JOBS) --models $(MODELS)
+	nice -n 5 $(PY) scripts/eval_closed_loop.py --suite $(SUITE) --runs $(RUNS) --perturb-runs $(PERTURB_RUNS) --tasks $(TASKS) \
+		--seed $$((1000 + $(SEED))) --rtf $(RTF) --jobs $(JOBS) --models $(MODELS) $(EVAL_ARGS)
 
 # Model quality on the data sets (the closed-loop evaluation joins with its issue).
 eval: eval-offline

@@ -46,6 +46,9 @@ MIN_MOVE = 0.06     # metres an event must move an object within its region
 @dataclass(frozen=True)
 class EvalConfig:
     runs: int = 20
+    # Episodes per perturbation scenario: 4 files x 5 keeps main (80) + perturb (20) within the
+    # issue's 60 minutes on 2 cores (about 35 CPU-s per episode, docs/evaluation.md).
+    perturb_runs: int = 5
     tasks: tuple[str, ...] = contract.MANIP_TASKS
     seed: int = 1000
     rtf: float = 3.0
@@ -67,6 +70,9 @@ class EvalConfig:
     def __post_init__(self) -> None:
         if not 1 <= self.runs <= 1000:
             raise ValueError(f"EvalConfig.runs must be in 1..1000, got {self.runs!r}")
+        if not 1 <= self.perturb_runs <= 1000:
+            raise ValueError(f"EvalConfig.perturb_runs must be in 1..1000, got "
+                             f"{self.perturb_runs!r}")
         if not 1 <= self.jobs <= 8:
             raise ValueError(f"EvalConfig.jobs must be in 1..8, got {self.jobs!r}")
         for t in self.tasks:
@@ -130,10 +136,14 @@ def build_rows(cfg: EvalConfig, suites, models: Path, scenarios: Path,
         "queue_fifo": {"args": ("-p", "action_queue.max_length:=16")},
         "no_completed_mask": {"args": ("-p", "symbol_predictor.mask_completed:=false")},
         "mask_last_only": {"args": ("-p", "symbol_predictor.mask_through_approach:=false")},
-        # both rules of ours measured after the main run: the task's approach grammar, and no
-        # "done" right after a recovery home (docs/evaluation.md)
-        "approach_grammar": {"args": ("-p", "symbol_predictor.approach_grammar:=true",
-                                      "-p", "symbol_predictor.no_done_after_recovery:=true")},
+        # session 4: each rule made default, switched off alone, and all three off together
+        # (the session-3 behaviour behind results of commit 2f0de59)
+        "no_approach_grammar": {"args": ("-p", "symbol_predictor.approach_grammar:=false")},
+        "done_after_recovery": {"args": ("-p", "symbol_predictor.no_done_after_recovery:=false")},
+        "queue_keep_done": {"args": ("-p", "action_queue.drop_done_pending:=false")},
+        "rules_s3": {"args": ("-p", "symbol_predictor.approach_grammar:=false",
+                              "-p", "symbol_predictor.no_done_after_recovery:=false",
+                              "-p", "action_queue.drop_done_pending:=false")},
     }
     # Perception reports the manipulation objects unless told otherwise (its config); the block
     # primitives target the blocks ("no recent pose of 'block_yellow'").
@@ -148,10 +158,11 @@ def build_rows(cfg: EvalConfig, suites, models: Path, scenarios: Path,
                              models / t / f"{v['predictor']}.pt", args=v.get("args", ()))
                          for t in cfg.tasks]
             # BLOCKS with only the last completed block masked (run_episode masks every one)
-            rows.append(row("ablation", "blocks_mask_last", "BLOCKS",
-                            models / "BLOCKS" / f"{cfg.blocks_model}.pt",
-                            args=("-p", f"perception.objects:={blocks}",
-                                  "-p", "symbol_predictor.mask_all_done:=false")))
+            # ... and with `_` allowed at rest (run_episode masks it after 2 s there)
+            rows += [row("ablation", name, "BLOCKS", models / "BLOCKS" / f"{cfg.blocks_model}.pt",
+                         args=("-p", f"perception.objects:={blocks}", "-p", f"symbol_predictor.{p}"))
+                     for name, p in (("blocks_mask_last", "mask_all_done:=false"),
+                                     ("blocks_idle_no_action_off", "idle_no_action_s:=0.0"))]
         elif suite == "multi":
             rows += [row("multi", "multi_seq2seq_sl20", t, models / "MULTI" / f"{MAIN_ROW}.pt")
                      for t in cfg.tasks]
@@ -571,11 +582,14 @@ def export(recs, out: Path, cfg: EvalConfig) -> None:
 
 def parse(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--suite", default="main",
-                    help=f"comma-separated, from {', '.join(SUITES)} (or 'all')")
+    ap.add_argument("--suite", default="main,perturb",
+                    help=f"comma-separated, from {', '.join(SUITES)} (or 'all'); the default is "
+                    "the issue's whole evaluation: Table 2 and the perturbations")
     ap.add_argument("--rows", default="", help="comma-separated row names to keep (default: "
                     "every row of the suites), e.g. approach_grammar")
     ap.add_argument("--runs", type=int, default=20, help="episodes per table cell")
+    ap.add_argument("--perturb-runs", type=int, default=EvalConfig.perturb_runs,
+                    help="episodes per perturbation scenario (suite perturb)")
     ap.add_argument("--tasks", default=",".join(contract.MANIP_TASKS))
     ap.add_argument("--seed", type=int, default=1000, help="base seed of the scenes")
     ap.add_argument("--rtf", type=float, default=3.0)
@@ -598,7 +612,7 @@ def parse(argv=None):
     a = ap.parse_args(argv)
     suites = SUITES if a.suite == "all" else tuple(s for s in a.suite.split(",") if s)
     try:
-        cfg = EvalConfig(runs=a.runs, tasks=tuple(t for t in a.tasks.split(",") if t),
+        cfg = EvalConfig(runs=a.runs, perturb_runs=a.perturb_runs, tasks=tuple(t for t in a.tasks.split(",") if t),
                          seed=a.seed, rtf=a.rtf, jobs=a.jobs, time_scale=a.time_scale,
                          **{f: getattr(a, f) for f in ("wrong_symbol", "wrong_when",
                                                        "flicker_min_len", "debounce_repeats",
@@ -616,6 +630,14 @@ def parse(argv=None):
     return a, cfg, rows
 
 
+def plan_jobs(cfg: EvalConfig, rows, runs_dir: Path) -> list:
+    """Every episode of the rows: ``cfg.runs`` per cell, ``cfg.perturb_runs`` per perturbation.
+    Index-major: an evaluation stopped early leaves every cell with about the same count."""
+    return [Job(r, i, cfg.seed + i, runs_dir / r.suite / r.name / r.task / f"{i:03d}")
+            for i in range(max(cfg.runs, cfg.perturb_runs)) for r in rows
+            if i < (cfg.perturb_runs if r.suite == "perturb" else cfg.runs)]
+
+
 def main(argv=None) -> int:
     a, cfg, rows = parse(argv)
     from tqdm import tqdm
@@ -628,10 +650,8 @@ def main(argv=None) -> int:
                                         for r in rows if r.missing()}
     for k, v in skipped.items():
         print(f"eval: skipping {k}: missing {', '.join(v)}")
-    # Index-major: an evaluation stopped early leaves every cell with about the same count.
-    jobs = [Job(r, i, cfg.seed + i, runs_dir / r.suite / r.name / r.task / f"{i:03d}")
-            for i in range(cfg.runs)
-            for r in rows if f"{r.suite}/{r.name}/{r.task}" not in skipped]
+    jobs = plan_jobs(cfg, [r for r in rows if f"{r.suite}/{r.name}/{r.task}" not in skipped],
+                     runs_dir)
     if a.report_only:
         jobs = [j for j in jobs if j.run_dir.is_dir()]
     todo = [] if a.report_only else [j for j in jobs if not done(j.run_dir)]

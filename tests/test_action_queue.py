@@ -102,3 +102,24 @@ def test_the_retry_cap_holds_when_failures_alternate():
     assert q.primitive_failed("H") and q.primitive_failed("#") and q.primitive_failed("H")
     assert q.primitive_failed("#")                       # `#` has a count of its own
     assert not q.primitive_failed("H") and q.gave_up == ["H"]
+
+
+def test_an_action_done_drops_its_copies_predicted_while_it_ran():
+    # ABCDEF-001 (session-3 Table 2): H C H C while C ran left C pending, and C ran twice
+    q = ActionQueue(QueueConfig(max_length=1))
+    assert q.offer("C") and q.pop() == "C"
+    feed(q, "HC")                                  # pending C while C runs
+    assert q.pending == ("C",)
+    q.primitive_done("C")
+    assert q.pending == () and q.pop() is None
+    feed(q, "G")                                   # a different action is kept ...
+    q.primitive_done("C")
+    assert q.pending == ("G",)
+    q.force("C")                                   # ... and so is a forced one
+    q.primitive_done("C")
+    assert q.pending == ("C", "G")
+    off = ActionQueue(QueueConfig(max_length=1, drop_done_pending=False))
+    assert off.offer("C") and off.pop() == "C"
+    feed(off, "HC")
+    off.primitive_done("C")
+    assert off.pending == ("C",)                   # the old rule: C runs a second time

@@ -26,7 +26,7 @@ SCENARIO = REPO / "scenarios" / "cup_moved_while_reaching.yaml"
 
 def evaluate(tmp_path, domain, timeout):
     cmd = [sys.executable, str(REPO / "scripts" / "eval_closed_loop.py"), "--suite",
-           "main,perturb", "--tasks", "C", "--runs", "1", "--jobs", "2", "--rtf", "3.0",
+           "main,perturb", "--tasks", "C", "--runs", "1", "--perturb-runs", "1", "--jobs", "2", "--rtf", "3.0",
            "--time-scale", "0.2", "--models", str(tmp_path / "models"), "--scenarios",
            str(tmp_path / "scenarios"), "--out", str(tmp_path / "out"), "--runs-dir",
            str(tmp_path / "runs"), "--domain-base", str(domain),

@@ -35,11 +35,17 @@ def test_rows_of_each_suite(tmp_path):
         by.setdefault(r.suite, []).append(r)
     assert [(r.name, r.task, r.limit) for r in by["main"]] == [("seq2seq_sl20", "C", 30.0),
                                                                ("seq2seq_sl20", "ABC", 60.0)]
-    assert len(by["ablation"]) == 12 * 2 + 1 and len(by["multi"]) == 2 and len(by["wrong"]) == 2
+    assert len(by["ablation"]) == 15 * 2 + 2 and len(by["multi"]) == 2 and len(by["wrong"]) == 2
     strict = next(r for r in by["ablation"] if r.name == "queue_no_retry")
     assert strict.args == ("-p", "action_queue.retry_failed:=false")
     unmasked = next(r for r in by["ablation"] if r.name == "no_completed_mask")
     assert unmasked.args == ("-p", "symbol_predictor.mask_completed:=false")
+    old = next(r for r in by["ablation"] if r.name == "rules_s3")     # the session-3 rules
+    assert old.args == ("-p", "symbol_predictor.approach_grammar:=false",
+                        "-p", "symbol_predictor.no_done_after_recovery:=false",
+                        "-p", "action_queue.drop_done_pending:=false")
+    idle = next(r for r in by["ablation"] if r.name == "blocks_idle_no_action_off")
+    assert idle.task == "BLOCKS" and "symbol_predictor.idle_no_action_s:=0.0" in idle.args
     assert {r.name for r in by["perturb"]} == {p.stem for p in SCEN.glob("*.yaml")}
     assert by["blocks"][0].embedding.endswith("embedding_blocks.pt")
     tcn = next(r for r in by["ablation"] if r.name == "tcn_sl20" and r.task == "ABC")
@@ -59,6 +65,18 @@ def test_rows_of_each_suite(tmp_path):
         E.build_rows(cfg, ["nope"], tmp_path, SCEN)
     with pytest.raises(ValueError, match="no perturbation scenarios"):
         E.build_rows(cfg, ["perturb"], tmp_path, tmp_path)
+
+
+def test_the_default_evaluation_is_main_and_perturb_with_fewer_perturbed_runs(tmp_path):
+    a, cfg, rows = E.parse(["--runs", "3", "--perturb-runs", "2"])
+    assert {r.suite for r in rows} == {"main", "perturb"} and cfg.perturb_runs == 2
+    jobs = E.plan_jobs(cfg, rows, tmp_path)
+    n_pert = len(list(SCEN.glob("*.yaml")))
+    assert len(jobs) == 3 * 4 + 2 * n_pert
+    assert [j.index for j in jobs if j.row.suite == "perturb"] == sorted([0, 1] * n_pert)
+    assert E.parse([])[1].perturb_runs == 5
+    with pytest.raises(ValueError, match="EvalConfig.perturb_runs"):
+        E.EvalConfig(perturb_runs=0)
 
 
 def test_scenes_are_seeded_and_perturbations_really_move_things():

@@ -38,6 +38,14 @@ shipped config/action_queue.yaml) the queue holds only the newest change of pred
 long primitive runs, the predictor's changes of mind do not pile up to be executed later, out of
 date, one after another (ablation row ``queue_fifo``: the paper's unbounded first-in first-out).
 
+``drop_done_pending``: when the controller reports an action done, copies of it still pending
+are dropped. They were predicted while it ran (the model names the running action, and a
+flicker such as ``H C H C`` pushes it again), and running an action just completed a second
+time is wrong: ``C C`` in 4 of 20 ABC episodes, and in ABCDEF-001 the second C grasped at a
+ball already in the cup, failed, and the episode ended in ``#`` (session-3 Table 2). The
+predictor's ``mask_completed`` keeps it from being predicted again until another action starts;
+a person undoing it later (ball knocked out) gets it predicted, and queued, afresh.
+
 ``_`` (no action) is never queued: it resets nothing and asks the controller for nothing, but it
 does count as a change, so ``H _ H`` pushes ``H`` twice (the scene asked for it again).
 """
@@ -59,6 +67,7 @@ class QueueConfig:
     retry_failed: bool = True  # a failed primitive lets the current prediction be queued again
     recover_home: bool = True  # ... after `#` has taken the arm home, for a failed approach
     max_retries: int = 3       # failures of one symbol (since it succeeded) that are retried
+    drop_done_pending: bool = True  # an action reported done drops its pending copies
 
     def __post_init__(self) -> None:
         if self.rule not in RULES:
@@ -140,8 +149,12 @@ class ActionQueue:
         return True
 
     def primitive_done(self, symbol: str | None) -> None:
-        """The controller finished ``symbol``: its failure count starts again."""
+        """The controller finished ``symbol``: its failure count starts again, and with
+        ``drop_done_pending`` its copies still pending (not forced ones) are dropped."""
         self._fails.pop(symbol, None)
+        if self.config.drop_done_pending and symbol in self._queue:
+            self.dropped += self._queue.count(symbol)
+            self._queue = deque(s for s in self._queue if s != symbol)
 
     def pop(self) -> str | None:
         """The next action for the controller, or None when nothing is queued."""

@@ -49,6 +49,7 @@ class ActionQueueNode(Node):
         contract_service(self, "queue_clear", self.on_clear)
         self.last_prediction, self.last_stamp_ns, self.popped = None, None, []
         self._failed_key = None     # (symbol, #executed) of the last failed action seen
+        self._done_key = None       # ... and of the last one done
         self.publish_state()
         self.get_logger().info(f"action_queue: task {self.ncfg.task}, rule {self.qcfg.rule}")
 
@@ -86,9 +87,11 @@ class ActionQueueNode(Node):
             self.log.warn("controller_state", f"dropped {e}")
             return
         key = (st.symbol, st.executed)
-        if st.status == "done":
+        # The state repeats at 20 Hz: act once per action that ended.
+        if st.status == "done" and key != self._done_key:
+            self._done_key = key
             self.queue.primitive_done(st.symbol)
-        # The state repeats at 20 Hz: act once per failed action.
+            self.publish_state()
         if st.failed and key != self._failed_key:
             self._failed_key = key
             if self.queue.primitive_failed(st.symbol):
