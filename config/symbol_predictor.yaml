@@ -5,3 +5,10 @@ symbol_predictor:
     flicker_min_len: 0
     flicker_threshold: 0.5
     threads: 1
+    # Closed-loop masking rules (symbol_predictor/masking.py; each one an ablation row,
+    # docs/evaluation.md). run_episode adds mask_all_done and idle_no_action_s for BLOCKS.
+    mask_completed: true
+    mask_through_approach: true
+    approach_grammar: true
+    approach_first: true
+    no_done_after_recovery: true

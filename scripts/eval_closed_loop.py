@@ -136,12 +136,14 @@ def build_rows(cfg: EvalConfig, suites, models: Path, scenarios: Path,
         "queue_fifo": {"args": ("-p", "action_queue.max_length:=16")},
         "no_completed_mask": {"args": ("-p", "symbol_predictor.mask_completed:=false")},
         "mask_last_only": {"args": ("-p", "symbol_predictor.mask_through_approach:=false")},
-        # session 4: each rule made default, switched off alone, and all three off together
+        # session 4: each rule made default, switched off alone, and all four off together
         # (the session-3 behaviour behind results of commit 2f0de59)
         "no_approach_grammar": {"args": ("-p", "symbol_predictor.approach_grammar:=false")},
+        "no_approach_first": {"args": ("-p", "symbol_predictor.approach_first:=false")},
         "done_after_recovery": {"args": ("-p", "symbol_predictor.no_done_after_recovery:=false")},
         "queue_keep_done": {"args": ("-p", "action_queue.drop_done_pending:=false")},
         "rules_s3": {"args": ("-p", "symbol_predictor.approach_grammar:=false",
+                              "-p", "symbol_predictor.approach_first:=false",
                               "-p", "symbol_predictor.no_done_after_recovery:=false",
                               "-p", "action_queue.drop_done_pending:=false")},
     }
@@ -704,9 +706,13 @@ def main(argv=None) -> int:
         "success_rate": {t: v["goal_rate"] for t, v in J["main"].items() if v["n"]},
         "perturbed_success_rate": (sum(r["outcome"] != "failure" for r in fired) / len(fired)
                                    if fired else None),
+        "perturbations": {n: {k: p[k] for k in ("fired", "goal_rate", "recovery_s_median")}
+                          for n, p in J["perturb"].items()},
         "wrong_symbol_goal_rate": _pooled(J["wrong"]), "multi_success_rate": _pooled(J["multi"]),
         "blocks_success_rate": _pooled(J["blocks"]),
         "episodes": sum(r["status"] == "ok" for r in recs), "errors": J["errors"],
+        "cpu_s_median": (float(np.median([r["cpu_s"] for r in recs if r.get("cpu_s")]))
+                         if any(r.get("cpu_s") for r in recs) else None),
         "wall_s": round(time.monotonic() - t0, 1)}
     print(json.dumps(headline))
     return 0

@@ -6,7 +6,7 @@ from symbol_predictor.masking import MaskConfig, SymbolMasker
 
 M, BL = contract.MANIP_TABLE, contract.BLOCK_TABLE
 OFF = dict(mask_completed=False, mask_through_approach=False, approach_grammar=False,
-           no_done_after_recovery=False)
+           approach_first=False, no_done_after_recovery=False)
 
 
 def run(masker, trace):
@@ -101,6 +101,13 @@ def test_reset_forgets_the_episode():
     assert m.mask(0.0) == []
 
 
+def test_the_shipped_defaults():
+    c = MaskConfig()
+    assert (c.mask_completed, c.mask_through_approach, c.approach_grammar, c.approach_first,
+            c.no_done_after_recovery, c.mask_all_done, c.idle_no_action_s) == (
+        True, True, True, True, True, False, 0.0)
+
+
 def test_unknown_symbol_and_bad_config_raise():
     with pytest.raises(ValueError, match="unknown symbol"):
         masker().on_controller("Z", "running")
@@ -108,3 +115,22 @@ def test_unknown_symbol_and_bad_config_raise():
         MaskConfig(idle_no_action_s=-1.0)
     with pytest.raises(ValueError, match="approach_grammar"):
         MaskConfig(approach_grammar="yes")
+
+
+def test_approach_first_allows_an_action_only_after_its_own_approach():
+    acts = set("ABCDEF")
+    got = run(masker(approach_first=True),
+              [(None, "idle"), ("J", "running"), ("J", "failed_bad_input"), ("#", "running"),
+               ("#", "done"), ("J", "running"), ("J", "done"), ("F", "running"),
+               ("F", "failed_no_progress"), ("F", "running"), ("F", "done")])
+    assert got[0] == acts                        # nothing prepared at the start
+    assert got[1] == got[2] == acts - {"F"}      # J runs (a failed J leaves F allowed: the
+    assert got[3] == got[4] == acts              # ... queue sends the arm home), home: none
+    assert got[5] == got[6] == acts - {"F"}
+    assert got[7] == got[8] == got[9] == acts - {"F"}   # F runs, fails, is retried in place
+    assert got[10] == acts                       # F done: the next action needs its approach
+    # NOT masked in the normal sequence: H, then B or C
+    assert run(masker(approach_first=True), [("H", "running"), ("H", "done")]) == [
+        acts - {"B", "C"}] * 2
+    # BLOCKS has no approaches: nothing masked
+    assert run(masker(BL, approach_first=True), [("G", "done")]) == [set()]

@@ -33,13 +33,19 @@ class MaskConfig:
     # and its own actions may be predicted (contract.APPROACH_OF: G -> A or D, H -> B or C,
     # I -> E, J -> F): an approach prepares one of those; the model still chooses among them.
     # Without it the models went "H G H" (to the cup, not the ball; 3 of 20 ABCDEF episodes).
-    approach_grammar: bool = False
+    approach_grammar: bool = True
+    # An action (A-F) may be predicted only while its approach runs or after it ran last (an
+    # action that failed since is retried in place): the action primitives were learned from
+    # their approach's end pose and start nowhere else. After the recovery home from a failed
+    # J, the model chose F from home, which stalled 4 times (ABCDEF scene 1000): masked, it
+    # chose J again.
+    approach_first: bool = True
     # A `#` that ran right after a failed primitive (the queue's recovery home, or a `#`
     # queued while the primitive failed) is not the end of the task: `#` is masked from then
     # until another symbol starts. Unmasked, the models read a resting arm beside unfinished
     # work as "done" and the robot idled for the rest of the episode (both ABCDEF failures of
     # the session-3 Table 2).
-    no_done_after_recovery: bool = False
+    no_done_after_recovery: bool = True
     # > 0: once the arm has been at rest (no primitive running) this many sim seconds, `_` (no
     # action) is masked unless every other symbol is: a robot at rest with work left does not
     # finish it by doing nothing. For BLOCKS (run_episode sets it), whose table has no `#` to
@@ -48,7 +54,7 @@ class MaskConfig:
 
     def __post_init__(self) -> None:
         for f in ("mask_completed", "mask_all_done", "mask_through_approach",
-                  "approach_grammar", "no_done_after_recovery"):
+                  "approach_grammar", "approach_first", "no_done_after_recovery"):
             if not isinstance(getattr(self, f), bool):
                 raise ValueError(f"MaskConfig.{f} must be a bool, got {getattr(self, f)!r}")
         if not 0.0 <= self.idle_no_action_s <= 600.0:
@@ -69,6 +75,11 @@ class SymbolMasker:
             table.index(a): set(range(len(table))) - {table.index(a)} - {
                 table.index(x) for x, ap in contract.APPROACH_OF.items() if ap == a}
             for a in contract.APPROACHES} if manip else {}
+        # approach index -> the action indices that need another approach (all: none prepared)
+        actions = {table.index(x): table.index(ap)
+                   for x, ap in contract.APPROACH_OF.items()} if manip else {}
+        self._unprepared = {a: {x for x, ap in actions.items() if ap != a}
+                            for a in list(self._approaches) + [-1]} if manip else {-1: set()}
         self._terminal = table.index(contract.TERMINAL) if contract.TERMINAL in table.symbols \
             else -1
         self._no_action = table.index(contract.NO_ACTION)
@@ -80,6 +91,7 @@ class SymbolMasker:
         self._done: set[int] = set()  # every symbol index finished in this episode
         self._last_action = -1      # the last action finished that is not an approach
         self._approach_on = -1      # the approach last started, until another symbol starts
+        self._prepared = -1         # the approach done last, until an action is done or `#` runs
         self._failed = False        # the last primitive that ended had failed
         self._recovery = 0          # 1: a recovery `#` runs; 2: it is done (`#` masked)
         self._busy = False          # a primitive runs
@@ -90,6 +102,11 @@ class SymbolMasker:
         ``failed_*`` or anything else (idle). A symbol not in the table raises ValueError."""
         index = self.table.index(symbol) if symbol else -1
         running, failed = status == "running", status.startswith("failed")
+        if status == "done" and index in self._approaches:
+            self._prepared = index
+        elif (status == "done" and symbol not in (contract.TERMINAL, None)) or (
+                running and symbol == contract.TERMINAL):
+            self._prepared = -1
         if status == "done" and symbol not in (contract.TERMINAL, None):
             self._completed = index
             self._done.add(index)
@@ -121,6 +138,9 @@ class SymbolMasker:
             masked |= self._done
         if c.approach_grammar and self._approach_on >= 0:
             masked |= self._not_after[self._approach_on]
+        if c.approach_first:
+            masked |= self._unprepared[self._approach_on if self._approach_on >= 0
+                                       else self._prepared]
         if c.no_done_after_recovery and self._recovery == 2:
             masked.add(self._terminal)
         if not self._busy and self._rest_since is None:

@@ -46,6 +46,7 @@ class PredictorNodeConfig:
     mask_all_done: bool = MaskConfig.mask_all_done
     mask_through_approach: bool = MaskConfig.mask_through_approach
     approach_grammar: bool = MaskConfig.approach_grammar
+    approach_first: bool = MaskConfig.approach_first
     no_done_after_recovery: bool = MaskConfig.no_done_after_recovery
     idle_no_action_s: float = MaskConfig.idle_no_action_s
 
