@@ -65,7 +65,7 @@ def test_no_done_after_recovery_masks_terminal_after_a_recovery_home_only():
     got = run(m, [("G", "running"), ("G", "failed_no_progress"), ("#", "running"),
                   ("#", "running"), ("#", "done"), ("#", "done"), ("G", "running"),
                   ("G", "done")])
-    assert got == [set()] * 4 + [{"#"}, {"#"}, set(), set()]
+    assert got == [set()] * 2 + [{"#"}] * 4 + [set(), set()]
     # a `#` the model chose after a success is the end of the task: NOT masked
     got = run(masker(no_done_after_recovery=True),
               [("F", "running"), ("F", "done"), ("#", "running"), ("#", "done")])
@@ -76,7 +76,7 @@ def test_a_failed_action_then_a_queued_home_counts_as_recovery_too():
     # ABCDEF-001: the second C failed while `#` was pending; `#` ran and the model said # for good
     got = run(masker(no_done_after_recovery=True),
               [("C", "running"), ("C", "failed_grasp_lost"), ("#", "running"), ("#", "done")])
-    assert got[-1] == {"#"}
+    assert got[2:] == [{"#"}, {"#"}]
 
 
 def test_idle_no_action_masks_no_action_at_rest_only():

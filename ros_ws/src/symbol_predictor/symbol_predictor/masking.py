@@ -40,9 +40,10 @@ class MaskConfig:
     # J, the model chose F from home, which stalled 4 times (ABCDEF scene 1000): masked, it
     # chose J again.
     approach_first: bool = True
-    # A `#` that ran right after a failed primitive (the queue's recovery home, or a `#`
-    # queued while the primitive failed) is not the end of the task: `#` is masked from then
-    # until another symbol starts. Unmasked, the models read a resting arm beside unfinished
+    # A `#` that runs right after a failed primitive (the queue's recovery home, or a `#`
+    # queued while the primitive failed) is not the end of the task: `#` is masked from its
+    # start until another symbol starts. (Masked only once home was reached, a `#` predicted on
+    # the way pushed the retry `J` out of the queue, and `#` ran again: ABCDEF scene 1000.) Unmasked, the models read a resting arm beside unfinished
     # work as "done" and the robot idled for the rest of the episode (both ABCDEF failures of
     # the session-3 Table 2).
     no_done_after_recovery: bool = True
@@ -93,7 +94,7 @@ class SymbolMasker:
         self._approach_on = -1      # the approach last started, until another symbol starts
         self._prepared = -1         # the approach done last, until an action is done or `#` runs
         self._failed = False        # the last primitive that ended had failed
-        self._recovery = 0          # 1: a recovery `#` runs; 2: it is done (`#` masked)
+        self._recovery = 0          # 1: a recovery `#` runs; 2: it is done (`#` masked in both)
         self._busy = False          # a primitive runs
         self._rest_since: float | None = None  # sim s the arm came to rest (set by mask())
 
@@ -141,7 +142,7 @@ class SymbolMasker:
         if c.approach_first:
             masked |= self._unprepared[self._approach_on if self._approach_on >= 0
                                        else self._prepared]
-        if c.no_done_after_recovery and self._recovery == 2:
+        if c.no_done_after_recovery and self._recovery:
             masked.add(self._terminal)
         if not self._busy and self._rest_since is None:
             self._rest_since = t_s
