@@ -9,3 +9,5 @@ action_queue:
     retry_failed: true
     recover_home: true      # a failed approach is retried from home (`#` first)
     max_retries: 3          # ... at most 3 times per symbol since it last succeeded
+    drop_done_pending: true # an action reported done drops its copies still pending
+    home_after_failures: 2  # an action that failed twice is retried from home

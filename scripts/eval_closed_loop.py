@@ -136,16 +136,18 @@ def build_rows(cfg: EvalConfig, suites, models: Path, scenarios: Path,
         "queue_fifo": {"args": ("-p", "action_queue.max_length:=16")},
         "no_completed_mask": {"args": ("-p", "symbol_predictor.mask_completed:=false")},
         "mask_last_only": {"args": ("-p", "symbol_predictor.mask_through_approach:=false")},
-        # session 4: each rule made default, switched off alone, and all four off together
+        # session 4: each rule made default, switched off alone, and all five off together
         # (the session-3 behaviour behind results of commit 2f0de59)
         "no_approach_grammar": {"args": ("-p", "symbol_predictor.approach_grammar:=false")},
         "no_approach_first": {"args": ("-p", "symbol_predictor.approach_first:=false")},
         "done_after_recovery": {"args": ("-p", "symbol_predictor.no_done_after_recovery:=false")},
         "queue_keep_done": {"args": ("-p", "action_queue.drop_done_pending:=false")},
+        "queue_retry_in_place": {"args": ("-p", "action_queue.home_after_failures:=0")},
         "rules_s3": {"args": ("-p", "symbol_predictor.approach_grammar:=false",
                               "-p", "symbol_predictor.approach_first:=false",
                               "-p", "symbol_predictor.no_done_after_recovery:=false",
-                              "-p", "action_queue.drop_done_pending:=false")},
+                              "-p", "action_queue.drop_done_pending:=false",
+                              "-p", "action_queue.home_after_failures:=0")},
     }
     # Perception reports the manipulation objects unless told otherwise (its config); the block
     # primitives target the blocks ("no recent pose of 'block_yellow'").

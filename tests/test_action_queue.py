@@ -123,3 +123,19 @@ def test_an_action_done_drops_its_copies_predicted_while_it_ran():
     feed(off, "HC")
     off.primitive_done("C")
     assert off.pending == ("C",)                   # the old rule: C runs a second time
+
+
+def test_an_action_failing_twice_is_retried_from_home():
+    # the ball put back while H ran: B stalled beside the cabinet, in place, 4 times
+    q = ActionQueue(QueueConfig(max_length=1))
+    assert q.offer("B") and q.pop() == "B"
+    assert q.primitive_failed("B") and q.pending == ()          # first: retried in place
+    assert q.offer("B") and q.pop() == "B"
+    assert q.primitive_failed("B") and q.pending == ("#",) and q.recoveries == 1   # then home
+    q.primitive_done("B")                                       # a success resets the count
+    assert q.pop() == "#" and q.primitive_failed("B") and q.pending == ()
+    assert q.primitive_failed("#") and q.pending == ()          # never home after a failed home
+    never = ActionQueue(QueueConfig(max_length=1, home_after_failures=0))
+    assert never.primitive_failed("B") and never.primitive_failed("B") and never.pending == ()
+    with pytest.raises(ValueError, match="home_after_failures"):
+        QueueConfig(home_after_failures=-1)

@@ -27,6 +27,12 @@ shape that retry:
   settle) is retried where it stopped, next to its object: sent home after those, the models
   saw a resting arm beside objects moved and predicted ``#`` (done) for good (2 of 13 episodes
   of a first main run, docs/evaluation.md).
+  ``home_after_failures``: an action that has failed this many times since it last succeeded
+  is retried from home too, since in place it fails the same way: the ball put back into the
+  cabinet while H ran (perturbation), B's grasp then stalled beside the cabinet 4 times and the
+  queue gave up. From home the predictor must name the approach again (``approach_first``),
+  which reaches the object where it now is. (The `#` for good after home is masked since:
+  ``no_done_after_recovery``.)
 * ``max_retries``: after this many failures of one symbol since it last succeeded (counted by
   the controller's own outcomes; other symbols failing in between, such as a recovery ``#``
   stalled beside a trapped arm, do not reset it) that symbol is no longer retried: the
@@ -68,6 +74,7 @@ class QueueConfig:
     recover_home: bool = True  # ... after `#` has taken the arm home, for a failed approach
     max_retries: int = 3       # failures of one symbol (since it succeeded) that are retried
     drop_done_pending: bool = True  # an action reported done drops its pending copies
+    home_after_failures: int = 2    # an action failed this often is retried from home (0: never)
 
     def __post_init__(self) -> None:
         if self.rule not in RULES:
@@ -76,6 +83,9 @@ class QueueConfig:
             raise ValueError(f"QueueConfig.min_repeats must be >= 1, got {self.min_repeats}")
         if self.max_length < 1:
             raise ValueError(f"QueueConfig.max_length must be >= 1, got {self.max_length}")
+        if self.home_after_failures < 0:
+            raise ValueError(f"QueueConfig.home_after_failures must be >= 0, got "
+                             f"{self.home_after_failures}")
         if self.max_retries < 0:
             raise ValueError(f"QueueConfig.max_retries must be >= 0, got {self.max_retries}")
 
@@ -140,7 +150,9 @@ class ActionQueue:
         self._last_pushed = self._candidate = None
         self._repeats = 0
         self.retries += 1
-        if self.config.recover_home and symbol in APPROACHES:
+        h = self.config.home_after_failures
+        if self.config.recover_home and (symbol in APPROACHES or (
+                h and n >= h and symbol not in (TERMINAL, None))):
             # in the forced lane: a prediction arriving next must not push it out
             self._queue.clear()
             self._forced.append(TERMINAL)

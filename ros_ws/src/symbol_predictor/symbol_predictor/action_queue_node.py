@@ -95,8 +95,8 @@ class ActionQueueNode(Node):
         if st.failed and key != self._failed_key:
             self._failed_key = key
             if self.queue.primitive_failed(st.symbol):
-                home = " after # (home)" if (self.queue.config.recover_home
-                                             and key[0] in contract.APPROACHES) else ""
+                home = " after # (home)" if self.queue.pending[:1] == (contract.TERMINAL,) \
+                    else ""
                 self.get_logger().info(f"{key[0]} failed: the next prediction may queue it "
                                        f"again{home}")
             elif st.symbol in self.queue.gave_up:
