@@ -268,8 +268,8 @@ def render_embedding_errors(res: dict, title: str) -> str:
             f"k={k}: {100 * a[f'frames_near_{k}'] / a['frames']:.1f} % of frames, error "
             f"{100 * a[f'errors_near_{k}'] / max(1, a[f'frames_near_{k}']):.1f} %, acc if "
             f"forgiven {100 * (1 - (a['errors'] - a[f'errors_near_{k}']) / a['frames']):.2f} %"
-            for k in near), "", "Most frequent confusions (true -> predicted: frames): " + ", ".join(
-            f"`{r['symbols'][i]}`->`{r['symbols'][j]}` {n}" for n, i, j in sorted(
+            for k in near), "", "Most frequent confusions (true -> predicted: frames): "
+            + ", ".join(f"`{r['symbols'][i]}`->`{r['symbols'][j]}` {n}" for n, i, j in sorted(
                 ((n, i, j) for i, row in enumerate(r["confusion"]) for j, n in enumerate(row)
                  if i != j and n), reverse=True)[:10]), ""]
     return "\n".join(L)
