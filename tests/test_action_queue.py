@@ -139,3 +139,10 @@ def test_an_action_failing_twice_is_retried_from_home():
     assert never.primitive_failed("B") and never.primitive_failed("B") and never.pending == ()
     with pytest.raises(ValueError, match="home_after_failures"):
         QueueConfig(home_after_failures=-1)
+
+
+def test_blocks_green_is_not_an_approach():
+    from sil_common.contract import BLOCK_TABLE
+    q = ActionQueue(QueueConfig(max_length=1), BLOCK_TABLE)
+    assert q.primitive_failed("G") and q.pending == ()          # first failure: in place
+    assert q.primitive_failed("G") and q.pending == ("#",)      # second: home, as any action

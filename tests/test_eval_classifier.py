@@ -157,3 +157,12 @@ def test_tally_and_bad_input(tmp_path):
     (tmp_path / "l.json").write_text(json.dumps([1]))
     with pytest.raises(ValueError, match="JSON object"):
         ee.load_json(tmp_path / "l.json")
+
+
+def test_blocks_recovery_home_is_classified_not_rejected():
+    # BLOCKS-006 (session 4): the queue's recovery home `#` ran between block grasps
+    v = ee.classify(episode("YG#G#GPB", task="BLOCKS", initial=tm.BlockState(), goal_at=23.0,
+                            failed={1: "failed_grasp", 3: "failed_grasp"}))
+    assert v.outcome == "recovered" and any("# (home)" in r for r in v.reasons)
+    with pytest.raises(ValueError, match="unknown symbol 'A'"):
+        episode("YA", task="BLOCKS", initial=tm.BlockState())

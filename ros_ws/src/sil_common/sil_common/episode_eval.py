@@ -82,8 +82,9 @@ class Episode:
         object.__setattr__(self, "forced", tuple(self.forced))
         object.__setattr__(self, "events", tuple(sorted(self.events, key=lambda e: e.t)))
         table = contract.symbol_table_for(self.task)
-        for a in self.actions:
-            table.index(a.symbol)
+        for a in self.actions:      # `#` (home) is the controller's in every task: the
+            if a.symbol != contract.TERMINAL:   # queue's recovery home runs in BLOCKS too
+                table.index(a.symbol)
 
 
 @dataclass(frozen=True)

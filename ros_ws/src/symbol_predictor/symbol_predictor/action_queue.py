@@ -151,7 +151,9 @@ class ActionQueue:
         self._repeats = 0
         self.retries += 1
         h = self.config.home_after_failures
-        if self.config.recover_home and (symbol in APPROACHES or (
+        # approaches exist in the manipulation table only (BLOCKS' G is the green block)
+        approach = symbol in APPROACHES and self.table.name == MANIP_TABLE.name
+        if self.config.recover_home and (approach or (
                 h and n >= h and symbol not in (TERMINAL, None))):
             # in the forced lane: a prediction arriving next must not push it out
             self._queue.clear()
