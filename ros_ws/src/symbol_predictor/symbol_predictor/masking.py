@@ -43,9 +43,9 @@ class MaskConfig:
     # A `#` that runs right after a failed primitive (the queue's recovery home, or a `#`
     # queued while the primitive failed) is not the end of the task: `#` is masked from its
     # start until another symbol starts. (Masked only once home was reached, a `#` predicted on
-    # the way pushed the retry `J` out of the queue, and `#` ran again: ABCDEF scene 1000.) Unmasked, the models read a resting arm beside unfinished
-    # work as "done" and the robot idled for the rest of the episode (both ABCDEF failures of
-    # the session-3 Table 2).
+    # the way pushed the retry `J` out of the queue, and `#` ran again: ABCDEF scene 1000.)
+    # Unmasked, the models read a resting arm beside unfinished work as "done" and the robot
+    # idled for the rest of the episode (both ABCDEF failures of the session-3 Table 2).
     no_done_after_recovery: bool = True
     # > 0: once the arm has been at rest (no primitive running) this many sim seconds, `_` (no
     # action) is masked unless every other symbol is: a robot at rest with work left does not
