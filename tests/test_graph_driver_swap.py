@@ -134,12 +134,24 @@ def test_graph_runs_on_a_driver_written_from_the_docs(tmp_path):
     try:
         g.wait_for(r"\[dsp_controller\] .*inputs fresh", timeout=150)
         # The ball is seen in the canned frame; the approach moves the (driver's) arm.
-        r = subprocess.run([sys.executable, str(FIXTURES / "graph_probe.py"), "record",
-                            str(tmp_path / "probe.json"), "6", "--force", "H"], env=env,
-                           cwd=REPO, capture_output=True, text=True, timeout=60)
-        assert r.returncode == 0, r.stdout + r.stderr
-        g.wait_for(r"\[dsp_controller\] .*executing H", timeout=20)
-        assert json.loads((tmp_path / "probe.json").read_text())["trajectory"]
+        # A fixed recording window (6 s) missed the motion on loaded cores (CI, session 4):
+        # record until the probe has heard the arm commands, then stop it.
+        probe = subprocess.Popen([sys.executable, str(FIXTURES / "graph_probe.py"), "record",
+                                  str(tmp_path / "probe.json"), "60", "--force", "H"], env=env,
+                                 cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                 text=True)
+        try:
+            g.wait_for(r"\[dsp_controller\] .*executing H", timeout=30)
+            heard, end = tmp_path / "probe.json.heard", time.monotonic() + 30
+            while not heard.exists() and time.monotonic() < end:
+                time.sleep(0.1)
+            time.sleep(1.0)                                    # motion under way
+        finally:
+            probe.send_signal(signal.SIGINT)
+            out, _ = probe.communicate(timeout=30)
+        assert probe.returncode == 0, out
+        assert json.loads((tmp_path / "probe.json").read_text())["trajectory"], \
+            "the probe heard no arm command within 30 s of 'executing H'"
         assert g.stop(signal.SIGINT, timeout=60) == 0
         text = g.text()
         assert "started sim_bridge" not in text and "Traceback" not in text

@@ -42,10 +42,10 @@ def record(out: str, duration: float, force: list[str]) -> None:
     times = {"trajectory": [], "gripper": [], "trajectory_names": []}
 
     def on_traj(msg):
-        if not times["trajectory"]:     # tells a waiting test that commands reach the probe
-            open(out + ".heard", "w").close()
         times["trajectory"].append(time.time())
         times["trajectory_names"] = list(msg.joint_names)
+        if len(times["trajectory"]) == 1:   # tells a waiting test that commands reach the probe
+            open(out + ".heard", "w").close()
 
     contract_subscription(node, "joint_trajectory", on_traj)
     contract_subscription(node, "gripper_command", lambda m: times["gripper"].append(time.time()))
