@@ -288,6 +288,65 @@ def write_markdown(table: dict, summary: dict, shapes: list[str], path: Path, cm
     path.write_text("\n".join(lines))
 
 
+def score_path(path: np.ndarray, T_path: float, pos: np.ndarray, dt: float, n: int) -> tuple[float, float]:
+    """(SEA, DTW) of a path uniform in time over duration ``T_path`` against a held-out demo,
+    exactly as ``evaluate_shape`` scores a reproduction (SEA on the demo's own clock, the path held
+    at its end if shorter; DTW on the whole path)."""
+    t = np.linspace(0, T_path, len(path))
+    t_demo = np.arange(len(pos)) * dt
+    fixed = np.stack([np.interp(t_demo, t, c) for c in path.T], 1)
+    ref = resample_time(pos, n)
+    return (swept_error_area(resample_time(fixed, n), ref),
+            dtw_distance(resample_time(path, n), ref))
+
+
+def reference_floor(shapes, cfg: BenchConfig = BenchConfig()) -> dict:
+    """What reproducing the training demos would score on the held-out demos 5-6 (no learner):
+    ``best_demo``: the best single training demo (chosen per held-out demo, by SEA, an oracle);
+    ``mean_demo``: the time-aligned mean of demos 0-4 (each resampled uniformly in its own time)
+    over their mean duration; ``mean_shifted``: the same with the offset between its start and the
+    held-out start added and faded out linearly in arc length (a learner that starts where the
+    held-out demo starts and then follows the mean path)."""
+    rows = {}
+    for name in tqdm(shapes, desc="reference floor", unit="shape", leave=False):
+        demos = load_shape(name)
+        tr = [demos[i] for i in TRAIN]
+        n = max(len(d[0]) for d in tr)
+        u = np.linspace(0, 1, n)
+        mean = np.mean([np.stack([np.interp(u, np.linspace(0, 1, len(p)), c) for c in p.T], 1)
+                        for p, _, _ in tr], 0)
+        T_mean = float(np.mean([(len(p) - 1) * h for p, _, h in tr]))
+        s = np.concatenate([[0], np.cumsum(np.linalg.norm(np.diff(mean, axis=0), axis=1))])
+        fade = (1 - s / s[-1])[:, None]
+        r = {k: [] for k in ("best_demo", "mean_demo", "mean_shifted")}
+        for i in TEST:
+            pos, _, dt = demos[i]
+            r["best_demo"].append(min((score_path(p, (len(p) - 1) * h, pos, dt, cfg.eval_points)
+                                       for p, _, h in tr), key=lambda x: x[0]))
+            r["mean_demo"].append(score_path(mean, T_mean, pos, dt, cfg.eval_points))
+            r["mean_shifted"].append(score_path(mean + fade * (pos[0] - mean[0]), T_mean, pos, dt,
+                                                cfg.eval_points))
+        rows[name] = {k: {"sea_mm2": float(np.mean([a for a, _ in v])),
+                          "dtw_mm": float(np.mean([b for _, b in v]))} for k, v in r.items()}
+    return rows
+
+
+def print_reference(rows: dict) -> dict:
+    kinds = list(next(iter(rows.values())))
+    print(f"{'shape':18s}" + "".join(f"{k + ' SEA / DTW':>26s}" for k in kinds))
+    for s, r in rows.items():
+        print(f"{s + (' *' if s in SINGLE_PATTERN else ''):18s}"
+              + "".join(f"{r[k]['sea_mm2']:17.0f} / {r[k]['dtw_mm']:5.2f}" for k in kinds))
+    out = {}
+    for label, sel in (("single14", [s for s in SINGLE_PATTERN if s in rows]), ("all", list(rows))):
+        if sel:
+            out[label] = {k: {m: round(float(np.mean([rows[s][k][m] for s in sel])), 3)
+                              for m in ("sea_mm2", "dtw_mm")} for k in kinds}
+            print(f"{'mean ' + label:18s}" + "".join(
+                f"{out[label][k]['sea_mm2']:17.0f} / {out[label][k]['dtw_mm']:5.2f}" for k in kinds))
+    return out
+
+
 def train_cv(method: str, shapes, config_kw: dict, folds=TRAIN[::2], cfg: BenchConfig = BenchConfig()) -> dict:
     """Model selection on TRAINING demos only: for each held-out training demo in ``folds``, fit
     on the other training demos and score the reproduction from its start (SEA, DTW). The
@@ -317,6 +376,8 @@ def main(argv=None) -> dict:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--cv", default="", help="JSON list of config dicts for the first method: score "
                     "each by leave-one-out on training demos 0, 2, 4 (no test demos) and stop")
+    ap.add_argument("--reference", action="store_true", help="print the reference floor (held-out "
+                    "demos scored against the training demos themselves, no learner) and stop")
     args = ap.parse_args(argv)
     methods = [m for m in args.methods.split(",") if m]
     bad = [m for m in methods if m not in LEARNERS]
@@ -329,6 +390,10 @@ def main(argv=None) -> dict:
     if bad:
         ap.error(f"--shapes: unknown {bad}; LASA has {known}")
     cfg = BenchConfig(n_random=args.n_random, seed=args.seed)
+    if args.reference:
+        line = {"reference": print_reference(reference_floor(shapes, cfg))}
+        print(json.dumps(line))
+        return line
     if args.cv:
         try:
             cands = json.loads(args.cv)
