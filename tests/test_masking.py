@@ -48,11 +48,36 @@ def test_mask_all_done_keeps_every_block_placed():
 
 
 def test_approach_grammar_allows_only_the_approach_and_its_actions():
-    got = run(masker(approach_grammar=True),
-              [("H", "running"), ("H", "done"), ("C", "running"), ("I", "running")])
+    m = masker(approach_grammar=True)
+    m.on_published("H")
+    got = run(m, [("H", "running"), ("H", "done"), ("C", "running")])
+    m.on_published("I")                         # published while C runs: I is the model's
+    got += run(m, [("I", "running")])
     assert got[0] == got[1] == set(M.symbols) - {"H", "B", "C"}
     assert got[2] == set()                      # an action started: the grammar lets go
     assert got[3] == set(M.symbols) - {"I", "E"}
+
+
+def test_approach_grammar_lets_a_forced_approach_be_followed_by_anything():
+    # Fig. 11: J forced into the queue of an ABC episode; the model never published it, so
+    # it must not be held to F (which closed the door on the ball it still had to fetch)
+    m = masker(approach_grammar=True, approach_first=True)
+    for s in "GGAA":
+        m.on_published(s)
+    got = run(m, [("G", "running"), ("A", "running"), ("A", "done"), ("J", "running"),
+                  ("J", "done")])
+    assert got[0] == set(M.symbols) - {"G", "A", "D"}     # the model's own G: grammar on
+    assert got[3] == got[4] == set("ABCDE")               # forced J: only approach_first
+    # ... and an approach published two primitives back still counts as the model's own
+    m = masker(approach_grammar=True)
+    m.on_published("H")
+    got = run(m, [("B", "running"), ("H", "running")])
+    assert got[1] == set(M.symbols) - {"H", "B", "C"}
+    m.on_published("J")
+    got = run(m, [("C", "running"), ("#", "running"), ("J", "running")])
+    assert got[2] == set()                                # J published 3 starts back: not own
+    with pytest.raises(ValueError, match="unknown symbol"):
+        m.on_published("Z")
 
 
 def test_approach_grammar_does_not_apply_to_blocks_where_g_is_a_block():

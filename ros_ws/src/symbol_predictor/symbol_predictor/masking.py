@@ -25,14 +25,18 @@ class MaskConfig:
     # each block is placed once (run_episode turns it on there). The manipulation tasks keep it
     # off: a person may undo an action (ball put back), which must then be done again.
     mask_all_done: bool = False
-    # The last completed action (not an approach) stays masked while approaches run, until
-    # another action starts: after B (ball out), the approach H must lead to C, and a B
-    # predicted while H ran was queued and ran again ("H B H B H C", every ABC episode).
+    # The last completed action (not an approach) stays masked while approaches and the next
+    # action run, until another action is done: after B (ball out), the approach H must lead
+    # to C, and a B predicted while H ran was queued and ran again ("H B H B H C", every ABC
+    # episode); one predicted while C ran would run after it.
     mask_through_approach: bool = True
     # From the start of an approach (G H I J) until another symbol starts, only the approach
     # and its own actions may be predicted (contract.APPROACH_OF: G -> A or D, H -> B or C,
     # I -> E, J -> F): an approach prepares one of those; the model still chooses among them.
     # Without it the models went "H G H" (to the cup, not the ball; 3 of 20 ABCDEF episodes).
+    # Only for an approach the predictor itself published before it started: an approach
+    # forced into the queue (the wrong-symbol evaluation) prepares nothing the model chose, and
+    # holding the model to its action made it close the door after a forced J (ABC, ABCD).
     approach_grammar: bool = True
     # An action (A-F) may be predicted only while its approach runs or after it ran last (an
     # action that failed since is retried in place): the action primitives were learned from
@@ -92,17 +96,30 @@ class SymbolMasker:
         self._done: set[int] = set()  # every symbol index finished in this episode
         self._last_action = -1      # the last action finished that is not an approach
         self._approach_on = -1      # the approach last started, until another symbol starts
+        self._own_approach = False  # ... and the predictor had published it (see on_published)
+        self._running = -1          # the symbol index running (-1: none)
+        self._published: set[int] = set()       # published since the last primitive started
+        self._published_before: set[int] = set()  # ... during the one before
         self._prepared = -1         # the approach done last, until an action is done or `#` runs
         self._failed = False        # the last primitive that ended had failed
         self._recovery = 0          # 1: a recovery `#` runs; 2: it is done (`#` masked in both)
         self._busy = False          # a primitive runs
         self._rest_since: float | None = None  # sim s the arm came to rest (set by mask())
 
+    def on_published(self, symbol: str) -> None:
+        """The predictor published ``symbol`` (what the queue hears). A symbol not in the
+        table raises ValueError."""
+        self._published.add(self.table.index(symbol))
+
     def on_controller(self, symbol: str | None, status: str) -> None:
         """One controller report (it repeats at 20 Hz): ``status`` is ``running``, ``done``,
         ``failed_*`` or anything else (idle). A symbol not in the table raises ValueError."""
         index = self.table.index(symbol) if symbol else -1
         running, failed = status == "running", status.startswith("failed")
+        if running and (not self._busy or index != self._running):     # a primitive starts
+            self._own_approach = index in self._published | self._published_before
+            self._published_before, self._published = self._published, set()
+        self._running = index if running else -1
         if status == "done" and index in self._approaches:
             self._prepared = index
         elif (status == "done" and symbol not in (contract.TERMINAL, None)) or (
@@ -137,7 +154,7 @@ class SymbolMasker:
             masked.add(self._last_action)
         if c.mask_all_done:
             masked |= self._done
-        if c.approach_grammar and self._approach_on >= 0:
+        if c.approach_grammar and self._approach_on >= 0 and self._own_approach:
             masked |= self._not_after[self._approach_on]
         if c.approach_first:
             masked |= self._unprepared[self._approach_on if self._approach_on >= 0

@@ -137,6 +137,7 @@ class SymbolPredictorNode(Node):
         self._last_slot = slot
         symbol = self.table.symbol(index)
         self.pub.publish(String(data=symbol))
+        self.masker.on_published(symbol)
         self.pub_stamped.publish(Header(stamp=msg.header.stamp, frame_id=symbol))
         self.diag.latency_from(msg.header.stamp)
         self.diag.set_value("symbol", symbol)
