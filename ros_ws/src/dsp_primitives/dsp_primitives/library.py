@@ -234,8 +234,12 @@ def _place(target, offset, retreat=(0.0, 0.0, 0.08), frame="position", lower=Tru
 
 def _door(handle_goal):
     """Grasp the handle, drag it (and the door) to where the handle belongs, let go, back off."""
+    # A door that stops within 2 cm of the goal is at its end stop: E on a door already open
+    # (or F on one already shut) pushed against it, no progress, failed, and the model chose
+    # I E again after every recovery home (ABCDEF scenes 1000, 1018).
     return _pick("handle", HANDLE_GRASP, lift=0.0) + (
-        Phase("slide", "slide", handle_goal, HANDLE_GRASP, on_end="open", tol=0.01),
+        Phase("slide", "slide", handle_goal, HANDLE_GRASP, on_end="open", tol=0.01,
+              settle_tol=0.02),
         Phase("retreat", "retreat", "tool", DOOR_RETREAT, latch=True, tol=0.02))
 
 
