@@ -1,10 +1,13 @@
 # The door is slid shut again after the arm has taken both objects out: ABCDEF from door open,
-# cup and ball inside (plan: A and B in either order, C, D, F). When C (ball into cup) starts,
-# both objects are out and the door is closed, so the robot must open it again (I E) before D.
+# cup and ball inside (plan: A and B in either order, C, D, F). At the first action start at
+# which cup and ball both lie outside the cabinet (the arm is then outside too), the door is
+# closed, so the robot must open it again (I E) before D. (Until session 5 the trigger was the
+# start of C, which closed the door on the arm when the model took the ball for C straight
+# from the cabinet.)
 task: ABCDEF
 door: open
 objects:
   cup: {region: inside}
   ball: {region: inside}
 events:
-  - {on_action: C, door: closed}
+  - {on_action: "*", when_out: [cup, ball], door: closed}

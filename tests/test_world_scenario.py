@@ -37,6 +37,9 @@ def manip(**kw):
     ({"events": [{"at": 1.0, "move": "ball"}]}, "needs 'to'"),
     ({"events": [{"at": 1.0, "on_action": "C", "door": "open"}]}, "exactly one trigger"),
     ({"colour": "red"}, "unknown keys \\['colour'\\]"),
+    ({"events": [{"at": 1.0, "when_out": ["cup"], "door": "open"}]}, "needs an 'on_action'"),
+    ({"events": [{"on_action": "*", "when_out": "cup", "door": "open"}]}, "names only cup"),
+    ({"events": [{"on_action": "Q", "door": "open"}]}, "not a symbol or"),
 ])
 def test_bad_scenarios_are_rejected_with_clear_messages(change, message):
     with pytest.raises(ValueError, match=message):
@@ -147,6 +150,26 @@ def test_events_fire_at_their_time_and_at_their_action(world):
     world.notify_action_started("C")
     world.step(5)
     assert goals.object_inside_cabinet(world, "ball")
+
+
+def test_a_when_out_event_waits_for_the_objects_to_be_out_of_the_cabinet(world):
+    # the door-shut perturbation: any action start fires it, but only once cup and ball are out
+    sc = from_dict(manip(door="open", objects={"cup": {"region": "inside", "x": 0.68, "y": -0.15},
+                                               "ball": {"region": "inside", "x": 0.68, "y": 0.02}},
+                         events=[{"on_action": "*", "when_out": ["cup", "ball"],
+                                  "door": "closed"}]))
+    world.reset(sc)
+    world.notify_action_started("H")
+    world.step(30)
+    assert not goals.door_closed(world) and world.fired_events == []
+    put(world, "cup", (0.45, -0.1, assets.REST_Z["cup"]))
+    world.notify_action_started("C")                      # the ball is still inside
+    world.step(30)
+    assert not goals.door_closed(world)
+    put(world, "ball", (0.45, 0.1, assets.REST_Z["ball"]))
+    world.notify_action_started("G")
+    world.step(30)
+    assert goals.door_closed(world) and len(world.fired_events) == 1
 
 
 def test_every_region_corner_and_the_handle_are_reachable_top_down():

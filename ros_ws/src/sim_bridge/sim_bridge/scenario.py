@@ -83,14 +83,18 @@ class Placement:
 
 @dataclass(frozen=True)
 class Event:
-    """A perturbation: at sim time ``at`` or when action ``on_action`` starts, either move
-    ``move`` (an object name) to ``to``, or set the door to ``door``."""
+    """A perturbation: at sim time ``at`` or when action ``on_action`` starts (``"*"``: any
+    symbol), either move ``move`` (an object name) to ``to``, or set the door to ``door``.
+    With ``when_out`` an action start fires it only once those objects all lie outside the
+    cabinet (else it waits for a later start): "after the arm has taken the objects out" is
+    then a fact of the world, not a guess at which action comes after it."""
 
     at: float | None = None
     on_action: str | None = None
     move: str | None = None
     to: Placement | None = None
     door: str | None = None
+    when_out: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         if (self.at is None) == (self.on_action is None):
@@ -99,8 +103,13 @@ class Event:
         if self.at is not None and not (isinstance(self.at, (int, float)) and self.at >= 0):
             raise ValueError(f"event 'at' must be a time >= 0 s, got {self.at!r}")
         if self.on_action is not None and self.on_action not in (
-                contract.MANIP_SYMBOLS + contract.BLOCK_SYMBOLS):
-            raise ValueError(f"event 'on_action' {self.on_action!r} is not a symbol")
+                contract.MANIP_SYMBOLS + contract.BLOCK_SYMBOLS + ("*",)):
+            raise ValueError(f"event 'on_action' {self.on_action!r} is not a symbol or '*'")
+        object.__setattr__(self, "when_out", tuple(self.when_out))
+        if self.when_out and (self.on_action is None or not set(self.when_out) <= {"cup", "ball"}):
+            raise ValueError(f"event 'when_out' needs an 'on_action' trigger and names only cup "
+                             f"and ball, got when_out={self.when_out!r}, "
+                             f"on_action={self.on_action!r}")
         if (self.move is None) == (self.door is None):
             raise ValueError("event needs exactly one effect ('move' + 'to', or 'door'), got "
                              f"move={self.move!r}, door={self.door!r}")
@@ -229,7 +238,7 @@ def from_dict(d: Mapping[str, Any]) -> Scenario:
     for i, e in enumerate(d.get("events") or []):
         if not isinstance(e, Mapping):
             raise ValueError(f"event {i} must be a mapping, got {e!r}")
-        bad = set(e) - {"at", "on_action", "move", "to", "door"}
+        bad = set(e) - {"at", "on_action", "move", "to", "door", "when_out"}
         if bad:
             raise ValueError(f"event {i} has unknown keys {sorted(bad)}")
         e = dict(e)

@@ -13,7 +13,7 @@ import pybullet as p
 
 from sil_common import contract
 
-from . import assets
+from . import assets, goals
 from .camera import Camera, CameraConfig, CameraFrame
 from .scenario import Event, Placement, Scenario, scene_family
 
@@ -173,7 +173,8 @@ class World:
 
     def notify_action_started(self, symbol: str) -> None:
         """Fire the events triggered by the start of action ``symbol``."""
-        self._apply_events(lambda e: e.on_action == symbol)
+        self._apply_events(lambda e: e.on_action in (symbol, "*") and not any(
+            goals.object_inside_cabinet(self, n) for n in e.when_out))
 
     def _apply_events(self, due) -> None:
         fire = [e for e in self._events if due(e)]
