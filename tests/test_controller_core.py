@@ -606,3 +606,33 @@ def test_after_a_release_the_next_motion_does_not_come_down_beside_it(kin, clear
         assert min(near_z) >= start[2] - 1e-4
     else:
         assert min(near_z) < start[2] - 0.005
+
+
+def test_block_hidden_by_the_hand_is_not_lost_on_its_pregrasp_sighting(kin):
+    """The closed loop's camera loses a block once the hand is over it: its last sighting is
+    from before the grasp, on the table. That old pose says nothing about the grasp (the
+    closed loop compared it with the tool 3.2 s back, 15 cm away, and aborted carries), while
+    a sighting taken after the grasp, away from the hand, still fails it."""
+    cfg = ControllerConfig(max_pose_age_s=30.0, lost_distance=0.15, max_tool_speed=0.1)
+    prims = {name: LinearDS() for name in all_ds_names()}
+    bctrl = Controller(prims, places_from_layout(), cfg, table="blocks", kinematics=kin)
+    start = np.array([0.62, 0.25, BLOCK_HEIGHT / 2])   # far from its spot: a carry of >3.2 s
+    for seen_after in (False, True):
+        arm = KinematicArm()
+        arm.objects["block_yellow"] = start.copy()
+        arm.object_width = 0.03
+        bctrl.reset()
+        bctrl.start("Y")
+        hidden = []
+
+        def seen(t):
+            if not hidden and bctrl.holding is None:
+                return arm.seen(t)
+            hidden.append(t)                    # the hand hides it from the grasp on ...
+            return {"block_yellow": obs(start, t)} if seen_after and t > hidden[0] + 1.0 else {}
+        out, outs = run(bctrl, arm, seen, max_s=40.0)
+        if seen_after:                          # ... unless it is seen left on the table
+            assert out.status is Status.FAILED_GRASP_LOST and "holds it" in out.message
+        else:
+            assert out.status is Status.DONE, out.message
+            assert "lower" in [o.phase for o in outs] and hidden[-1] - hidden[0] > 3.5

@@ -263,6 +263,7 @@ class Controller:
         self._hold_since: float | None = None
         self._last_cmd: np.ndarray | None = None
         self._held_offset = np.zeros(3)
+        self._held_since = -np.inf                          # when the grasp was made
         self._let_go: str | None = None                     # what the last "open" released
         self._release: tuple[str, np.ndarray] | None = None  # (object, tool position there)
         # Recent tool positions: a held object's perceived pose is compared with where the tool
@@ -301,7 +302,7 @@ class Controller:
         self._seen.clear()
         self._tool_track.clear()
         self.holding, self._last_cmd = None, None
-        self._let_go, self._release = None, None
+        self._let_go, self._release, self._held_since = None, None, -np.inf
 
     def _observe(self, objects: Mapping[str, ObjectObs], now: float) -> None:
         for name, ob in objects.items():
@@ -512,7 +513,13 @@ class Controller:
         if width < self.config.min_grasp_width:
             return f"the fingers closed ({width * 1000:.1f} mm): {self.holding!r} slipped out"
         ob = self._object(self.holding, now)
-        if ob is not None:
+        # Only a sighting taken while held, at a time the tool track covers, says where the
+        # hand holds it. The block's last sighting is often the one from before the grasp (the
+        # hand hides it from then on); compared with the tool's oldest tracked position (the
+        # track spans 3.2 s) it read as 15 cm away: 6 false "grasp lost" in 4 of 20 closed-loop
+        # BLOCKS episodes, each aborting a carry and dropping the block where it was.
+        if ob is not None and ob.stamp >= self._held_since and self._tool_track \
+                and ob.stamp >= self._tool_track[0][0] - _CLOCK_SKEW:
             d = float(np.linalg.norm(np.asarray(ob.pos) - self._tool_at(ob.stamp, tool_pos)
                                      - self._held_offset))
             if d > self.config.lost_distance:
@@ -540,6 +547,7 @@ class Controller:
                                     f"fingers closed on nothing ({width * 1000:.1f} mm)", **out)
             # Where the object's frame sits relative to the tool while held: the grasp point.
             self.holding, self._held_offset = ps.spec.target, -(ps.last_frame[1] @ ps.attractor)
+            self._held_since = now
             return self._next_phase(out)
         if not closing and (settled or width >= c.open_width - c.gripper_settle_eps):
             return self._next_phase(out)
