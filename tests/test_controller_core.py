@@ -636,3 +636,29 @@ def test_block_hidden_by_the_hand_is_not_lost_on_its_pregrasp_sighting(kin):
         else:
             assert out.status is Status.DONE, out.message
             assert "lower" in [o.phase for o in outs] and hidden[-1] - hidden[0] > 3.5
+
+
+def test_a_block_set_down_unseen_is_remembered_where_the_hand_put_it(kin):
+    """Yellow is hidden by the hand from its grasp on and not seen again where it was set down
+    (the arm in front of it): G must still stack green on it there, not on yellow's old spot."""
+    prims = {name: LinearDS() for name in all_ds_names()}
+    bctrl = Controller(prims, places_from_layout(), ControllerConfig(max_pose_age_s=30.0),
+                       table="blocks", kinematics=kin)
+    old = np.array([0.62, 0.25, BLOCK_HEIGHT / 2])
+    arm = KinematicArm()
+    arm.objects["block_yellow"] = old.copy()
+    arm.object_width = 0.03
+    bctrl.start("Y")
+    out, _ = run(bctrl, arm, lambda t: arm.seen(t) if bctrl.holding is None and t < 3 else {})
+    assert out.status is Status.DONE, out.message
+    yellow = arm.objects.pop("block_yellow")
+    assert np.linalg.norm(yellow - old) > 0.2                 # it was moved far
+    arm.objects["block_green"] = np.array([0.45, -0.05, BLOCK_HEIGHT / 2])
+    bctrl.start("G")
+    out, outs = run(bctrl, arm, lambda t: arm.seen(t) if bctrl.holding is None else {},
+                    t0=20.0, max_s=30.0)
+    assert out.status is Status.DONE, out.message
+    lowered = [o.goal_pos for o in outs if o.phase == "lower"][-1]
+    grasp, _ = BLOCK_GRASPS["green"]
+    assert np.linalg.norm(lowered[:2] - yellow[:2]) < np.linalg.norm(grasp) + 0.01
+    assert abs(lowered[2] - (yellow[2] + BLOCK_HEIGHT + grasp[2])) < 0.01

@@ -264,6 +264,7 @@ class Controller:
         self._last_cmd: np.ndarray | None = None
         self._held_offset = np.zeros(3)
         self._held_since = -np.inf                          # when the grasp was made
+        self._held_rel = None            # the held object's frame in the tool frame (p, R)
         self._let_go: str | None = None                     # what the last "open" released
         self._release: tuple[str, np.ndarray] | None = None  # (object, tool position there)
         # Recent tool positions: a held object's perceived pose is compared with where the tool
@@ -302,7 +303,7 @@ class Controller:
         self._seen.clear()
         self._tool_track.clear()
         self.holding, self._last_cmd = None, None
-        self._let_go, self._release, self._held_since = None, None, -np.inf
+        self._let_go, self._release, self._held_since, self._held_rel = None, None, -np.inf, None
 
     def _observe(self, objects: Mapping[str, ObjectObs], now: float) -> None:
         for name, ob in objects.items():
@@ -395,7 +396,7 @@ class Controller:
         if ps.gripper_since is not None:       # waiting for the fingers, still converging
             if (failed := self._command(ps, q, x, tool_R, R_f, goal, out)) is not None:
                 return failed
-            return self._gripper_wait(ps, now, width, out)
+            return self._gripper_wait(ps, now, width, out, tool_pos, tool_R)
         ang = float(np.linalg.norm(self.orientation_error(tool_R, ps.goal_R)))
         tol = ps.spec.tol or self.config.pos_tol
         measure = err + self.config.rot_weight * ang
@@ -407,6 +408,8 @@ class Controller:
         if (err <= tol and ang <= self.config.rot_tol) or (settled and ang <= self.config.settle_rot_tol):
             if ps.spec.on_end:
                 ps.gripper_since, ps.widths = now, [(now, width)]
+                if ps.spec.on_end == "open":
+                    self._set_down(now, tool_pos, tool_R)
                 out["gripper"] = self._gripper_event(ps.spec.on_end)
                 return self._command(ps, q, x, tool_R, R_f, goal, out) or \
                     ControlOutput(Status.RUNNING, self._last_cmd, **out)
@@ -501,6 +504,20 @@ class Controller:
 
         return min((goal_R, goal_R @ np.diag([-1.0, -1.0, 1.0])), key=cost)
 
+    def _set_down(self, now: float, tool_pos, tool_R) -> None:
+        """Remember the held object where the hand sets it down (rigid in the hand since the
+        grasp): the camera rarely sees a block just placed (the hand above it, later the arm in
+        front of it), and its last sighting, from before it was moved, made P stack the pink
+        block on the red one's old spot (closed-loop BLOCKS, 1 of 20 episodes)."""
+        if self.holding is None or self._held_rel is None:
+            return
+        rel_p, rel_R = self._held_rel
+        R = tool_R @ rel_R
+        yaw = float(np.arctan2(R[1, 0], R[0, 0]))    # targets use position and yaw only
+        self._seen[self.holding] = ObjectObs(tool_pos + tool_R @ rel_p,
+                                             np.array([0.0, 0.0, np.sin(yaw / 2), np.cos(yaw / 2)]),
+                                             now, True)
+
     def _gripper_event(self, event: str) -> float:
         if event == "open":
             self._let_go, self.holding = self.holding, None
@@ -534,7 +551,8 @@ class Controller:
         ps = np.array([p for _, p in self._tool_track])
         return np.array([np.interp(t, ts, ps[:, i]) for i in range(3)])
 
-    def _gripper_wait(self, ps: _PhaseState, now: float, width: float, out: dict) -> ControlOutput:
+    def _gripper_wait(self, ps: _PhaseState, now: float, width: float, out: dict, tool_pos,
+                      tool_R) -> ControlOutput:
         c = self.config
         ps.widths.append((now, width))
         recent = [w for t, w in ps.widths if t >= now - c.gripper_settle_s]
@@ -548,6 +566,8 @@ class Controller:
             # Where the object's frame sits relative to the tool while held: the grasp point.
             self.holding, self._held_offset = ps.spec.target, -(ps.last_frame[1] @ ps.attractor)
             self._held_since = now
+            p_f, R_f = ps.last_frame
+            self._held_rel = (tool_R.T @ (p_f - tool_pos), tool_R.T @ R_f)
             return self._next_phase(out)
         if not closing and (settled or width >= c.open_width - c.gripper_settle_eps):
             return self._next_phase(out)
