@@ -207,6 +207,7 @@ TARGETS = contract.MANIP_OBJECTS + contract.BLOCK_OBJECTS + SPECIAL_TARGETS
 
 
 _CLOCK_SKEW = 0.1   # s an observation's stamp may lead the controller's clock
+_KEEP_VARIANT_RAD = 0.35   # a grasp variant the tool is this near (rad) is kept (_grasp_variant)
 _NOT_ON_TABLE = ("handle",)   # perceived, but never in the way of a place spot
 
 
@@ -498,11 +499,25 @@ class Controller:
         lo = self.kin.lower[N_ARM - 1] + self.config.wrist_margin
         hi = self.kin.upper[N_ARM - 1] - self.config.wrist_margin
 
-        def cost(G):
-            q7 = q[N_ARM - 1] + log3(tool_R.T @ G)[2] + swing
-            return max(lo - q7, q7 - hi, 0.0), -np.trace(G.T @ tool_R)
+        def wrist(G):
+            return q[N_ARM - 1] + log3(tool_R.T @ G)[2] + swing
 
-        return min((goal_R, goal_R @ np.diag([-1.0, -1.0, 1.0])), key=cost)
+        def cost(G):
+            return max(lo - wrist(G), wrist(G) - hi, 0.0), -np.trace(G.T @ tool_R)
+
+        variants = (goal_R, goal_R @ np.diag([-1.0, -1.0, 1.0]))
+        # The hand already holds one variant (the reach before this grasp ended there): keep it
+        # if joint 7 stays within its limits, whatever the wrist margin says. The reach had left
+        # joint 7 inside the margin, the grasp flipped to the other variant and turned the open
+        # hand by 176 degrees 3 cm above the block (joint 7 stuck, the arm twisting round it),
+        # which shoved the block and took it across its long side (closed-loop BLOCKS 017:
+        # green fell off the stack).
+        edge = self.config.ik.limit_margin
+        for G in variants:
+            if np.linalg.norm(log3(tool_R.T @ G)) <= _KEEP_VARIANT_RAD and \
+                    self.kin.lower[N_ARM - 1] + edge <= wrist(G) <= self.kin.upper[N_ARM - 1] - edge:
+                return G
+        return min(variants, key=cost)
 
     def _set_down(self, now: float, tool_pos, tool_R) -> None:
         """Remember the held object where the hand sets it down (rigid in the hand since the
