@@ -691,3 +691,21 @@ def test_hand_at_a_grasp_variant_keeps_it_with_the_wrist_in_its_margin(ctrl, kin
             t += DT
             assert t < 10
         assert bctrl.holding == "block_pink" and turn < 0.2, (off, turn)
+
+
+def test_a_block_with_another_on_it_is_not_picked_up(ctrl, kin):
+    """P ran before R and stacked pink on red where red stood (the goal's stack): R must not
+    take red from under it. Pink beside red, R runs."""
+    bctrl = Controller(ctrl.primitives, places_from_layout(), table="blocks", kinematics=kin)
+    red = np.array([0.45, 0.1, BLOCK_HEIGHT / 2])
+    for pink, stacked in ((red + [0.005, -0.01, BLOCK_HEIGHT], True), (red + [0, 0.08, 0], False)):
+        arm = KinematicArm()
+        bctrl.reset()
+        bctrl.start("R")
+        out = bctrl.step(0.0, arm.q.copy(), {"block_red": obs(red, 0.0),
+                                             "block_pink": obs(pink, 0.0)}, joint_stamp=0.0)
+        if stacked:
+            assert out.status is Status.FAILED_PRECONDITION and out.q_target is None
+            assert "'block_pink' rests on 'block_red'" in out.message
+        else:
+            assert out.status is Status.RUNNING and out.q_target is not None

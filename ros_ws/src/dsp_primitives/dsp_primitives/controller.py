@@ -11,8 +11,9 @@ velocity limits (null-space posture toward home). Gripper events fire at phase b
   joint state, a target object never seen or not seen for ``max_pose_age_s``);
 - ``FAILED_*``: no progress within ``no_progress_s``, phase timeout, grasp missed (the fingers
   closed on nothing), grasp lost (fingers closed while carrying, or the held object seen away
-  from the hand), or inputs bad for longer than ``max_hold_s``. A failed primitive stays failed
-  until the next ``start``.
+  from the hand), inputs bad for longer than ``max_hold_s``, or (before any motion) a block to
+  pick up that has another block on it. A failed primitive stays failed until the next
+  ``start``.
 
 Grasp state comes from the finger joints (as a real gripper reports it), object positions only
 from the observations passed in: the controller never sees simulator ground truth.
@@ -29,7 +30,8 @@ import numpy as np
 from sil_common import contract
 
 from .kinematics import HOME_Q, N_ARM, IKConfig, PandaKinematics
-from .library import LIBRARY, SPECIAL_TARGETS, Phase, PrimitiveSpec, primitive_spec
+from .library import (BLOCK_HEIGHT, LIBRARY, SPECIAL_TARGETS, Phase, PrimitiveSpec,
+                      primitive_spec)
 
 
 @runtime_checkable
@@ -95,6 +97,7 @@ class Status(str, enum.Enum):
     FAILED_GRASP_MISSED = "failed_grasp_missed"
     FAILED_GRASP_LOST = "failed_grasp_lost"
     FAILED_BAD_INPUT = "failed_bad_input"
+    FAILED_PRECONDITION = "failed_precondition"   # the block to pick up has another one on it
 
     @property
     def failed(self) -> bool:
@@ -207,6 +210,7 @@ TARGETS = contract.MANIP_OBJECTS + contract.BLOCK_OBJECTS + SPECIAL_TARGETS
 
 
 _CLOCK_SKEW = 0.1   # s an observation's stamp may lead the controller's clock
+_ON_TOP_XY = 0.045  # m between block centres for one to rest on another (1.5 block units)
 _KEEP_VARIANT_RAD = 0.35   # a grasp variant the tool is this near (rad) is kept (_grasp_variant)
 _NOT_ON_TABLE = ("handle",)   # perceived, but never in the way of a place spot
 
@@ -342,6 +346,23 @@ class Controller:
             ps.frame = frame
         return frame
 
+    def _stacked_on(self, now: float) -> tuple[str, str] | None:
+        """(block this primitive grasps, a block seen resting on it), or None. P executed before
+        R stacks pink on red where red stands, which is the goal's stack; an R after it took red
+        from under pink (or pink instead) and broke it (closed-loop BLOCKS 008, 015, 017)."""
+        grasped = [p.target for p in self.spec.phases if p.on_end == "close"]
+        if not grasped or grasped[0] not in contract.BLOCK_OBJECTS:
+            return None
+        under = self._object(grasped[0], now)
+        for name in contract.BLOCK_OBJECTS:
+            top = self._object(name, now) if name not in (grasped[0], self.holding) else None
+            if under is not None and top is not None:
+                d = np.asarray(top.pos, dtype=float) - np.asarray(under.pos, dtype=float)
+                if np.hypot(d[0], d[1]) < _ON_TOP_XY and \
+                        0.5 * BLOCK_HEIGHT < d[2] < 1.5 * BLOCK_HEIGHT:
+                    return grasped[0], name
+        return None
+
     def _choose_place(self, candidates: np.ndarray, now: float) -> np.ndarray:
         """The first candidate spot with ``place_clearance`` to every object seen on the table
         (the held one aside), else the one with the most clearance."""
@@ -366,6 +387,10 @@ class Controller:
         if joint_stamp is not None and not (now - joint_stamp <= self.config.max_joint_age_s):
             return self._hold(now, f"joint state is {now - joint_stamp:.3f} s old")
         ps = self._phases[0]
+        if ps.t0 is None and len(self._phases) == len(self.spec.phases) and \
+                (on := self._stacked_on(now)) is not None:
+            return self._finish(Status.FAILED_PRECONDITION, f"{on[1]!r} rests on {on[0]!r}: "
+                                f"picking {on[0]!r} up would tear the stack down")
         tool_pos, tool_R = self.kin.fk(q)
         if self._tool_track and self._tool_track[-1][0] > now:   # the clock went back
             self._tool_track.clear()
