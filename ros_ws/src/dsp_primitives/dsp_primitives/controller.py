@@ -434,8 +434,8 @@ class Controller:
         if (err <= tol and ang <= self.config.rot_tol) or (settled and ang <= self.config.settle_rot_tol):
             if ps.spec.on_end:
                 ps.gripper_since, ps.widths = now, [(now, width)]
-                if ps.spec.on_end == "open":
-                    self._set_down(now, tool_pos, tool_R)
+                if ps.spec.on_end == "open" and ps.spec.settle_tol is not None:
+                    self._set_down(now, tool_pos, tool_R)    # set down on a support, not dropped
                 out["gripper"] = self._gripper_event(ps.spec.on_end)
                 return self._command(ps, q, x, tool_R, R_f, goal, out) or \
                     ControlOutput(Status.RUNNING, self._last_cmd, **out)
