@@ -89,8 +89,15 @@ def test_no_done_after_recovery_masks_terminal_after_a_recovery_home_only():
     m = masker(no_done_after_recovery=True)
     got = run(m, [("G", "running"), ("G", "failed_no_progress"), ("#", "running"),
                   ("#", "running"), ("#", "done"), ("#", "done"), ("G", "running"),
-                  ("G", "done")])
-    assert got == [set()] * 2 + [{"#"}] * 4 + [set(), set()]
+                  ("G", "done"), ("A", "running")])
+    # masked until the G that failed is done (the work it was for is not finished before)
+    assert got == [set()] * 2 + [{"#"}] * 5 + [set(), set()]
+    # D blocked by a shut door, home, then I E: still not done (door-shut scene 1002)
+    got = run(masker(no_done_after_recovery=True),
+              [("D", "running"), ("D", "failed_no_progress"), ("#", "running"), ("#", "done"),
+               ("I", "running"), ("I", "done"), ("E", "running"), ("E", "done"),
+               ("G", "running"), ("G", "done"), ("D", "running"), ("D", "done")])
+    assert got == [set()] * 2 + [{"#"}] * 9 + [set()]
     # a `#` the model chose after a success is the end of the task: NOT masked
     got = run(masker(no_done_after_recovery=True),
               [("F", "running"), ("F", "done"), ("#", "running"), ("#", "done")])

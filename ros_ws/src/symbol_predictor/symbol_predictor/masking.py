@@ -46,7 +46,9 @@ class MaskConfig:
     approach_first: bool = True
     # A `#` that runs right after a failed primitive (the queue's recovery home, or a `#`
     # queued while the primitive failed) is not the end of the task: `#` is masked from its
-    # start until another symbol starts. (Masked only once home was reached, a `#` predicted on
+    # start until the primitive that failed is done. (Until session 5: until another symbol
+    # started; after a D blocked by a shut door, home, I E, the model said `#` with the cup
+    # still outside: door-shut scenes 1002, 1003.) (Masked only once home was reached, a `#` predicted on
     # the way pushed the retry `J` out of the queue, and `#` ran again: ABCDEF scene 1000.)
     # Unmasked, the models read a resting arm beside unfinished work as "done" and the robot
     # idled for the rest of the episode (both ABCDEF failures of the session-3 Table 2).
@@ -101,8 +103,8 @@ class SymbolMasker:
         self._published: set[int] = set()       # published since the last primitive started
         self._published_before: set[int] = set()  # ... during the one before
         self._prepared = -1         # the approach done last, until an action is done or `#` runs
-        self._failed = False        # the last primitive that ended had failed
-        self._recovery = 0          # 1: a recovery `#` runs; 2: it is done (`#` masked in both)
+        self._failed = -1           # the symbol index of the last primitive, if it failed
+        self._recovery_for = -1     # a recovery `#` ran for this failed symbol, not yet done
         self._busy = False          # a primitive runs
         self._rest_since: float | None = None  # sim s the arm came to rest (set by mask())
 
@@ -134,15 +136,13 @@ class SymbolMasker:
             self._completed = -1
         if running:
             self._approach_on = index if index in self._approaches else -1
-            if symbol != contract.TERMINAL:
-                self._recovery = 0
-            elif self._failed:          # (the state repeats while `#` runs: set it once)
-                self._recovery = 1
-            self._failed = False
+            if symbol == contract.TERMINAL and self._failed >= 0:   # (set once: reports repeat)
+                self._recovery_for = self._failed
+            self._failed = -1
         elif failed:
-            self._failed = True
-        elif status == "done" and symbol == contract.TERMINAL and self._recovery:
-            self._recovery = 2
+            self._failed = index
+        if status == "done" and index == self._recovery_for:
+            self._recovery_for = -1
         if running != self._busy:
             self._busy, self._rest_since = running, None
 
@@ -159,7 +159,7 @@ class SymbolMasker:
         if c.approach_first:
             masked |= self._unprepared[self._approach_on if self._approach_on >= 0
                                        else self._prepared]
-        if c.no_done_after_recovery and self._recovery:
+        if c.no_done_after_recovery and self._recovery_for >= 0:
             masked.add(self._terminal)
         if not self._busy and self._rest_since is None:
             self._rest_since = t_s
