@@ -204,3 +204,34 @@ def test_calibration_file_errors(tmp_path):
     cal = default_calibration()
     cal.save(tmp_path / "copy.json")
     assert load_calibration(tmp_path / "copy.json") == cal
+
+
+#: Arm posture of closed-loop BLOCKS episode 017 at 100 s: the open gripper hides the end cell
+#: of the red block's L from the camera.
+OVER_RED_POSTURE = (0.4522, 0.4391, 0.0809, -2.1436, -0.0686, 2.591, 1.289)
+
+
+def test_block_with_a_cell_under_the_hand_is_not_fitted_elsewhere(det):
+    """With its end cell hidden, the red L's three visible cells fit as well turned by pi, 2.1
+    cm off (the coverage gate passed it): the block must be reported within 1 cm or not at
+    all (then "top face hidden")."""
+    from sim_bridge.scenario import from_dict
+    from sim_bridge.world import World
+    scene = {"task": "BLOCKS", "door": "open", "objects": {
+        "block_blue": {"region": "table", "x": 0.523, "y": 0.0, "yaw": 0.12},
+        "block_red": {"region": "table", "x": 0.5255, "y": 0.295, "yaw": 0.08},
+        "block_yellow": {"region": "table", "x": 0.37, "y": -0.28, "yaw": -0.38},
+        "block_green": {"region": "table", "x": 0.39, "y": -0.1, "yaw": 0.2},
+        "block_pink": {"region": "table", "x": 0.497, "y": 0.139, "yaw": -0.11}}}
+    reasons = []
+    with World() as w:
+        w.reset(from_dict(scene))
+        w.set_arm_joint_targets(OVER_RED_POSTURE)
+        w.set_gripper(0.08)
+        for _ in range(7):
+            w.step(20)
+            e = det.detect_frame(w.render())["block_red"]
+            reasons.append(e.reason)
+            if e.visible:
+                assert np.linalg.norm(e.pos - w.object_pose("block_red")[0]) < 0.01, e
+    assert reasons[0] == "" and reasons[-1] == "top face hidden", reasons   # seen, then hidden

@@ -278,6 +278,18 @@ class Detector:
             return np.empty(0, int), np.empty(0, int)
         return np.nonzero((labels == best) & mask)
 
+    def _cell_hidden(self, name: str, x: np.ndarray, view) -> bool:
+        """Whether something stands in front of the top centre of a cell of the fitted block
+        (or it falls outside the image). The visible cells then fit as well in a pose with the
+        hidden cell elsewhere: the red block, its end cell under the gripper, was fitted turned
+        by pi and 2.1 cm off, with a perfect rms, in 1085 frames of closed-loop BLOCKS 017 (and
+        the blue bar one cell off along itself), while the coverage gate passed."""
+        centres = self._boxes[name][0]
+        cy, sy = math.cos(x[3]), math.sin(x[3])
+        R = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
+        tops = x[:3] + centres @ R.T + [0.0, 0.0, self.config.block_height / 2]
+        return any(_occluded(t, *view) for t in tops)
+
     def _estimate(self, name: str, pts: np.ndarray, view, pixel_m: float, scale: float):
         """(pos, quat, fit rms, position sigma, reason not to trust it or "") from the blob's
         base-frame points: a closed-form or searched start, then a robust fit of the object's
@@ -328,5 +340,7 @@ class Detector:
                 why = "top face hidden"
         x, rms, sigma = geo.fit_boxes(pts, *self._boxes[name], x0, free=free, scale=scale,
                                       hops=c.cup_wall if name == "cup" else 0.0)
+        if name.startswith("block_") and not why and self._cell_hidden(name, x, view):
+            why = "top face hidden"
         yaw = x[3] if period is None else (x[3] + period / 2) % period - period / 2
         return x[:3], geo.yaw_quat(yaw), rms, sigma, why
