@@ -11,4 +11,5 @@ symbol_predictor:
     mask_through_approach: true
     approach_grammar: true
     approach_first: true
+    mask_dead_approach: true
     no_done_after_recovery: true

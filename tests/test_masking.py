@@ -6,7 +6,7 @@ from symbol_predictor.masking import MaskConfig, SymbolMasker
 
 M, BL = contract.MANIP_TABLE, contract.BLOCK_TABLE
 OFF = dict(mask_completed=False, mask_through_approach=False, approach_grammar=False,
-           approach_first=False, no_done_after_recovery=False)
+           approach_first=False, no_done_after_recovery=False, mask_dead_approach=False)
 
 
 def run(masker, trace):
@@ -136,8 +136,8 @@ def test_reset_forgets_the_episode():
 def test_the_shipped_defaults():
     c = MaskConfig()
     assert (c.mask_completed, c.mask_through_approach, c.approach_grammar, c.approach_first,
-            c.no_done_after_recovery, c.mask_all_done, c.idle_no_action_s) == (
-        True, True, True, True, True, False, 0.0)
+            c.no_done_after_recovery, c.mask_all_done, c.idle_no_action_s,
+            c.mask_dead_approach) == (True, True, True, True, True, False, 0.0, True)
 
 
 def test_unknown_symbol_and_bad_config_raise():
@@ -147,6 +147,23 @@ def test_unknown_symbol_and_bad_config_raise():
         MaskConfig(idle_no_action_s=-1.0)
     with pytest.raises(ValueError, match="approach_grammar"):
         MaskConfig(approach_grammar="yes")
+
+
+def test_mask_dead_approach_masks_an_approach_whose_actions_are_all_masked():
+    m = masker(mask_completed=True, mask_through_approach=True, mask_dead_approach=True)
+    got = run(m, [("I", "running"), ("I", "done"), ("E", "running"), ("E", "done"),
+                  ("G", "running"), ("G", "done"), ("D", "running"), ("D", "done")])
+    assert got[:3] == [set(), {"I"}, set()]
+    assert got[3] == {"E", "I"}             # E done: I (whose only action is E) leads nowhere
+    assert got[4] == {"E", "I"}             # ... while G runs too (E stays masked)
+    assert got[5] == {"E", "G", "I"}        # G done (masked as done), I still dead
+    assert got[7] == {"D"}                  # another action done: E and I free again
+    # an approach with an action left (H after B: C) is not dead; and approach_first's
+    # "nothing prepared" at home must not make every approach dead
+    m = masker(mask_completed=True, mask_through_approach=True, mask_dead_approach=True,
+               approach_first=True)
+    got = run(m, [(None, "idle"), ("B", "done")])
+    assert got[0] == set("ABCDEF") and got[1] == set("ABCDEF")
 
 
 def test_approach_first_allows_an_action_only_after_its_own_approach():

@@ -44,6 +44,10 @@ class MaskConfig:
     # J, the model chose F from home, which stalled 4 times (ABCDEF scene 1000): masked, it
     # chose J again.
     approach_first: bool = True
+    # An approach whose every action is masked leads nowhere: it is masked too (not while it
+    # runs). After a recovery (D blocked by a shut door, home, I E), E was masked as done and
+    # the model chose I again, for good: door-shut scenes 1003, 1004 looped I E I E.
+    mask_dead_approach: bool = True
     # A `#` that runs right after a failed primitive (the queue's recovery home, or a `#`
     # queued while the primitive failed) is not the end of the task: `#` is masked from its
     # start until the primitive that failed is done. (Until session 5: until another symbol
@@ -61,7 +65,8 @@ class MaskConfig:
 
     def __post_init__(self) -> None:
         for f in ("mask_completed", "mask_all_done", "mask_through_approach",
-                  "approach_grammar", "approach_first", "no_done_after_recovery"):
+                  "approach_grammar", "approach_first", "no_done_after_recovery",
+                  "mask_dead_approach"):
             if not isinstance(getattr(self, f), bool):
                 raise ValueError(f"MaskConfig.{f} must be a bool, got {getattr(self, f)!r}")
         if not 0.0 <= self.idle_no_action_s <= 600.0:
@@ -82,6 +87,9 @@ class SymbolMasker:
             table.index(a): set(range(len(table))) - {table.index(a)} - {
                 table.index(x) for x, ap in contract.APPROACH_OF.items() if ap == a}
             for a in contract.APPROACHES} if manip else {}
+        self._actions_of = {table.index(a): {table.index(x) for x, ap in
+                                             contract.APPROACH_OF.items() if ap == a}
+                            for a in contract.APPROACHES} if manip else {}
         # approach index -> the action indices that need another approach (all: none prepared)
         actions = {table.index(x): table.index(ap)
                    for x, ap in contract.APPROACH_OF.items()} if manip else {}
@@ -154,6 +162,9 @@ class SymbolMasker:
             masked.add(self._last_action)
         if c.mask_all_done:
             masked |= self._done
+        if c.mask_dead_approach:        # (judged on the masks of what is done, not on the
+            masked |= {a for a, acts in self._actions_of.items()   # approach rules below)
+                       if acts <= masked and a != self._approach_on}
         if c.approach_grammar and self._approach_on >= 0 and self._own_approach:
             masked |= self._not_after[self._approach_on]
         if c.approach_first:

@@ -47,6 +47,7 @@ class PredictorNodeConfig:
     mask_through_approach: bool = MaskConfig.mask_through_approach
     approach_grammar: bool = MaskConfig.approach_grammar
     approach_first: bool = MaskConfig.approach_first
+    mask_dead_approach: bool = MaskConfig.mask_dead_approach
     no_done_after_recovery: bool = MaskConfig.no_done_after_recovery
     idle_no_action_s: float = MaskConfig.idle_no_action_s
 
