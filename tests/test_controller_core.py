@@ -665,32 +665,36 @@ def test_a_block_set_down_unseen_is_remembered_where_the_hand_put_it(kin):
 
 
 def test_hand_at_a_grasp_variant_keeps_it_with_the_wrist_in_its_margin(ctrl, kin):
-    """The reach left the hand over the block near one of the two symmetric grasps, with joint
-    7 inside ``wrist_margin`` of its limit: the grasp goes straight down in that variant.
-    (Taking the other one turned the open hand by ~pi just above the block and shoved it.)"""
+    """The reach left the hand over the block in one of the two symmetric grasps; when the grasp
+    begins, the block's pose (re-read every tick) has turned a little, so that variant now asks
+    joint 7 to go inside ``wrist_margin`` of its limit (still within it): the grasp keeps the
+    variant and goes straight down. (Taking the other one turned the open hand by ~pi just
+    above the block and shoved it.)"""
     bctrl = Controller(ctrl.primitives, places_from_layout(), table="blocks", kinematics=kin)
     q = np.array(HOME_Q)
-    q[6] = kin.upper[6] - 0.2                      # inside the 0.3 rad margin, within limits
+    q[6] = kin.upper[6] - bctrl.config.wrist_margin - 0.05     # just outside the margin
     tool, R0 = kin.fk(np.concatenate([q, [0.04, 0.04]]))
     M = R0 @ STYLE_ROTATION["top"].T               # the tool's top-down pose: yaw about z
+    yaw0 = float(np.arctan2(M[1, 0], M[0, 0]))
     grasp, _ = BLOCK_GRASPS["pink"]                # pink: finger yaw 0
-    for off in (0.1, -0.1):                        # 0.1 rad from the variant, either way
-        yaw = float(np.arctan2(M[1, 0], M[0, 0])) + off
-        block = tool - [0, 0, PREGRASP] - yaw_rotation(yaw) @ np.array(grasp)
-        quat = np.array([0, 0, np.sin(yaw / 2), np.cos(yaw / 2)])
+    block = tool - [0, 0, PREGRASP] - yaw_rotation(yaw0) @ np.array(grasp)
+    for turn_by in (0.15, -0.15):                  # one of them turns joint 7 into the margin
         arm = KinematicArm(q7=q)
         arm.object_width = 0.03
         bctrl.reset()
         bctrl.start("P")
         t, turn = 0.0, 0.0
         while bctrl.phase in ("reach", "grasp"):
+            yaw = yaw0 + (turn_by if bctrl.phase == "grasp" else 0.0)
+            quat = np.array([0, 0, np.sin(yaw / 2), np.cos(yaw / 2)])
             out = bctrl.step(t, arm.q.copy(), {"block_pink": ObjectObs(block, quat, t, True)})
             assert out.status is Status.RUNNING, out.message
             arm.apply(out)
+            assert arm.q[6] <= kin.upper[6] - bctrl.config.ik.limit_margin + 1e-9
             turn = max(turn, float(np.linalg.norm(ctrl.orientation_error(kin.fk(arm.q)[1], R0))))
             t += DT
             assert t < 10
-        assert bctrl.holding == "block_pink" and turn < 0.2, (off, turn)
+        assert bctrl.holding == "block_pink" and turn < 0.3, (turn_by, turn)
 
 
 def test_a_block_with_another_on_it_is_not_picked_up(ctrl, kin):

@@ -351,16 +351,15 @@ class Controller:
         R stacks pink on red where red stands, which is the goal's stack; an R after it took red
         from under pink (or pink instead) and broke it (closed-loop BLOCKS 008, 015, 017)."""
         grasped = [p.target for p in self.spec.phases if p.on_end == "close"]
-        if not grasped or grasped[0] not in contract.BLOCK_OBJECTS:
+        if not grasped or grasped[0] not in contract.BLOCK_OBJECTS or \
+                (under := self._object(grasped[0], now)) is None:
             return None
-        under = self._object(grasped[0], now)
         for name in contract.BLOCK_OBJECTS:
-            top = self._object(name, now) if name not in (grasped[0], self.holding) else None
-            if under is not None and top is not None:
-                d = np.asarray(top.pos, dtype=float) - np.asarray(under.pos, dtype=float)
-                if np.hypot(d[0], d[1]) < _ON_TOP_XY and \
-                        0.5 * BLOCK_HEIGHT < d[2] < 1.5 * BLOCK_HEIGHT:
-                    return grasped[0], name
+            if name in (grasped[0], self.holding) or (top := self._object(name, now)) is None:
+                continue
+            d = np.asarray(top.pos, dtype=float) - np.asarray(under.pos, dtype=float)
+            if np.hypot(d[0], d[1]) < _ON_TOP_XY and 0.5 * BLOCK_HEIGHT < d[2] < 1.5 * BLOCK_HEIGHT:
+                return grasped[0], name
         return None
 
     def _choose_place(self, candidates: np.ndarray, now: float) -> np.ndarray:
@@ -531,14 +530,15 @@ class Controller:
             return max(lo - wrist(G), wrist(G) - hi, 0.0), -np.trace(G.T @ tool_R)
 
         variants = (goal_R, goal_R @ np.diag([-1.0, -1.0, 1.0]))
-        # The hand already holds one variant (the reach before this grasp ended there): keep it
-        # if joint 7 stays within its limits, whatever the wrist margin says. The reach had left
-        # joint 7 inside the margin, the grasp flipped to the other variant and turned the open
-        # hand by 176 degrees 3 cm above the block (joint 7 stuck, the arm twisting round it),
-        # which shoved the block and took it across its long side (closed-loop BLOCKS 017:
-        # green fell off the stack).
+        # Within a primitive, the hand already holds one variant (the reach before this grasp
+        # ended there): keep it if joint 7 stays within its limits, whatever the wrist margin
+        # says (the margin is for the first phase's choice, which the whole motion follows).
+        # The reach had left joint 7 inside the margin, the grasp flipped to the other variant
+        # and turned the open hand by 176 degrees 3 cm above the block (joint 7 stuck, the arm
+        # twisting round it), which shoved the block and took it across its long side
+        # (closed-loop BLOCKS 017: green fell off the stack).
         edge = self.config.ik.limit_margin
-        for G in variants:
+        for G in variants if len(self._phases) < len(self.spec.phases) else ():
             if np.linalg.norm(log3(tool_R.T @ G)) <= _KEEP_VARIANT_RAD and \
                     self.kin.lower[N_ARM - 1] + edge <= wrist(G) <= self.kin.upper[N_ARM - 1] - edge:
                 return G
