@@ -206,32 +206,42 @@ def test_calibration_file_errors(tmp_path):
     assert load_calibration(tmp_path / "copy.json") == cal
 
 
-#: Arm posture of closed-loop BLOCKS episode 017 at 100 s: the open gripper hides the end cell
-#: of the red block's L from the camera.
-OVER_RED_POSTURE = (0.4522, 0.4391, 0.0809, -2.1436, -0.0686, 2.591, 1.289)
+def _blocks(**where):
+    return {"task": "BLOCKS", "door": "open", "objects": {
+        n: {"region": "table", "x": x, "y": y, "yaw": yaw} for n, (x, y, yaw) in where.items()}}
 
 
-def test_block_with_a_cell_under_the_hand_is_not_fitted_elsewhere(det):
-    """With its end cell hidden, the red L's three visible cells fit as well turned by pi, 2.1
-    cm off (the coverage gate passed it): the block must be reported within 1 cm or not at
-    all (then "top face hidden")."""
+#: Closed-loop BLOCKS arm postures where the hand hid part of a block from the camera: episode
+#: 017 at 100 s, the open gripper over the red L's end cell (its three visible cells fitted
+#: turned by pi, 2.1 cm off); episode 1000 at 18.3 s, the wrist in front of pink but a sliver
+#: (fitted 2.3 cm and 0.68 rad off; P then grasped it there). Both passed the coverage gate.
+HIDDEN_PART = {
+    "red_end_cell": ((0.4522, 0.4391, 0.0809, -2.1436, -0.0686, 2.591, 1.289), "block_red",
+                     _blocks(block_blue=(0.523, 0.0, 0.12), block_red=(0.5255, 0.295, 0.08),
+                             block_yellow=(0.37, -0.28, -0.38), block_green=(0.39, -0.1, 0.2),
+                             block_pink=(0.497, 0.139, -0.11))),
+    "pink_sliver": ((-0.0395, -0.0618, -0.3138, -2.7985, -0.0344, 2.7574, 1.9384), "block_pink",
+                    _blocks(block_blue=(0.50, 0.0, -0.16), block_red=(0.508, -0.185, -0.131),
+                            block_yellow=(0.37, -0.15, 0.08), block_green=(0.417, 0.075, 0.092),
+                            block_pink=(0.612, 0.285, -0.208))),
+}
+
+
+@pytest.mark.parametrize("case", sorted(HIDDEN_PART))
+def test_block_partly_hidden_by_the_hand_is_not_fitted_elsewhere(det, case):
+    """The block must be reported within 1 cm or not at all (then "top face hidden")."""
     from sim_bridge.scenario import from_dict
     from sim_bridge.world import World
-    scene = {"task": "BLOCKS", "door": "open", "objects": {
-        "block_blue": {"region": "table", "x": 0.523, "y": 0.0, "yaw": 0.12},
-        "block_red": {"region": "table", "x": 0.5255, "y": 0.295, "yaw": 0.08},
-        "block_yellow": {"region": "table", "x": 0.37, "y": -0.28, "yaw": -0.38},
-        "block_green": {"region": "table", "x": 0.39, "y": -0.1, "yaw": 0.2},
-        "block_pink": {"region": "table", "x": 0.497, "y": 0.139, "yaw": -0.11}}}
+    posture, name, scene = HIDDEN_PART[case]
     reasons = []
     with World() as w:
         w.reset(from_dict(scene))
-        w.set_arm_joint_targets(OVER_RED_POSTURE)
+        w.set_arm_joint_targets(posture)
         w.set_gripper(0.08)
         for _ in range(7):
             w.step(20)
-            e = det.detect_frame(w.render())["block_red"]
+            e = det.detect_frame(w.render())[name]
             reasons.append(e.reason)
             if e.visible:
-                assert np.linalg.norm(e.pos - w.object_pose("block_red")[0]) < 0.01, e
+                assert np.linalg.norm(e.pos - w.object_pose(name)[0]) < 0.01, e
     assert reasons[0] == "" and reasons[-1] == "top face hidden", reasons   # seen, then hidden

@@ -278,17 +278,22 @@ class Detector:
             return np.empty(0, int), np.empty(0, int)
         return np.nonzero((labels == best) & mask)
 
-    def _cell_hidden(self, name: str, x: np.ndarray, view) -> bool:
-        """Whether something stands in front of the top centre of a cell of the fitted block
-        (or it falls outside the image). The visible cells then fit as well in a pose with the
-        hidden cell elsewhere: the red block, its end cell under the gripper, was fitted turned
-        by pi and 2.1 cm off, with a perfect rms, in 1085 frames of closed-loop BLOCKS 017 (and
-        the blue bar one cell off along itself), while the coverage gate passed."""
+    def _cell_hidden(self, name: str, x: np.ndarray, view, top: np.ndarray) -> bool:
+        """Whether a cell of the fitted block shows none of its top face (no top-face point
+        within half a cell of its centre) or has something in front of its top centre (or
+        falls outside the image). The visible cells then fit as well in a pose with the hidden
+        cell elsewhere: the red block, its end cell under the gripper, was fitted turned by pi
+        and 2.1 cm off, with a perfect rms, in 1085 frames of closed-loop BLOCKS 017 (and the
+        blue bar one cell off along itself); in BLOCKS 1000 a pink sliver above the wrist was
+        fitted 2.3 cm and 0.68 rad off, and P grasped it there. The coverage gate (a mean)
+        passed them all."""
         centres = self._boxes[name][0]
         cy, sy = math.cos(x[3]), math.sin(x[3])
         R = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
         tops = x[:3] + centres @ R.T + [0.0, 0.0, self.config.block_height / 2]
-        return any(_occluded(t, *view) for t in tops)
+        near = np.linalg.norm(tops[:, None, :2] - top[None, :, :2], axis=2).min(axis=1)
+        return bool(np.any(near > self.config.block_unit / 2)) or \
+            any(_occluded(t, *view) for t in tops)
 
     def _estimate(self, name: str, pts: np.ndarray, view, pixel_m: float, scale: float):
         """(pos, quat, fit rms, position sigma, reason not to trust it or "") from the blob's
@@ -340,7 +345,7 @@ class Detector:
                 why = "top face hidden"
         x, rms, sigma = geo.fit_boxes(pts, *self._boxes[name], x0, free=free, scale=scale,
                                       hops=c.cup_wall if name == "cup" else 0.0)
-        if name.startswith("block_") and not why and self._cell_hidden(name, x, view):
+        if name.startswith("block_") and not why and self._cell_hidden(name, x, view, top):
             why = "top face hidden"
         yaw = x[3] if period is None else (x[3] + period / 2) % period - period / 2
         return x[:3], geo.yaw_quat(yaw), rms, sigma, why
