@@ -152,6 +152,17 @@ def test_events_fire_at_their_time_and_at_their_action(world):
     assert goals.object_inside_cabinet(world, "ball")
 
 
+def test_a_full_open_command_releases_even_with_the_fingers_jammed_open(world, monkeypatch):
+    released = []
+    monkeypatch.setattr(world, "_release", lambda: released.append(1))
+    monkeypatch.setattr(world, "gripper_width", lambda: contract.GRIPPER_MAX_WIDTH - 0.0005)
+    monkeypatch.setattr(world, "_grasp", ("block_pink", 0))
+    world.set_gripper(contract.GRIPPER_MAX_WIDTH - 0.001)      # slightly wider, not open: held
+    assert released == []
+    world.set_gripper(contract.GRIPPER_MAX_WIDTH)              # open: let go
+    assert released == [1]
+
+
 def test_a_when_out_event_waits_for_the_objects_to_be_out_of_the_cabinet(world):
     # the door-shut perturbation: any action start fires it, but only once cup and ball are out
     sc = from_dict(manip(door="open", objects={"cup": {"region": "inside", "x": 0.68, "y": -0.15},

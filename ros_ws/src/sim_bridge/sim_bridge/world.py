@@ -208,7 +208,10 @@ class World:
         if not 0.0 <= width <= contract.GRIPPER_MAX_WIDTH + 1e-9:
             raise ValueError(f"gripper width must be in 0..{contract.GRIPPER_MAX_WIDTH}, "
                              f"got {width!r}")
-        if self._grasp is not None and width > self.gripper_width() + 0.002:
+        # A full-open command always releases: fingers jammed open on a diagonal grasp (79.5 of
+        # 80 mm) kept a block stuck to the hand for good (closed-loop BLOCKS scene 1000).
+        if self._grasp is not None and (width > self.gripper_width() + 0.002
+                                        or width >= contract.GRIPPER_MAX_WIDTH - 1e-6):
             self._release()
         self._gripper_cmd = float(width)
         p.setJointMotorControlArray(self.robot, self._fingers, p.POSITION_CONTROL,
