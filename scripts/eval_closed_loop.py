@@ -447,7 +447,8 @@ def write_tables(recs, out: Path, cfg: EvalConfig, skipped: dict) -> dict:
     if pert:
         L += ["", "## Dynamic interaction (Fig. 6): perturbation events", "",
               "Goal rate over the episodes whose event fired (an `on_action` trigger fires only "
-              "if that action is executed); recovery time = goal time - event time (sim s).", "",
+              "if that action is executed, a `when_out` one only once those objects are out of "
+              "the cabinet); recovery time = goal time - event time (sim s).", "",
               "| perturbation | task | runs | event fired | goal reached | goal rate | "
               "recovery median (s) | recovery mean (s) |", "|---|---|---|---|---|---|---|---|"]
         for name, p in sorted(pert.items()):
