@@ -50,10 +50,10 @@ class MaskConfig:
     mask_dead_approach: bool = True
     # A `#` that runs right after a failed primitive (the queue's recovery home, or a `#`
     # queued while the primitive failed) is not the end of the task: `#` is masked from its
-    # start until the primitive that failed is done. (Until session 5: until another symbol
-    # started; after a D blocked by a shut door, home, I E, the model said `#` with the cup
-    # still outside: door-shut scenes 1002, 1003.) (Masked only once home was reached, a `#` predicted on
-    # the way pushed the retry `J` out of the queue, and `#` ran again: ABCDEF scene 1000.)
+    # start until the primitive that failed is done. (Masked only until another symbol
+    # started, the model said `#` after D blocked by a shut door, home, I E, with the cup still
+    # outside: door-shut scenes 1002, 1003. Masked only once home was reached, a `#` predicted
+    # on the way pushed the retry `J` out of the queue, and `#` ran again: scene 1000.)
     # Unmasked, the models read a resting arm beside unfinished work as "done" and the robot
     # idled for the rest of the episode (both ABCDEF failures of the session-3 Table 2).
     no_done_after_recovery: bool = True
@@ -82,19 +82,17 @@ class SymbolMasker:
         # Approaches exist in the manipulation table only (BLOCKS' G is the green block).
         manip = table.name == contract.MANIP_TABLE.name
         self._approaches = {table.index(s) for s in contract.APPROACHES} if manip else set()
-        # approach index -> the symbol indices that are neither it nor one of its actions
-        self._not_after = {
-            table.index(a): set(range(len(table))) - {table.index(a)} - {
-                table.index(x) for x, ap in contract.APPROACH_OF.items() if ap == a}
-            for a in contract.APPROACHES} if manip else {}
+        # approach index -> the indices of its own actions
         self._actions_of = {table.index(a): {table.index(x) for x, ap in
                                              contract.APPROACH_OF.items() if ap == a}
                             for a in contract.APPROACHES} if manip else {}
+        # approach index -> the symbol indices that are neither it nor one of its actions
+        self._not_after = {a: set(range(len(table))) - {a} - acts
+                           for a, acts in self._actions_of.items()}
         # approach index -> the action indices that need another approach (all: none prepared)
-        actions = {table.index(x): table.index(ap)
-                   for x, ap in contract.APPROACH_OF.items()} if manip else {}
-        self._unprepared = {a: {x for x, ap in actions.items() if ap != a}
-                            for a in list(self._approaches) + [-1]} if manip else {-1: set()}
+        every = set().union(*self._actions_of.values())
+        self._unprepared = {a: every - self._actions_of.get(a, set())
+                            for a in list(self._approaches) + [-1]}
         self._terminal = table.index(contract.TERMINAL) if contract.TERMINAL in table.symbols \
             else -1
         self._no_action = table.index(contract.NO_ACTION)
