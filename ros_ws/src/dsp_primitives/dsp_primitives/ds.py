@@ -8,6 +8,9 @@ with dV/dt < 0 for every value of its unconstrained parameters, so the optimiser
   A_k = P^-1 (S_k - (B_k B_k^T + eps I)) with S_k skew: A_k^T P + P A_k = -2 (B_k B_k^T + eps I).
 - ``SEDS`` (baseline): the same form with P = I (A_k + A_k^T < 0), gating from a GMM on [x, xdot].
 - ``LinearDS`` (baseline): x_dot = A x, A = S - (B B^T + eps I), i.e. SEDS with one component.
+- ``CLFDS``, ``DiffeoDS``: a regression corrected by a learned CLF; a learned diffeomorphism.
+- ``TubeDS``: follows the tube of the mean demonstration, corrected by a Lyapunov function built
+  from that tube (min over the path of alpha (remaining arc)^2 + squared distance).
 - ``OrientationDS``: converges a rotation to its goal along the SO(3) geodesic.
 
 All learners work in any dimension (2-D for LASA, 3-D for the robot). Models save to one
@@ -638,6 +641,22 @@ def _clf_regression(A, b, mu, Lg, logpi, x, radius: float):
     return torch.einsum("kn,kij,nj->ni", gam, A, x) + n2 / (n2 + radius ** 2) * (gam.T @ b)
 
 
+def _terminal_blend(fh, z, radius: float, gain: float):
+    """Near the target a regression only extrapolates (every demo arrives from one side, at
+    rest) and tends to circle it; blend into x_dot = -gain x there, before the correction, so
+    the result descends V whatever V is."""
+    w = np.exp(-np.einsum("ni,ni->n", z, z) / radius ** 2)[:, None]
+    return (1 - w) * fh - w * gain * z
+
+
+def _descend(fh, G, rho):
+    """The CLF correction: fh minus just enough of grad V (G) that grad V . f <= -rho (rho > 0
+    and G != 0 off the target for every V used here)."""
+    g2 = np.einsum("ni,ni->n", G, G)
+    viol = np.maximum(0.0, np.einsum("ni,ni->n", G, fh) + rho)
+    return fh - (viol / np.where(g2 > 0, g2, 1.0))[:, None] * G
+
+
 class CLFDS(StableDS):
     """Stable by construction for any fitted parameters: V is a WSAQF (positive, radially
     unbounded, grad V != 0 off the target) and the correction enforces grad V . f <= -rho < 0."""
@@ -692,17 +711,12 @@ class CLFDS(StableDS):
         p, c = self.params, self.config
         if len(p["kc"]):
             fh = fh + _kernel(z, p["kc"], c.kernel_width) @ p["ka"]
-        # Near the target the regression only extrapolates (every demo arrives from one side, at
-        # rest) and tends to circle it; blend into x_dot = -k x there, before the correction, so
-        # the result descends V whatever V is.
-        w = np.exp(-np.einsum("ni,ni->n", z, z) / c.terminal_radius ** 2)[:, None]
-        fh = (1 - w) * fh - w * c.terminal_gain * z
+        fh = _terminal_blend(fh, z, c.terminal_radius, c.terminal_gain)
         y, J = self._warp(z, True)
         G = np.einsum("nji,nj->ni", J, _wsaqf(p["P0"], p["Pl"], p["ml"], y, True)[1])
         g2 = np.einsum("ni,ni->n", G, G)
         rho = np.sqrt(g2) * (c.rho0 * np.linalg.norm(fh, axis=1) + c.v_floor * np.linalg.norm(z, axis=1))
-        viol = np.maximum(0.0, np.einsum("ni,ni->n", G, fh) + rho)
-        return fh - (viol / np.where(g2 > 0, g2, 1.0))[:, None] * G
+        return _descend(fh, G, rho)
 
     @classmethod
     def fit(cls, demos: Sequence[np.ndarray], dt, config: CLFDSConfig = CLFDSConfig()) -> "CLFDS":
@@ -950,6 +964,156 @@ class DiffeoDS(StableDS):
 
 
 # ----------------------------------------------------------------------------------------------
+# Tube-DS: follow the demonstrations' tube, made stable by a Lyapunov function of the tube itself
+# ----------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class TubeDSConfig:
+    """f0(x) = sum_j w_j(x) (cdot_j + k_j (c_j - x)): the velocity of the nearby samples c_j of
+    the time-aligned mean demonstration (soft closest point, Gaussian weights) plus a pull onto
+    it that fades an offset out like the demos' own offsets do; made stable by the CLF
+    correction of CLF-DS with the tube Lyapunov function V(x) = min_s alpha (S - s)^2 + |x - c(s)|^2
+    over the mean path c (arc length s, ending at the target at s = S)."""
+
+    points: int = 200               # samples per followed path, uniform in arc length
+    follow: str = "mean"            # "mean": the time-aligned mean demo; "demos": every training demo
+    width: float = 0.15             # width of the soft closest point (normalised units)
+    fade: float = 1.0               # k = fade * speed / remaining arc (1: an offset fades linearly in arc)
+    k_max: float = 20.0             # cap on k (1 / normalised time), reached at the target
+    v_min: float = 0.1              # speed floor along the path, fraction of its mean speed (demos start at rest)
+    lyapunov: str = "tube"          # "tube" (above) or "quadratic" (V = |x|^2)
+    # tube V: weight of the remaining arc length (> 0); small, or a later part of a long winding
+    # path that passes near an earlier one (GShape's hook) undercuts it and V shortcuts there
+    alpha: float = 0.001
+    rho0: float = 0.05              # required decrease: G . f <= -(rho0 |G| |f0| + v_floor V)
+    v_floor: float = 0.5            # V decays at least like exp(-v_floor t / T_demo)
+    terminal_radius: float = 0.25   # inside ~this radius (normalised) f0 blends into -terminal_gain x
+    terminal_gain: float = 2.0
+    eps: float = 1e-3               # unused margin kept for the shared config checks
+    step: StepConfig = StepConfig()
+    prep: PrepConfig = PrepConfig()
+
+    def __post_init__(self) -> None:
+        n = type(self).__name__
+        _require(isinstance(self.points, int) and self.points >= 4, n, "points", self.points, "must be an int >= 4")
+        _require(self.follow in ("mean", "demos"), n, "follow", self.follow, "must be 'mean' or 'demos'")
+        _require(self.lyapunov in ("tube", "quadratic"), n, "lyapunov", self.lyapunov,
+                 "must be 'tube' or 'quadratic'")
+        for f in ("width", "k_max", "alpha", "terminal_radius", "terminal_gain", "v_floor"):
+            v = getattr(self, f)
+            _require(isinstance(v, (int, float)) and math.isfinite(v) and v > 0, n, f, v, "must be a finite number > 0")
+        for f in ("fade", "v_min"):
+            v = getattr(self, f)
+            _require(isinstance(v, (int, float)) and math.isfinite(v) and v >= 0, n, f, v, "must be a finite number >= 0")
+        _require(0 < self.rho0 < 1, n, "rho0", self.rho0, "must be in (0, 1)")
+        _check_common(self)
+
+
+def _arc(C: np.ndarray) -> np.ndarray:
+    return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(C, axis=0), axis=1))])
+
+
+def _tube_samples(X: np.ndarray, T: float, cfg: TubeDSConfig):
+    """A path X uniform in time over duration T -> (points c uniform in arc length, velocities
+    cdot along the path with the path's speed profile, fade gains k)."""
+    s = _arc(X)
+    S = s[-1]
+    q = np.linspace(0, S, cfg.points)
+    C = np.stack([np.interp(q, s, x) for x in X.T], 1)
+    speed = np.linalg.norm(np.gradient(X, T / (len(X) - 1), axis=0), axis=1)
+    v = np.maximum(np.interp(q, s, speed), cfg.v_min * S / T)
+    tan = np.gradient(C, axis=0)
+    tan /= np.maximum(np.linalg.norm(tan, axis=1, keepdims=True), 1e-300)
+    k = np.minimum(cfg.k_max, cfg.fade * v / np.maximum(S - q, 1e-12))
+    return C, v[:, None] * tan, k
+
+
+def _tube_lyapunov(C: np.ndarray, z: np.ndarray, alpha: float):
+    """V(z) = min over the polyline C (ending at the origin, arc length s, total S) of
+    alpha (S - s)^2 + |z - c(s)|^2, per segment in closed form, and G = 2 (z - c(s*)) at the
+    minimiser s*. V's decrease along f is bounded by G . f: V <= that segment's smooth function,
+    with equality at z. G != 0 for z != 0: if z = c(s*) with s* < S, moving s* forward along the
+    polyline changes the function by -2 alpha (S - s*) ds + O(ds^2) < 0 (|dc| <= ds), so s* was
+    no minimiser. V > 0 off the origin and V >= dist(z, C)^2 (radially unbounded)."""
+    s = _arc(C)
+    S, a, d = s[-1], C[:-1], np.diff(C, axis=0)
+    L2 = np.einsum("mi,mi->m", d, d)
+    L = np.sqrt(L2)
+    dz = z[:, None] - a[None]                                                   # (N, M, d)
+    t = (alpha * L * (S - s[:-1]) + np.einsum("nmi,mi->nm", dz, d)) / ((1 + alpha) * L2)
+    t = np.clip(t, 0.0, 1.0)
+    r = dz - t[..., None] * d[None]
+    g = alpha * (S - s[:-1] - t * L) ** 2 + np.einsum("nmi,nmi->nm", r, r)
+    j = g.argmin(1)
+    i = np.arange(len(z))
+    return g[i, j], 2 * r[i, j]
+
+
+class TubeDS(StableDS):
+    """Stable by construction: V (``_tube_lyapunov`` or |x|^2) is positive, radially unbounded
+    and its (active) gradient G vanishes only at the target, and the CLF correction (``_descend``)
+    enforces G . f <= -rho < 0 whatever the nominal field f0 is."""
+
+    kind = "tube"
+    config_cls = TubeDSConfig
+    _dim_key = "c"
+
+    def _check_params(self) -> None:
+        p = self.params
+        M, d = p["c"].shape
+        _check_shapes(p, {"c": (M, d), "cd": (M, d), "k": (M,), "vc": (p["vc"].shape[0], d)})
+        if len(p["vc"]) < 2 or np.linalg.norm(p["vc"][-1]) > 1e-12 or np.any(np.diff(_arc(p["vc"])) <= 0):
+            raise ValueError("the tube path vc must end at the target with segments of length > 0")
+        if np.any(p["k"] < 0):
+            raise ValueError("fade gains k must be >= 0")
+
+    def _grad(self, z):
+        if self.config.lyapunov == "quadratic":
+            return np.einsum("ni,ni->n", z, z), 2 * z
+        return _tube_lyapunov(self.params["vc"], z, self.config.alpha)
+
+    def _v(self, z):
+        return self._grad(z)[0]
+
+    def _f(self, z):
+        p, c = self.params, self.config
+        d2 = (z ** 2).sum(1)[:, None] + (p["c"] ** 2).sum(1)[None] - 2 * z @ p["c"].T
+        w = np.exp(-(d2 - d2.min(1, keepdims=True)) / (2 * c.width ** 2))
+        w /= w.sum(1, keepdims=True)
+        f0 = w @ (p["cd"] + p["k"][:, None] * p["c"]) - (w @ p["k"])[:, None] * z
+        f0 = _terminal_blend(f0, z, c.terminal_radius, c.terminal_gain)
+        V, G = self._grad(z)
+        # the floor is on V itself (dV/dt <= -v_floor V: exponential decay), not on the radial
+        # speed as in CLF-DS: along the tube V falls with the remaining arc, not with |x|
+        rho = c.rho0 * np.linalg.norm(G, axis=1) * np.linalg.norm(f0, axis=1) + c.v_floor * V
+        return _descend(f0, G, rho)
+
+    @classmethod
+    def fit(cls, demos: Sequence[np.ndarray], dt, config: TubeDSConfig = TubeDSConfig()) -> "TubeDS":
+        if not isinstance(config, TubeDSConfig):
+            raise ValueError(f"config: expected a TubeDSConfig, got {type(config).__name__}")
+        t0, c0 = time.perf_counter(), time.process_time()
+        D = prepare_demos(demos, dt, config.prep)
+        dts = np.broadcast_to(np.asarray(dt, float), (len(D.paths),)) / D.time_scale
+        # time-aligned mean (every demo resampled uniformly in its own time) over the mean
+        # duration, which is 1 in normalised time
+        n = max(len(p) for p in D.paths)
+        X = np.mean([_resample_unit(p, n) for p in D.paths], 0)
+        X -= X[-1]
+        paths = [(X, 1.0)] if config.follow == "mean" else [
+            (p, (len(p) - 1) * h) for p, h in zip(D.paths, dts)]
+        parts = [_tube_samples(P, T, config) for P, T in paths]
+        vc = _tube_samples(X, 1.0, config)[0]
+        vc = vc[np.concatenate([np.linalg.norm(np.diff(vc, axis=0), axis=1) > 0, [True]])]
+        vc[-1] = 0.0
+        params = {"c": np.concatenate([q[0] for q in parts]), "cd": np.concatenate([q[1] for q in parts]),
+                  "k": np.concatenate([q[2] for q in parts]), "vc": vc}
+        ds = cls(config, params, D.pos_scale, D.time_scale, config.step.speed_cap_factor * D.max_speed)
+        ds.fit_seconds, ds.fit_cpu_seconds = time.perf_counter() - t0, time.process_time() - c0
+        return ds
+
+
+# ----------------------------------------------------------------------------------------------
 # Orientation
 # ----------------------------------------------------------------------------------------------
 
@@ -1025,6 +1189,7 @@ LEARNERS = {
     "linear": (LPVDS, linear_config),
     "clf": (CLFDS, CLFDSConfig),
     "diffeo": (DiffeoDS, DiffeoDSConfig),
+    "tube": (TubeDS, TubeDSConfig),
 }
 
 
