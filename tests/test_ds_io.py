@@ -14,9 +14,10 @@ def model():
 
 @pytest.mark.parametrize("method,kw", [("lpv", {"K": 3}), ("clf", {"K": 3}),
                                        ("clf", {"K": 3, "warp_iters": 20}), ("diffeo", {}),
-                                       ("diffeo", {"latent_line": "arrival"})])
+                                       ("diffeo", {"latent_line": "arrival"}), ("tube", {}),
+                                       ("tube", {"follow": "demos", "lyapunov": "quadratic"})])
 def test_save_load_round_trip(method, kw, tmp_path):
-    model = ds.fit_ds(method, curved_demos(), 0.02, iters=15, **kw)
+    model = ds.fit_ds(method, curved_demos(), 0.02, **({} if method == "tube" else {"iters": 15}), **kw)
     path = model.save(tmp_path / "m.npz")
     back = ds.load_ds(path, expect_kind=model.kind)
     x = np.random.default_rng(0).standard_normal((20, 3))

@@ -30,11 +30,11 @@ def curved_demos(d=3, n=5, T=120, seed=0):
     return out
 
 
-@pytest.fixture(scope="module", params=["lpv", "clf", "clf-warp", "seds", "linear", "diffeo"])
+@pytest.fixture(scope="module", params=["lpv", "clf", "clf-warp", "seds", "linear", "diffeo", "tube"])
 def fitted(request):
     method, kw = (("clf", {"warp_iters": 15}) if request.param == "clf-warp"
                   else (request.param, {}))
-    return ds.fit_ds(method, curved_demos(), 0.02, iters=25, **kw)
+    return ds.fit_ds(method, curved_demos(), 0.02, **({} if method == "tube" else {"iters": 25}), **kw)
 
 
 def random_starts(n=60, scale=1.0, d=3, seed=1):
