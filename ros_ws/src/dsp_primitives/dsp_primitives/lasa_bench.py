@@ -28,7 +28,9 @@ from .ds import LEARNERS, StableDS, fit_ds
 SINGLE_PATTERN = ("Angle", "CShape", "DoubleBendedLine", "GShape", "Khamesh", "LShape", "NShape",
                   "PShape", "Sine", "Snake", "Spoon", "Sshape", "Worm", "heee")
 TRAIN, TEST = (0, 1, 2, 3, 4), (5, 6)
-MAIN = "clf"   # the best learner here (docs/ds.md); "lpv" is the quadratic-Lyapunov LPV-DS
+# the best learner here (docs/ds.md, session 6: chosen by training-demo CV); "clf" was it before,
+# "lpv" is the quadratic-Lyapunov LPV-DS
+MAIN = "tube"
 
 
 def all_shapes() -> list[str]:
@@ -367,7 +369,7 @@ def train_cv(method: str, shapes, config_kw: dict, folds=TRAIN[::2], cfg: BenchC
 
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--methods", default=f"{MAIN},diffeo,lpv,seds,linear",
+    ap.add_argument("--methods", default=f"{MAIN},clf,diffeo,lpv,seds,linear",
                     help=f"comma-separated, from {sorted(LEARNERS)}; the first is the main method")
     ap.add_argument("--shapes", default="all", help="comma-separated LASA names, 'all' or 'single'")
     ap.add_argument("--out", default="results/lasa")
