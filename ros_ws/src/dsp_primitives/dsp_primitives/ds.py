@@ -857,6 +857,13 @@ def _resample_unit(p: np.ndarray, n: int) -> np.ndarray:
     return np.stack([np.interp(u, np.linspace(0, 1, len(p)), c) for c in p.T], 1)
 
 
+def _mean_path(paths, n: int) -> np.ndarray:
+    """The time-aligned mean of paths that end at the origin (each resampled to n points
+    uniform in its own time), re-anchored there."""
+    X = np.mean([_resample_unit(p, n) for p in paths], 0)
+    return X - X[-1]
+
+
 def _fit_warp(paths, iters: int, radii, contraction: float, latent_line: str = "start"):
     """Greedy fit of a diffeomorphism (kernel centres, radii, shifts) that maps every path
     (ending at the origin) onto a straight line to the origin with the same arc-length fractions:
@@ -939,8 +946,7 @@ class DiffeoDS(StableDS):
         M = config.points
         # time-aligned mean demonstration (every demo resampled uniformly in its own time)
         u = np.linspace(0, 1, M)
-        X = np.mean([_resample_unit(p, M) for p in D.paths], 0)
-        X -= X[-1]
+        X = _mean_path(D.paths, M)
         C, R, Vt = _fit_warp([X], config.iters, config.radii, config.contraction, config.latent_line)
         d = X.shape[1]
         origin = _diffeo_apply(C, R, Vt, np.zeros((1, d)), False)[0][0]
@@ -1095,11 +1101,8 @@ class TubeDS(StableDS):
         t0, c0 = time.perf_counter(), time.process_time()
         D = prepare_demos(demos, dt, config.prep)
         dts = np.broadcast_to(np.asarray(dt, float), (len(D.paths),)) / D.time_scale
-        # time-aligned mean (every demo resampled uniformly in its own time) over the mean
-        # duration, which is 1 in normalised time
-        n = max(len(p) for p in D.paths)
-        X = np.mean([_resample_unit(p, n) for p in D.paths], 0)
-        X -= X[-1]
+        # the time-aligned mean over the mean duration, which is 1 in normalised time
+        X = _mean_path(D.paths, max(len(p) for p in D.paths))
         paths = [(X, 1.0)] if config.follow == "mean" else [
             (p, (len(p) - 1) * h) for p, h in zip(D.paths, dts)]
         parts = [_tube_samples(P, T, config) for P, T in paths]
