@@ -83,11 +83,14 @@ def test_lasa_gshape_follows_the_demos_and_converges_from_far_outside_the_tube()
     lo, hi = np.min([d[0].min(0) for d in train], 0), np.max([d[0].max(0) for d in train], 0)
     x = np.random.default_rng(0).uniform(lo - (hi - lo), hi + (hi - lo), (30, 2))   # up to 3x the box
     duration = np.mean([(len(d[0]) - 1) * d[2] for d in train])
-    V = m.lyapunov(x)
-    assert np.all(m.lyapunov_rate(x) < 0)
-    for _ in range(int(10 * duration / 0.05)):
+    V, seen = m.lyapunov(x), [x]
+    for k in range(int(10 * duration / 0.05)):
         x = m.step(x, 0.05)
         Vn = m.lyapunov(x)
         assert np.all((Vn < V) | (V < 1e-24))
         V = Vn
+        if k % 10 == 0:
+            seen.append(x)
     assert np.linalg.norm(x, axis=1).max() < 1.0                              # mm
+    seen = np.concatenate(seen)
+    assert np.all(m.lyapunov_rate(seen[np.linalg.norm(seen, axis=1) > 1e-3]) < 0)   # continuous time too
