@@ -325,12 +325,16 @@ def _cnn_refs(dataset, dom: str) -> dict:
 
 #: Embedded episodes (task -> split -> episodes) handed to forked sequence-model workers.
 _SPLIT_EPS: dict[str, dict[str, list[Episode]]] = {}
+_LOADED: set[str] = set()       # domains whose episodes are in _SPLIT_EPS
 
 
 def _fit_sequence_job(args) -> tuple[str, dict, str]:
     """Train, test and save one sequence model; -> (summary key, test metrics, log line)."""
-    job, out, cfg, dmeta = args
+    job, out, cfg, dmeta, dataset, cache = args
     group, kind, w, seed, tasks, next_action = job
+    if dataset is not None:     # a pipelined worker loads what it needs from the cache
+        for dom in sorted({domain_of(t) for t in tasks} - _LOADED):
+            _load_domain(dataset, out, dom, cache)
     table = symbol_table_for(tasks[0])
     task_index = {t: i for i, t in enumerate(MANIP_TASKS)} if group == MULTI else None
     eps = {sp: [e for t in tasks for e in _SPLIT_EPS.get(t, {}).get(sp, [])]
@@ -421,24 +425,30 @@ def _load_embedded(dataset, out: Path, domains, cache: Path | None, embedded: di
     """Fill _SPLIT_EPS with every episode's embeddings (from ``embedded``, else the cache, else
     computed) by the CNNs saved in ``out``; -> domain -> CNN checkpoint meta."""
     _SPLIT_EPS.clear()
-    metas = {}
-    for dom in domains:
-        cnn, metas[dom] = load_checkpoint(out / f"embedding_{dom}.pt", "embedding")
-        eps = (embedded or {}).get(dom) or {
-            sp: embed_episodes(cnn, rs, DOMAINS[dom], cache, f"embed {dom}/{sp}")
-            for sp, rs in _cnn_refs(dataset, dom).items()}
-        for sp, es in eps.items():
-            for e in es:
-                _SPLIT_EPS.setdefault(e.task, {}).setdefault(sp, []).append(e)
-    return metas
+    _LOADED.clear()
+    return {dom: _load_domain(dataset, out, dom, cache, (embedded or {}).get(dom))
+            for dom in domains}
+
+
+def _load_domain(dataset, out: Path, dom: str, cache: Path | None, embedded: dict | None = None
+                 ) -> dict:
+    cnn, meta = load_checkpoint(out / f"embedding_{dom}.pt", "embedding")
+    eps = embedded or {sp: embed_episodes(cnn, rs, DOMAINS[dom], cache, f"embed {dom}/{sp}")
+                       for sp, rs in _cnn_refs(dataset, dom).items()}
+    for sp, es in eps.items():
+        for e in es:
+            _SPLIT_EPS.setdefault(e.task, {}).setdefault(sp, []).append(e)
+    _LOADED.add(dom)
+    return meta
 
 
 def train_all(dataset, out: Path, cfg: TrainConfig = TrainConfig(), cache: Path | None = None,
               resume: bool = False, jobs: int = 1) -> dict:
     """Train every model of ``cfg`` into ``out``; ``resume`` keeps model files already there
     (a killed run picks up where it stopped). ``jobs`` > 1 trains the CNNs of both domains side
-    by side and then the sequence models over that many forked worker processes (each model is
-    seeded on its own, so the result does not depend on ``jobs``)."""
+    by side and each domain's sequence models, once its CNN is saved, over that many forked
+    worker processes (each model is seeded on its own, so the result does not depend on
+    ``jobs``)."""
     if jobs < 1:
         raise ValueError(f"train_all: jobs must be >= 1, got {jobs}")
     if jobs > 1 and cache is None:
@@ -450,19 +460,6 @@ def train_all(dataset, out: Path, cfg: TrainConfig = TrainConfig(), cache: Path 
     summary = {"models": {}, "data": dmeta, "config": asdict(cfg)}
     domains = sorted({domain_of(t) for t in cfg.tasks})
     fresh = [d for d in domains if not (resume and (out / f"embedding_{d}.pt").is_file())]
-    embedded = {}
-    if jobs > 1 and len(fresh) > 1:
-        with _pool(min(jobs, len(fresh))) as pool:
-            pool.starmap(_fit_embedding, [(dataset, d, out, cfg, cache, dmeta, False)
-                                          for d in fresh])
-    else:
-        embedded = {d: _fit_embedding(dataset, d, out, cfg, cache, dmeta) for d in fresh}
-    for dom, meta in _load_embedded(dataset, out, domains, cache, embedded).items():
-        summary["models"][f"embedding_{dom}"] = meta["metrics"]
-        tqdm.write(f"embedding {dom}: val acc {meta['metrics']['val_frame_accuracy']:.4f} "
-                   f"test acc {meta['metrics']['test_frame_accuracy']:.4f} "
-                   f"({meta['train_s']} s, {meta['train_frames']} frames)")
-
     todo = plan_jobs(cfg)
     for job in list(todo):
         path = out / job[0] / f"{_job_name(job, cfg)}.pt"
@@ -470,26 +467,74 @@ def train_all(dataset, out: Path, cfg: TrainConfig = TrainConfig(), cache: Path 
             summary["models"][f"{job[0]}/{path.stem}"] = load_checkpoint(path, job[1])[1][
                 "metrics"]
             todo.remove(job)
-    args = [(job, out, cfg, dmeta) for job in todo]
     bar = tqdm(total=len(todo), desc="sequence models", unit="model")
-    if jobs > 1:
-        with _pool(jobs) as pool:
-            results = pool.imap_unordered(_fit_sequence_job, args)
-            for key, test, line in results:
-                summary["models"][key] = test
-                tqdm.write(line)
-                bar.update()
-    else:
-        for a in args:
-            key, test, line = _fit_sequence_job(a)
+
+    def record(kind, result):
+        if kind == "cnn":
+            meta = load_checkpoint(out / f"embedding_{result}.pt", "embedding")[1]
+            summary["models"][f"embedding_{result}"] = meta["metrics"]
+            tqdm.write(f"embedding {result}: val acc "
+                       f"{meta['metrics']['val_frame_accuracy']:.4f} test acc "
+                       f"{meta['metrics'].get('test_frame_accuracy', float('nan')):.4f} "
+                       f"({meta['train_s']} s, {meta['train_frames']} frames)")
+        else:
+            key, test, line = result
             summary["models"][key] = test
             tqdm.write(line)
             bar.update()
+
+    if jobs > 1:
+        _train_pipelined(dataset, out, cfg, cache, dmeta, fresh, domains, todo, jobs, record)
+    else:
+        embedded = {d: _fit_embedding(dataset, d, out, cfg, cache, dmeta) for d in fresh}
+        _load_embedded(dataset, out, domains, cache, embedded)
+        for dom in domains:
+            record("cnn", dom)
+        for job in todo:
+            record("seq", _fit_sequence_job((job, out, cfg, dmeta, None, None)))
     bar.close()
     summary["train_s"] = round(time.time() - t_start, 1)
     save_json(out / f"train_summary{NEXT_SUFFIX if cfg.next_action_targets else ''}.json",
               summary)
     return summary
+
+
+def _train_pipelined(dataset, out: Path, cfg: TrainConfig, cache: Path, dmeta: dict, fresh,
+                     domains, todo, jobs: int, record) -> None:
+    """The CNNs of the ``fresh`` domains, then the sequence models over ``jobs`` forked workers.
+    A domain's sequence models are queued as soon as its CNN is saved: the blocks CNN takes about
+    half the manipulation one, and a worker waiting for the other CNN idled a core for ~4 min of
+    a 60 min `make train`."""
+    import queue
+    done: queue.Queue = queue.Queue()
+    by_dom: dict[str, list] = {}
+    _SPLIT_EPS.clear()          # forked workers must not inherit another run's episodes
+    _LOADED.clear()
+    for job in todo:
+        by_dom.setdefault(domain_of(job[4][0]), []).append(job)
+    with _pool(jobs) as pool:
+        def submit(dom):
+            for job in by_dom.pop(dom, []):
+                pool.apply_async(_fit_sequence_job, ((job, out, cfg, dmeta, dataset, cache),),
+                                 callback=lambda r: done.put(("seq", r)),
+                                 error_callback=lambda e: done.put(("error", e)))
+        # Longest CNN first (manipulation: about twice the frames).
+        for dom in sorted(fresh, key=lambda d: d != "manip"):
+            pool.apply_async(_fit_embedding, (dataset, dom, out, cfg, cache, dmeta, False),
+                             callback=lambda _, dom=dom: done.put(("cnn", dom)),
+                             error_callback=lambda e: done.put(("error", e)))
+        for dom in domains:
+            if dom not in fresh:
+                record("cnn", dom)
+                submit(dom)
+        for _ in range(len(fresh) + len(todo)):
+            kind, result = done.get()
+            if kind == "error":
+                pool.terminate()
+                raise result
+            record(kind, result)
+            if kind == "cnn":
+                submit(result)
 
 
 def _cpu(fn, *args) -> float:
