@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from tqdm import tqdm
 
 from sil_common.contract import ALL_TASKS, MANIP_TASKS, symbol_table_for
 
@@ -134,7 +135,7 @@ def evaluate_all(dataset, models: Path, flicker: FlickerConfig, cache: Path | No
         for e in eps:
             test_eps.setdefault(e.task, []).append(e)
         timing_ref = timing_ref or (refs[0] if refs else None)
-    for group, family, w, seed, path in files:
+    for group, family, w, seed, path in tqdm(files, desc="score models", unit="model"):
         model, meta = load_checkpoint(path, SEQ_KINDS)
         w = model.cfg.window            # the model's own SL, whatever the file is called
         tasks = meta.get("tasks") or [group]
