@@ -73,13 +73,15 @@ def test_lasa_gshape_follows_the_demos_and_converges_from_far_outside_the_tube()
     # straight to the target from the start
     demos = lasa_bench.load_shape("GShape")
     train = [demos[i] for i in lasa_bench.TRAIN]
-    m = ds.fit_ds("tube", [d[0] for d in train], [d[2] for d in train])
     cfg = lasa_bench.BenchConfig()
-    dtw = []
-    for pos, _, dt in train:
-        _, run = lasa_bench.reproduce(m, pos, dt, cfg)
-        dtw.append(lasa_bench.dtw_distance(lasa_bench.resample_time(run, 200), lasa_bench.resample_time(pos, 200)))
-    assert np.mean(dtw) < 1.5, dtw                                            # mm
+
+    def dtw_mm(m):
+        return np.mean([lasa_bench.dtw_distance(lasa_bench.resample_time(lasa_bench.reproduce(m, pos, dt, cfg)[1], 200),
+                                                lasa_bench.resample_time(pos, 200)) for pos, _, dt in train])
+    m = ds.fit_ds("tube", [d[0] for d in train], [d[2] for d in train])
+    quad = ds.fit_ds("tube", [d[0] for d in train], [d[2] for d in train], lyapunov="quadratic")
+    tube_mm, quad_mm = dtw_mm(m), dtw_mm(quad)
+    assert tube_mm < 1.5 and quad_mm > 3.0, (tube_mm, quad_mm)     # 0.86 / 4.35 when written
     lo, hi = np.min([d[0].min(0) for d in train], 0), np.max([d[0].max(0) for d in train], 0)
     x = np.random.default_rng(0).uniform(lo - (hi - lo), hi + (hi - lo), (30, 2))   # up to 3x the box
     duration = np.mean([(len(d[0]) - 1) * d[2] for d in train])
