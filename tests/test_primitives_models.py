@@ -101,3 +101,18 @@ def test_teach_config_rejects_bad_values():
         TeachConfig(tasks=("XYZ",))
     with pytest.raises(ValueError, match="names"):
         TeachConfig(names=("fly",))
+
+
+def test_fit_all_fits_the_learner_its_config_names(tmp_path):
+    from dsp_primitives.ds import StepConfig, TubeDSConfig, load_ds
+    from dsp_primitives.fit_primitives import fit_all
+    rng = np.random.default_rng(2)
+    save_demos({"lift": [_demo(rng) for _ in range(5)]}, tmp_path / "d", TeachConfig())
+    recs = fit_all(tmp_path / "d", tmp_path / "m", TubeDSConfig(), progress=False)
+    assert recs["lift"]["learner"] == "tube"
+    assert "Tube-DS" in (tmp_path / "m" / "README.md").read_text()
+    ds = load_ds(tmp_path / "m" / "lift.npz", "tube")
+    V = ds.lyapunov(ds.rollout(np.array([0.25, -0.1, 0.15]), 0.05, 80))
+    assert np.all(np.diff(V) <= 0) and V[-1] < 1e-2 * V[0]
+    with pytest.raises(ValueError, match="no learner's config"):
+        fit_all(tmp_path / "d", tmp_path / "x", StepConfig(), progress=False)

@@ -30,6 +30,10 @@ DT = 0.05   # the demos' sample period: one control tick
 # CLFDSConfig defaults moved on with the LASA tuning (kernel residual, margin 0.35, v_floor 0.5),
 # which the robot primitives have not been re-benchmarked with yet.
 PRIMITIVE_CONFIG = dsmod.CLFDSConfig(margin=0.2, v_floor=1.0, kernel_width=0.0)
+# `--learner`: the shipped CLF-DS, or the Tube-DS (the LASA headline since session 6), which the
+# closed-loop evaluation has not run with: fitted into another folder for bench_controller.
+PRIMITIVE_LEARNERS = {"clf": PRIMITIVE_CONFIG, "tube": dsmod.TubeDSConfig()}
+_LEARNER_NAMES = {"clf": "CLF-DS", "tube": "Tube-DS"}
 
 
 def complete_demo(x: np.ndarray, min_ratio: float = 0.5, max_ratio: float = 0.9,
@@ -62,21 +66,25 @@ def fit_metrics(model, demos) -> dict:
             "max_end_dist_mm": 1e3 * float(np.max(end))}
 
 
-def fit_all(demo_dir, out_dir, config: dsmod.CLFDSConfig = PRIMITIVE_CONFIG, names=None,
-            progress: bool = True) -> dict:
-    """Fit, save and describe every DS with demos in ``demo_dir``; returns {name: record}."""
+def fit_all(demo_dir, out_dir, config=PRIMITIVE_CONFIG, names=None, progress: bool = True) -> dict:
+    """Fit, save and describe every DS with demos in ``demo_dir`` by the learner whose config
+    ``config`` is (``ds.LEARNERS``); returns {name: record}."""
     from tqdm import tqdm
     demo_dir, out_dir = Path(demo_dir), Path(out_dir)
     demos = load_demos(demo_dir, names)
     index = json.loads((demo_dir / "index.json").read_text())
     out_dir.mkdir(parents=True, exist_ok=True)
     records = {}
+    learner = next((cls for cls, cfg_type in dsmod.LEARNERS.values()
+                    if type(config) is cfg_type), None)
+    if learner is None:
+        raise ValueError(f"fit_all: config {type(config).__name__} is no learner's config")
     # One throw-away fit first, so the reported fit times exclude torch's one-off warm-up.
-    dsmod.CLFDS.fit([complete_demo(d.x) for d in next(iter(demos.values()))], DT, config)
+    learner.fit([complete_demo(d.x) for d in next(iter(demos.values()))], DT, config)
     for name in tqdm(sorted(demos), desc="fitting primitives", disable=not progress):
         ds = demos[name]
         t0 = time.perf_counter()
-        model = dsmod.CLFDS.fit([complete_demo(d.x) for d in ds], DT, config)
+        model = learner.fit([complete_demo(d.x) for d in ds], DT, config)
         fit_s = time.perf_counter() - t0
         model.save(out_dir / f"{name}.npz")
         rec = {"name": name, "learner": model.kind, "config": asdict(config),
@@ -97,9 +105,11 @@ def _model_card(records: dict, path: Path) -> None:
         f"| {r['metrics']['path_err_mm']:.1f} | {r['metrics']['max_end_dist_mm']:.2f} |"
         for n, r in records.items())
     seed = next(iter(records.values()))["demos"]["seed"] if records else "-"
+    kind = next(iter(records.values()))["learner"] if records else "clf"
+    learner = f"{_LEARNER_NAMES.get(kind, kind)} (`dsp_primitives.ds.{dsmod.LEARNERS[kind][0].__name__}`"
     path.write_text(f"""# Motion primitives (learned stable DS)
 
-One CLF-DS (`dsp_primitives.ds.CLFDS`, docs/ds.md) per DS name of the primitive library
+One {learner}, docs/ds.md) per DS name of the primitive library
 (`dsp_primitives.library`), in its phase's target frame (attractor at the origin), fitted from
 5 demonstrations recorded in the PyBullet world by `dsp_primitives.demos` (seed {seed}; the
 controller with a human-like teacher, the arm really moving, demos expressed with
@@ -186,10 +196,16 @@ def main(argv=None) -> dict:
     ap.add_argument("--demos", default="data/primitive_demos")
     ap.add_argument("--out", default="models/primitives")
     ap.add_argument("--plots", default="results/primitives")
-    ap.add_argument("--v-floor", type=float, default=PRIMITIVE_CONFIG.v_floor,
-                    help="CLF-DS floor on the approach rate near the target (CLFDSConfig.v_floor)")
+    ap.add_argument("--learner", choices=sorted(PRIMITIVE_LEARNERS), default="clf",
+                    help="clf: the shipped CLF-DS config; tube: the Tube-DS defaults")
+    ap.add_argument("--v-floor", type=float, default=None,
+                    help="floor on the approach rate (the learner config's v_floor; default: "
+                         "the learner's own)")
     args = ap.parse_args(argv)
-    records = fit_all(args.demos, args.out, replace(PRIMITIVE_CONFIG, v_floor=args.v_floor))
+    config = PRIMITIVE_LEARNERS[args.learner]
+    if args.v_floor is not None:
+        config = replace(config, v_floor=args.v_floor)
+    records = fit_all(args.demos, args.out, config)
     print(f"{'DS':>16} {'fit s':>6} {'vel RMSE mm/s':>14} {'path err mm':>12} {'end mm':>7}")
     for n, r in records.items():
         m = r["metrics"]
