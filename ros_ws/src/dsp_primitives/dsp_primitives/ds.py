@@ -366,6 +366,14 @@ def load_ds(path, expect_kind: str | None = None) -> StableDS:
 # GMM (EM) for the gating
 # ----------------------------------------------------------------------------------------------
 
+def _start_fit(config, expected: type, demos, dt):
+    """Every learner's fit begins so: check the config type, start the wall and CPU clocks,
+    normalise the demos. -> (t0 wall, c0 CPU, prepared demos)."""
+    if not isinstance(config, expected):
+        raise ValueError(f"config: expected a {expected.__name__}, got {type(config).__name__}")
+    return time.perf_counter(), time.process_time(), prepare_demos(demos, dt, config.prep)
+
+
 def fit_gmm(z: np.ndarray, demo_id: np.ndarray, K: int, iters: int = 40, reg: float = 1e-3):
     """EM for a full-covariance GMM; initialised by splitting every demo into K phases (the
     k-th segment of all demos seeds component k), which is deterministic and follows the flow."""
@@ -527,10 +535,7 @@ class LPVDS(StableDS):
 
     @classmethod
     def fit(cls, demos: Sequence[np.ndarray], dt, config: LPVDSConfig = LPVDSConfig()) -> "LPVDS":
-        if not isinstance(config, LPVDSConfig):
-            raise ValueError(f"config: expected an LPVDSConfig, got {type(config).__name__}")
-        t0, c0 = time.perf_counter(), time.process_time()
-        D = prepare_demos(demos, dt, config.prep)
+        t0, c0, D = _start_fit(config, LPVDSConfig, demos, dt)
         d, K = D.x.shape[1], config.K
         g = torch.Generator().manual_seed(config.seed)
         raw = {"L": torch.eye(d, dtype=torch.float64),
@@ -720,10 +725,7 @@ class CLFDS(StableDS):
 
     @classmethod
     def fit(cls, demos: Sequence[np.ndarray], dt, config: CLFDSConfig = CLFDSConfig()) -> "CLFDS":
-        if not isinstance(config, CLFDSConfig):
-            raise ValueError(f"config: expected a CLFDSConfig, got {type(config).__name__}")
-        t0, c0 = time.perf_counter(), time.process_time()
-        D = prepare_demos(demos, dt, config.prep)
+        t0, c0, D = _start_fit(config, CLFDSConfig, demos, dt)
         d, K, L = D.x.shape[1], config.K, config.n_asym
         g = torch.Generator().manual_seed(config.seed)
         f64 = dict(dtype=torch.float64)
@@ -939,10 +941,7 @@ class DiffeoDS(StableDS):
 
     @classmethod
     def fit(cls, demos: Sequence[np.ndarray], dt, config: DiffeoDSConfig = DiffeoDSConfig()) -> "DiffeoDS":
-        if not isinstance(config, DiffeoDSConfig):
-            raise ValueError(f"config: expected a DiffeoDSConfig, got {type(config).__name__}")
-        t0, c0 = time.perf_counter(), time.process_time()
-        D = prepare_demos(demos, dt, config.prep)
+        t0, c0, D = _start_fit(config, DiffeoDSConfig, demos, dt)
         M = config.points
         # time-aligned mean demonstration (every demo resampled uniformly in its own time)
         u = np.linspace(0, 1, M)
@@ -1096,10 +1095,7 @@ class TubeDS(StableDS):
 
     @classmethod
     def fit(cls, demos: Sequence[np.ndarray], dt, config: TubeDSConfig = TubeDSConfig()) -> "TubeDS":
-        if not isinstance(config, TubeDSConfig):
-            raise ValueError(f"config: expected a TubeDSConfig, got {type(config).__name__}")
-        t0, c0 = time.perf_counter(), time.process_time()
-        D = prepare_demos(demos, dt, config.prep)
+        t0, c0, D = _start_fit(config, TubeDSConfig, demos, dt)
         dts = np.broadcast_to(np.asarray(dt, float), (len(D.paths),)) / D.time_scale
         # the time-aligned mean over the mean duration, which is 1 in normalised time
         X = _mean_path(D.paths, max(len(p) for p in D.paths))
