@@ -1099,10 +1099,10 @@ class TubeDS(StableDS):
         dts = np.broadcast_to(np.asarray(dt, float), (len(D.paths),)) / D.time_scale
         # the time-aligned mean over the mean duration, which is 1 in normalised time
         X = _mean_path(D.paths, max(len(p) for p in D.paths))
-        paths = [(X, 1.0)] if config.follow == "mean" else [
-            (p, (len(p) - 1) * h) for p, h in zip(D.paths, dts)]
-        parts = [_tube_samples(P, T, config) for P, T in paths]
-        vc = _tube_samples(X, 1.0, config)[0]
+        mean = _tube_samples(X, 1.0, config)
+        parts = [mean] if config.follow == "mean" else [
+            _tube_samples(p, (len(p) - 1) * h, config) for p, h in zip(D.paths, dts)]
+        vc = mean[0]
         vc = vc[np.concatenate([np.linalg.norm(np.diff(vc, axis=0), axis=1) > 0, [True]])]
         vc[-1] = 0.0
         params = {"c": np.concatenate([q[0] for q in parts]), "cd": np.concatenate([q[1] for q in parts]),

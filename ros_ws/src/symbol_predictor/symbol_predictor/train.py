@@ -470,10 +470,10 @@ def train_all(dataset, out: Path, cfg: TrainConfig = TrainConfig(), cache: Path 
     bar = tqdm(total=len(todo), desc="sequence models", unit="model")
 
     def record(kind, result):
-        if kind == "cnn":
-            meta = load_checkpoint(out / f"embedding_{result}.pt", "embedding")[1]
-            summary["models"][f"embedding_{result}"] = meta["metrics"]
-            tqdm.write(f"embedding {result}: val acc "
+        if kind == "cnn":       # result: (domain, CNN checkpoint meta)
+            dom, meta = result
+            summary["models"][f"embedding_{dom}"] = meta["metrics"]
+            tqdm.write(f"embedding {dom}: val acc "
                        f"{meta['metrics']['val_frame_accuracy']:.4f} test acc "
                        f"{meta['metrics'].get('test_frame_accuracy', float('nan')):.4f} "
                        f"({meta['train_s']} s, {meta['train_frames']} frames)")
@@ -487,9 +487,8 @@ def train_all(dataset, out: Path, cfg: TrainConfig = TrainConfig(), cache: Path 
         _train_pipelined(dataset, out, cfg, cache, dmeta, fresh, domains, todo, jobs, record)
     else:
         embedded = {d: _fit_embedding(dataset, d, out, cfg, cache, dmeta) for d in fresh}
-        _load_embedded(dataset, out, domains, cache, embedded)
-        for dom in domains:
-            record("cnn", dom)
+        for dom, meta in _load_embedded(dataset, out, domains, cache, embedded).items():
+            record("cnn", (dom, meta))
         for job in todo:
             record("seq", _fit_sequence_job((job, out, cfg, dmeta, None, None)))
     bar.close()
@@ -497,6 +496,10 @@ def train_all(dataset, out: Path, cfg: TrainConfig = TrainConfig(), cache: Path 
     save_json(out / f"train_summary{NEXT_SUFFIX if cfg.next_action_targets else ''}.json",
               summary)
     return summary
+
+
+def _cnn_meta(out: Path, dom: str) -> dict:
+    return load_checkpoint(out / f"embedding_{dom}.pt", "embedding")[1]
 
 
 def _train_pipelined(dataset, out: Path, cfg: TrainConfig, cache: Path, dmeta: dict, fresh,
@@ -525,16 +528,18 @@ def _train_pipelined(dataset, out: Path, cfg: TrainConfig, cache: Path, dmeta: d
                              error_callback=lambda e: done.put(("error", e)))
         for dom in domains:
             if dom not in fresh:
-                record("cnn", dom)
+                record("cnn", (dom, _cnn_meta(out, dom)))
                 submit(dom)
         for _ in range(len(fresh) + len(todo)):
             kind, result = done.get()
             if kind == "error":
                 pool.terminate()
                 raise result
-            record(kind, result)
             if kind == "cnn":
+                record(kind, (result, _cnn_meta(out, result)))
                 submit(result)
+            else:
+                record(kind, result)
 
 
 def _cpu(fn, *args) -> float:
