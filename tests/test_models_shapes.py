@@ -163,3 +163,24 @@ def test_flicker_filter_suppresses_short_runs_causally():
         FlickerConfig(min_len=0)
     with pytest.raises(ValueError, match="threshold"):
         FlickerConfig(threshold=2.0)
+
+
+def test_flicker_filter_start_threshold_gates_only_the_first_switch():
+    K = 3
+    # Frame 0 emits 0 (nothing held yet); then 1 at 0.8 for two frames, 1 at 0.97, then 2 and 0
+    # at 0.8 each.
+    rows = [(0, 0.9), (1, 0.8), (1, 0.8), (1, 0.97), (1, 0.8), (2, 0.8), (0, 0.8)]
+    probs = np.full((len(rows), K), 0.0)
+    for t, (k, p) in enumerate(rows):
+        probs[t] = (1 - p) / (K - 1)
+        probs[t, k] = p
+    gated = FlickerFilter(FlickerConfig(0.5, 1, start_threshold=0.95)).apply(probs).tolist()
+    # The first switch waits for 0.95; later ones need only 0.5.
+    assert gated == [0, 0, 0, 1, 1, 2, 0]
+    assert FlickerFilter(FlickerConfig(0.5, 1)).apply(probs).tolist() == [0, 1, 1, 1, 1, 2, 0]
+    # Streams count their own switches.
+    both = FlickerFilter(FlickerConfig(0.5, 1, start_threshold=0.95), batch=2)
+    out = [both.step(np.stack([p, probs[3]])) for p in probs]
+    assert [int(o[0]) for o in out] == gated and [int(o[1]) for o in out] == [1] * 7
+    with pytest.raises(ValueError, match="start_threshold"):
+        FlickerConfig(start_threshold=1.5)

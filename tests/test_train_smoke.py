@@ -244,6 +244,62 @@ def test_span_corruption_ends_windows_in_one_wrong_symbol_and_keeps_targets():
         train.FitConfig(sym_span=1.0)
 
 
+def test_own_history_windows_read_the_streamed_predictions_at_run_time_positions():
+    rng = np.random.default_rng(2)
+    eps = _oracle_episodes(2, rng)
+    w = Windows(eps, window=6)
+    model = build("seq2seq", n_symbols=12, hidden=16, window=6).eval()
+    preds = predict_episodes(model, [e.emb for e in eps])
+    rows = torch.arange(len(w))
+    with pytest.raises(ValueError, match="set_own"):
+        w.batch(rows, BOS, own=0.5)
+    with pytest.raises(ValueError, match="lengths"):
+        w.set_own([preds[0][1:]] + preds[1:], BOS)
+    w.set_own(preds, BOS)
+    _, sym, tgt, _ = w.batch(rows, BOS, lags=(1, 1), n_symbols=12,
+                             gen=torch.Generator().manual_seed(0), own=0.999)
+    _, _, tgt0, _ = w.batch(rows, BOS, lags=(1, 1))
+    assert torch.equal(tgt, tgt0)                   # targets stay the labels
+    # Window ending at frame t of episode 0: position j reads the prediction for frame j that
+    # the streaming predictor made at frame j-1 (preds[0][j-1]), BOS at frame 0 and padding.
+    t = 8
+    expect = [BOS if j <= 0 else int(preds[0][j - 1]) for j in range(t - 5, t + 1)]
+    assert sym[t].tolist() == expect
+    # Episode 1's first window: BOS throughout (frame 0 has no prediction).
+    first1 = len(eps[0].labels) - 1
+    assert sym[first1].tolist() == [BOS] * 6
+    # Only episode 1 streamed: episode 0's windows read the lagged labels again.
+    w2 = Windows(eps, window=6)
+    w2.set_own(preds[1:], BOS, [1])
+    _, sym2, _, _ = w2.batch(rows, BOS, lags=(1, 1), n_symbols=12,
+                             gen=torch.Generator().manual_seed(0), own=0.999)
+    _, clean, _, _ = w2.batch(rows, BOS, lags=(1, 1))
+    assert torch.equal(sym2[:first1], clean[:first1])
+    assert torch.equal(sym2[first1:], sym[first1:])
+
+
+def test_own_history_training_runs_and_is_validated():
+    rng = np.random.default_rng(3)
+    tr, va = _oracle_episodes(6, rng), _oracle_episodes(2, rng)
+    torch.manual_seed(0)
+    model = build("seq2seq", n_symbols=12, hidden=16, window=5)
+    cfg = train.FitConfig(epochs=3, batch=32, lr=1e-2, window_stride=1, own_history=0.5,
+                          own_from=2, own_episodes=4)
+    calls = []
+    orig = Windows.set_own
+    try:
+        Windows.set_own = lambda self, p, b, i: (calls.append(len(p)), orig(self, p, b, i))[1]
+        hist = train.fit_sequence(model, tr, va, cfg, MANIP_TABLE)
+    finally:
+        Windows.set_own = orig
+    assert calls == [4, 4]           # a subset of 4 episodes before epochs 2 and 3
+    assert np.isfinite(hist["loss"]).all()
+    with pytest.raises(ValueError, match="own_history"):
+        train.FitConfig(own_history=1.0)
+    with pytest.raises(ValueError, match="own_from"):
+        train.FitConfig(own_from=0)
+
+
 def test_streaming_exclude_masks_a_symbol_and_feeds_the_choice_back():
     torch.manual_seed(0)
     model = build("seq2seq", n_symbols=12, hidden=16, window=4)

@@ -174,19 +174,42 @@ class Windows:
         self.idx = torch.from_numpy(np.concatenate(idx).astype(np.int64))
         self.start = torch.from_numpy(np.concatenate(start).astype(np.int64))
         self.task = torch.from_numpy(np.concatenate(task).astype(np.int64))
+        self.lengths = [len(e.labels) for e in episodes]
+        self.own = None     # (N,) the model's own streamed predictions, see set_own
+
+    def set_own(self, preds: list[np.ndarray], bos: int, episodes: list[int] | None = None
+                ) -> None:
+        """preds: the (T-1,) streamed predictions for frames 1..T-1 (streaming.predict_episodes)
+        of the episodes numbered ``episodes`` (default: all), stored so that ``own[frame j]`` is
+        what the decoder reads at j at run time: the prediction for frame j made at frame j-1
+        (BOS at frame 0). Episodes never given keep -1: their windows read labels."""
+        episodes = range(len(self.lengths)) if episodes is None else episodes
+        if len(preds) != len(episodes) or any(
+                len(p) + 1 != self.lengths[i] for p, i in zip(preds, episodes)):
+            raise ValueError("set_own: predictions do not match the episodes' lengths")
+        if self.own is None:
+            self.own = torch.full((len(self.labels),), -1, dtype=torch.long)
+        offsets = np.concatenate([[0], np.cumsum(self.lengths)])
+        for p, i in zip(preds, episodes):
+            self.own[offsets[i]:offsets[i + 1]] = torch.from_numpy(
+                np.concatenate([[bos], np.asarray(p)]).astype(np.int64))
 
     def __len__(self) -> int:
         return len(self.idx)
 
     def batch(self, rows: torch.Tensor, bos: int, sym_noise: float = 0.0, lags=(1, 3),
-              n_symbols: int = 0, gen: torch.Generator | None = None, sym_span: float = 0.0):
+              n_symbols: int = 0, gen: torch.Generator | None = None, sym_span: float = 0.0,
+              own: float = 0.0):
         """-> x (B, L, E), sym_in (B, L), target (B, L), task (B,).
 
         ``sym_span``: the fraction of windows whose decoder inputs end in a run of one wrong
         symbol (from a random position to the window's end). That is what the decoder reads at
         run time after it committed to a wrong action (e.g. the other of two valid first
         actions): with only single-frame noise it learns to copy its own history, and once
-        wrong stays wrong while the images show another action."""
+        wrong stays wrong while the images show another action.
+
+        ``own``: the fraction of windows whose decoder inputs are the model's own predictions
+        (``set_own``) instead of lagged labels; the corruptions above apply to the rest only."""
         idx, start = self.idx[rows], self.start[rows, None]
         valid = idx >= start
         frame = idx.clamp_min(start)
@@ -207,6 +230,12 @@ class Windows:
             run = use & (torch.arange(L)[None] >= first) & known
             wrong = torch.randint(0, n_symbols, (B, 1), generator=gen).expand(B, L)
             sym = torch.where(run, wrong, sym)
+        if own > 0:
+            if self.own is None:
+                raise ValueError("Windows.batch(own > 0) needs set_own first")
+            mine = self.own[idx.clamp_min(start)]
+            use = (torch.rand(len(rows), 1, generator=gen) < own) & known & (mine >= 0)
+            sym = torch.where(use, mine, sym)
         return x, sym, target, self.task[rows]
 
 

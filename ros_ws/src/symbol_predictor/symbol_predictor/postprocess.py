@@ -22,6 +22,12 @@ class FlickerConfig:
     # show the other action; holding the previous symbol until the model is sure keeps the
     # guess out of the decoder, too.
     feed_decoder: bool = False
+    # Threshold for the first switch after ``reset`` only (None: ``threshold``). Why: the first
+    # action is the one the images cannot tell until the arm is well on its way (the
+    # demonstrator draws it at random), while later switches follow from what was done; a
+    # strict gate there and a lenient one elsewhere keeps the guess out without delaying
+    # every later switch.
+    start_threshold: float | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.feed_decoder, bool):
@@ -29,6 +35,9 @@ class FlickerConfig:
                              f"{self.feed_decoder!r}")
         if not 0.0 <= self.threshold <= 1.0:
             raise ValueError(f"FlickerConfig.threshold must be in [0, 1], got {self.threshold!r}")
+        if self.start_threshold is not None and not 0.0 <= self.start_threshold <= 1.0:
+            raise ValueError(f"FlickerConfig.start_threshold must be None or in [0, 1], got "
+                             f"{self.start_threshold!r}")
         if not isinstance(self.min_len, int) or self.min_len < 1:
             raise ValueError(f"FlickerConfig.min_len must be an int >= 1, got {self.min_len!r}")
 
@@ -44,19 +53,24 @@ class FlickerFilter:
         self.current = np.full(self.batch, -1)      # -1: nothing emitted yet
         self.pending = np.full(self.batch, -1)
         self.count = np.zeros(self.batch, dtype=int)
+        self.switches = np.zeros(self.batch, dtype=int)   # switches since the first emission
 
     def step(self, probs: np.ndarray) -> np.ndarray:
         probs = np.atleast_2d(np.asarray(probs, dtype=np.float64))
         if probs.shape[0] != self.batch:
             raise ValueError(f"expected probabilities for {self.batch} streams, got {probs.shape}")
         cand = probs.argmax(1)
-        sure = probs[np.arange(self.batch), cand] >= self.cfg.threshold
         first = self.current < 0
+        thr = self.cfg.threshold
+        if self.cfg.start_threshold is not None:
+            thr = np.where(self.switches == 0, self.cfg.start_threshold, thr)
+        sure = probs[np.arange(self.batch), cand] >= thr
         same = cand == self.current
         self.count = np.where(sure & ~same & (cand == self.pending), self.count + 1,
                               np.where(sure & ~same, 1, 0))
         self.pending = np.where(sure & ~same, cand, -1)
         switch = first | (self.count >= self.cfg.min_len)
+        self.switches += switch & ~first & (cand != self.current)
         self.current = np.where(switch, cand, self.current)
         self.count[switch] = 0
         self.pending[switch] = -1

@@ -59,16 +59,23 @@ class FitConfig:
     sym_lag: tuple[int, int] = (1, 3)
     sym_noise: float = 0.05
     sym_span: float = 0.3       # windows ending in a run of one wrong decoder input (data.Windows)
+    # Fraction of windows whose decoder inputs are the model's OWN streamed predictions on the
+    # training episodes (scheduled sampling), refreshed at the start of every epoch from
+    # epoch `own_from` on. Why: the decoder is trained on (corrupted) labels but runs on its
+    # own output; it learns to copy its history, and a wrong guess then holds for seconds.
+    own_history: float = 0.0
+    own_from: int = 2
+    own_episodes: int = 48      # episodes streamed per refresh, a random subset (0: all)
     # CNN: every n-th frame, random shift (pixels) augmentation, label smoothing.
     frame_stride: int = 3
     shift: int = 3
     label_smoothing: float = 0.0
 
     def __post_init__(self) -> None:
-        for n in ("epochs", "batch", "window_stride", "frame_stride"):
+        for n in ("epochs", "batch", "window_stride", "frame_stride", "own_from"):
             if not isinstance(getattr(self, n), int) or getattr(self, n) < 1:
                 raise ValueError(f"FitConfig.{n} must be an int >= 1, got {getattr(self, n)!r}")
-        for n in ("max_steps_per_epoch", "shift", "seed"):
+        for n in ("max_steps_per_epoch", "shift", "seed", "own_episodes"):
             if not isinstance(getattr(self, n), int) or getattr(self, n) < 0:
                 raise ValueError(f"FitConfig.{n} must be an int >= 0, got {getattr(self, n)!r}")
         if not self.lr > 0 or self.weight_decay < 0:
@@ -78,7 +85,7 @@ class FitConfig:
         if len(self.sym_lag) != 2 or not 0 <= self.sym_lag[0] <= self.sym_lag[1]:
             raise ValueError(f"FitConfig.sym_lag must be (min, max) with 0 <= min <= max, got "
                              f"{self.sym_lag}")
-        for n in ("sym_noise", "sym_span", "label_smoothing"):
+        for n in ("sym_noise", "sym_span", "label_smoothing", "own_history"):
             if not 0 <= getattr(self, n) < 1:
                 raise ValueError(f"FitConfig.{n} must be in [0, 1), got {getattr(self, n)}")
 
@@ -167,12 +174,13 @@ def plot_curves(path: Path, title: str, history: dict,
     plt.close(fig)
 
 
-def train_loop(model, n: int, loss_fn, val_fn, cfg: FitConfig, desc: str, val_from: int = 1
-               ) -> dict:
+def train_loop(model, n: int, loss_fn, val_fn, cfg: FitConfig, desc: str, val_from: int = 1,
+               epoch_fn=None) -> dict:
     """Mini-batch AdamW with a one-cycle schedule over all epochs; keeps the weights of the
     epoch with the lowest validation error, validating from epoch ``val_from`` on (streaming
     validation is serial in time, and early epochs are never the best).
-    loss_fn(rows, gen) -> scalar loss; val_fn() -> error."""
+    loss_fn(rows, gen) -> scalar loss; val_fn() -> error; epoch_fn(epoch), if given, runs before
+    each epoch's first step (its CPU time counts as fitting)."""
     gen = torch.Generator().manual_seed(cfg.seed)
     torch.manual_seed(cfg.seed)
     steps = -(-n // cfg.batch)
@@ -187,6 +195,8 @@ def train_loop(model, n: int, loss_fn, val_fn, cfg: FitConfig, desc: str, val_fr
     bar = tqdm(total=cfg.epochs, desc=desc, unit="ep", leave=False)
     for epoch in range(1, cfg.epochs + 1):
         c0 = time.process_time()
+        if epoch_fn is not None:
+            epoch_fn(epoch)
         model.train()
         perm = torch.randperm(n, generator=gen)
         total = 0.0
@@ -253,7 +263,7 @@ def fit_sequence(model, train_eps: list[Episode], val_eps: list[Episode], cfg: F
 
     def loss_fn(rows, gen):
         x, sym, tgt, task = win.batch(rows, mc.bos, cfg.sym_noise, cfg.sym_lag, mc.n_symbols, gen,
-                                      cfg.sym_span)
+                                      cfg.sym_span, cfg.own_history if win.own is not None else 0)
         logits = model(x, sym, task if mc.n_tasks else None)
         return F.cross_entropy(logits.reshape(-1, mc.n_symbols), tgt.reshape(-1),
                                ignore_index=Windows.IGNORE)
@@ -262,7 +272,21 @@ def fit_sequence(model, train_eps: list[Episode], val_eps: list[Episode], cfg: F
         m = stream_metrics(model, val_sub, table, task_index)
         return m["symbol_error"] + m["edit_distance"]
 
-    return train_loop(model, len(win), loss_fn, val_fn, cfg, desc, val_from=cfg.epochs // 2 + 1)
+    def own_fn(epoch):
+        # Streaming is serial in time and costs about an epoch's training over all episodes:
+        # a random subset per refresh; windows of episodes not yet streamed read labels.
+        if epoch < cfg.own_from:
+            return
+        n = len(train_eps)
+        pick = torch.randperm(n, generator=torch.Generator().manual_seed(
+            cfg.seed * 1009 + epoch))[:cfg.own_episodes or n].sort().values.tolist()
+        tasks = None if task_index is None else [task_index[train_eps[i].task] for i in pick]
+        win.set_own(predict_episodes(model, [train_eps[i].emb for i in pick], tasks), mc.bos,
+                    pick)
+
+    own = cfg.own_history > 0 and getattr(model, "uses_symbols", False)
+    return train_loop(model, len(win), loss_fn, val_fn, cfg, desc, val_from=cfg.epochs // 2 + 1,
+                      epoch_fn=own_fn if own else None)
 
 
 def dataset_meta(dataset) -> dict:
@@ -692,6 +716,9 @@ def main(argv=None) -> int:
     ap.add_argument("--cnn", nargs="+", action="extend", default=[], metavar="KEY=VALUE",
                     help="FitConfig overrides of the CNN training, e.g. frame_stride=8 "
                          "label_smoothing=0.1 (values are JSON)")
+    ap.add_argument("--seq", nargs="+", action="extend", default=[], metavar="KEY=VALUE",
+                    help="FitConfig overrides of every sequence model, e.g. own_history=0.5 "
+                         "(values are JSON)")
     ap.add_argument("--embedding", nargs="+", action="extend", default=[], metavar="KEY=VALUE",
                     help="EmbeddingConfig overrides, e.g. input_size=96 "
                          "channels=[16,32,64,128] (values are JSON)")
@@ -719,7 +746,7 @@ def main(argv=None) -> int:
                           # An explicit --epochs/--steps applies to every model.
                           seq=replace(FitConfig(), **{k: v for k, v in (
                               ("epochs", a.epochs), ("max_steps_per_epoch", a.steps))
-                              if v is not None}),
+                              if v is not None}, **_overrides(a.seq, "--seq")),
                           seq_budget={} if (a.epochs, a.steps) != (None, None) else SEQ_BUDGET)
         EmbeddingConfig(**cfg.embedding)       # a bad override fails here, before any work
         if a.estimate:
