@@ -1,6 +1,7 @@
 """Training windows, a tiny training that really learns, and train -> eval end to end on the
 synthetic stand-in data set (symbol_predictor.synthetic)."""
 import json
+from dataclasses import asdict
 
 import numpy as np
 import pytest
@@ -179,10 +180,30 @@ def test_train_all_then_offline_eval_end_to_end(tmp_path):
     tune = eval_offline.tune_filter(ds, tmp_path / "models", tmp_path / "cache", grid, window=4)
     assert {r["task"] for r in tune["rows"]} == {"C", "ABC"} and tune["split"] == "val"
     assert tune["best_mean_score"] == min(list(tune["mean_score"].values())[1:])
+    for task, best in tune["best_per_task"].items():
+        mine = [r["score"] for r in tune["rows"] if r["task"] == task and r["filter"]]
+        assert [r["score"] for r in tune["rows"] if r["filter"] == best and
+                r["task"] == task] == [min(mine)]
+    assert tune["best_per_task_mean_score"] <= tune["best_mean_score"] + 1e-12
     fed = eval_offline.evaluate_all(ds, tmp_path / "models", grid[1], tmp_path / "cache")
     assert fed["flicker"]["feed_decoder"] is True
     assert fed["cells"]["C"]["seq2seq"]["raw"][4]["edit_distance"] == \
         c["seq2seq"]["raw"][4]["edit_distance"]
+    # One setting per task: each task's +filter cells are those of its own setting (a filter
+    # that never switches against one that always does).
+    never, always = FlickerConfig(1.0, 1, True), FlickerConfig(0.0, 1)
+    per = eval_offline.evaluate_all(ds, tmp_path / "models", {"C": never, "ABC": always},
+                                    tmp_path / "cache")
+    runs = {f: eval_offline.evaluate_all(ds, tmp_path / "models", f, tmp_path / "cache")
+            for f in (never, always)}
+
+    def filtered(r, task):
+        return {k: r["cells"][task]["seq2seq"]["filtered"][4][k]
+                for k in ("symbol_error", "edit_distance_raw", "structure_error")}
+    assert filtered(per, "C") == filtered(runs[never], "C")
+    assert filtered(per, "ABC") == filtered(runs[always], "ABC") != filtered(runs[never], "ABC")
+    assert per["flicker"]["C"] == asdict(never)
+    assert "C thr 1.0, min 1, feed" in eval_offline.render_markdown(per, "per task")
 
     # A data set of another seed was never trained on: every split of it is scored.
     assert eval_offline.splits_for(ds, tmp_path / "models", "auto") == ("test",)

@@ -14,8 +14,10 @@ import json
 import re
 import sys
 import time
+from collections.abc import Mapping
 from dataclasses import asdict
 from pathlib import Path
+from types import MappingProxyType
 
 import numpy as np
 import torch
@@ -110,10 +112,14 @@ def _timing(cnn, seq_model, frames: np.ndarray) -> dict:
     return {"embedding_ms_per_frame": emb_ms, "predict_ms_per_step": step_ms}
 
 
-def evaluate_all(dataset, models: Path, flicker: FlickerConfig, cache: Path | None,
-                 splits: tuple[str, ...] = ("test",)) -> dict:
-    """``splits``: which splits of ``dataset`` are scored (all of them for a data set the models
-    never saw, see ``splits_for``)."""
+def evaluate_all(dataset, models: Path, flicker: FlickerConfig | Mapping[str, FlickerConfig],
+                 cache: Path | None, splits: tuple[str, ...] = ("test",)) -> dict:
+    """``flicker``: the `+filter` rows' setting, one for all tasks or one per task (a task
+    missing from the mapping gets TUNED_FILTER). ``splits``: which splits of ``dataset`` are
+    scored (all of them for a data set the models never saw, see ``splits_for``)."""
+    def filter_for(task: str) -> FlickerConfig:
+        return flicker.get(task, TUNED_FILTER) if isinstance(flicker, Mapping) else flicker
+
     models = Path(models)
     files = _model_files(models)
     if not files:
@@ -145,7 +151,7 @@ def evaluate_all(dataset, models: Path, flicker: FlickerConfig, cache: Path | No
             if not eps:
                 continue
             table = symbol_table_for(task)
-            for filt, fc in (("raw", None), ("filtered", flicker)):
+            for filt, fc in (("raw", None), ("filtered", filter_for(task))):
                 m = stream_metrics(model, eps, table, task_index, fc)
                 if seed is None:
                     res["cells"].setdefault(task, {}).setdefault(family, {}).setdefault(
@@ -159,21 +165,45 @@ def evaluate_all(dataset, models: Path, flicker: FlickerConfig, cache: Path | No
     if timing_ref is not None:
         res["timing"] = _timing(cnns[domain_of(timing_ref.task)], load_checkpoint(head)[0],
                                 timing_ref.load_rgb()[:30])
-    res["flicker"] = asdict(flicker)
+    res["flicker"] = ({t: asdict(filter_for(t)) for t in test_eps}
+                      if isinstance(flicker, Mapping) else asdict(flicker))
     res["test_episodes"] = {t: len(e) for t, e in test_eps.items()}
     res["splits"] = list(splits)
     return res
 
 
-#: Flicker-filter settings tried by ``tune_filter`` (FlickerConfig's defaults come from it).
+#: Flicker-filter settings tried by ``tune_filter`` (FlickerConfig's defaults come from it); the
+#: last ones gate only the first action strictly (FlickerConfig.start_threshold).
 TUNE_GRID = (FlickerConfig(0.5, 3),) + tuple(FlickerConfig(t, n, True) for n in (1, 3)
-                                             for t in (0.5, 0.8, 0.9, 0.95, 0.98))
+                                             for t in (0.5, 0.8, 0.9, 0.95, 0.98)) + tuple(
+    FlickerConfig(t, 1, True, s) for s in (0.95, 0.98) for t in (0.5, 0.8, 0.9))
 
 
 #: The `+filter` rows' setting: the best of TUNE_GRID on the validation split of full-seed0
 #: (`eval_offline --data data/full-seed0 --tune-filter`; results/offline/full-seed0/
 #: filter_tuning.md): mean score 0.147 against 0.363 raw.
 TUNED_FILTER = FlickerConfig(threshold=0.95, min_len=1, feed_decoder=True)
+
+#: The `+filter` rows' settings per task (the default): each task's best of TUNE_GRID on the
+#: same validation runs (filter_tuning.md, "best per task"). The robot runs one task at a time,
+#: so a per-task setting is a fair choice; a task's first action is a coin flip in some tasks
+#: (ABCD: the start gate) and not in others (C: no gate needed).
+TUNED_FILTERS: Mapping[str, FlickerConfig] = MappingProxyType({
+    "ABCDEF": FlickerConfig(0.9, 1, True),
+    "ABCD": FlickerConfig(0.5, 1, True, start_threshold=0.98),
+    "ABC": FlickerConfig(0.9, 1, True),
+    "C": FlickerConfig(0.5, 1, True),
+    "BLOCKS": FlickerConfig(0.8, 1, True),
+})
+
+
+def filter_name(f: dict | None) -> str:
+    """asdict(FlickerConfig) -> 'thr 0.9, min 1, feed, start 0.98'; None -> 'raw'."""
+    if f is None:
+        return "raw"
+    return (f"thr {f['threshold']}, min {f['min_len']}" + (", feed" if f["feed_decoder"] else "")
+            + (f", start {f['start_threshold']}" if f.get("start_threshold") is not None
+               else ""))
 
 
 def tune_filter(dataset, models: Path, cache: Path | None, grid=TUNE_GRID,
@@ -203,8 +233,14 @@ def tune_filter(dataset, models: Path, cache: Path | None, grid=TUNE_GRID,
     keys = [None] + [asdict(fc) for fc in grid]
     mean = [float(np.mean([r["score"] for r in rows if r["filter"] == k])) for k in keys]
     best = int(np.argmin(mean[1:])) + 1
+    per_task = {}
+    for task in dict.fromkeys(r["task"] for r in rows):
+        mine = [r for r in rows if r["task"] == task and r["filter"] is not None]
+        per_task[task] = min(mine, key=lambda r: r["score"])     # first of equal scores
     return {"rows": rows, "mean_score": dict(zip(map(json.dumps, keys), mean)),
             "best": keys[best], "best_mean_score": mean[best], "raw_mean_score": mean[0],
+            "best_per_task": {t: r["filter"] for t, r in per_task.items()},
+            "best_per_task_mean_score": float(np.mean([r["score"] for r in per_task.values()])),
             "split": "val"}
 
 
@@ -347,11 +383,21 @@ def render_markdown(res: dict, title: str) -> str:
     L.append(f"- Episodes scored (splits {'+'.join(res.get('splits', ['test']))}): " + ", ".join(
         f"{ROW_NAME[t]} {n}" for t, n in res.get("test_episodes", {}).items()))
     f = res["flicker"]
-    L += [f"- `+filter`: flicker filter, threshold {f['threshold']}, min segment "
-          f"{f['min_len']} frames (causal)" + (
-              "; the seq2seq decoder reads the filtered symbols" if f.get("feed_decoder")
-              else "") + ("; chosen on the validation split (filter_tuning.md)"
-                          if f == asdict(TUNED_FILTER) else ""), ""]
+    if "threshold" in f:
+        L += [f"- `+filter`: flicker filter, threshold {f['threshold']}, min segment "
+              f"{f['min_len']} frames (causal)" + (
+                  f", first action at {f['start_threshold']}"
+                  if f.get("start_threshold") is not None else "") + (
+                  "; the seq2seq decoder reads the filtered symbols" if f.get("feed_decoder")
+                  else "") + ("; chosen on the validation split (filter_tuning.md)"
+                              if f == asdict(TUNED_FILTER) else ""), ""]
+    else:
+        tuned = all(FlickerConfig(**v) == TUNED_FILTERS.get(t) for t, v in f.items())
+        L += ["- `+filter`: causal flicker filter per task (`thr`: switch threshold, `min`: "
+              "frames, `feed`: the seq2seq decoder reads the filtered symbols, `start`: "
+              "threshold of the first switch)" + (", each chosen on the validation split "
+                                                   "(filter_tuning.md)" if tuned else "") + ": "
+              + "; ".join(f"{t} {filter_name(v)}" for t, v in f.items()), ""]
     head = ("| Method | Task | " + " | ".join(f"{m} SL{sl}" for m in ("Symbol", "Structure", "Edit")
                                             for sl in (10, 20, 30)) + " |")
     L += [head, "|" + "---|" * 11]
@@ -446,19 +492,20 @@ def _print_tuning(tune: dict, out: Path) -> int:
          "| filter | " + " | ".join(TABLE_TASKS) + " | mean |", "|" + "---|" * 7]
     for key, mean in tune["mean_score"].items():
         per = {r["task"]: r["score"] for r in tune["rows"] if json.dumps(r["filter"]) == key}
-        f = json.loads(key)
-        name = "raw" if f is None else (f"thr {f['threshold']}, min {f['min_len']}" +
-                                        (", feed" if f["feed_decoder"] else ""))
-        L.append(f"| {name} | " + " | ".join(f"{per[t]:.3f}" if t in per else "-"
+        L.append(f"| {filter_name(json.loads(key))} | " + " | ".join(f"{per[t]:.3f}" if t in per else "-"
                                               for t in TABLE_TASKS) + f" | {mean:.3f} |")
     L += ["", f"Best: {tune['best']} (mean {tune['best_mean_score']:.3f}; raw "
-          f"{tune['raw_mean_score']:.3f})", ""]
+          f"{tune['raw_mean_score']:.3f})", "",
+          f"Best per task (mean {tune['best_per_task_mean_score']:.3f}): " + "; ".join(
+              f"{t} {filter_name(f)}" for t, f in tune["best_per_task"].items()), ""]
     out.mkdir(parents=True, exist_ok=True)
     (out / "filter_tuning.md").write_text("\n".join(L))
     save_json(out / "filter_tuning.json", tune)
     print("\n".join(L))
     print(json.dumps({"best_filter": tune["best"], "best_mean_score": tune["best_mean_score"],
-                      "raw_mean_score": tune["raw_mean_score"]}))
+                      "raw_mean_score": tune["raw_mean_score"],
+                      "best_per_task": tune["best_per_task"],
+                      "best_per_task_mean_score": tune["best_per_task_mean_score"]}))
     return 0
 
 
@@ -487,6 +534,9 @@ def main(argv=None) -> int:
     ap.add_argument("--models", default="models")
     ap.add_argument("--out", default="results/offline")
     ap.add_argument("--cache", default="runs/cache/embeddings")
+    ap.add_argument("--flicker-per-task", action=argparse.BooleanOptionalAction, default=True,
+                    help="the `+filter` rows use TUNED_FILTERS (one tuned setting per task); "
+                         "--no-flicker-per-task: the --flicker-* settings for every task")
     ap.add_argument("--flicker-threshold", type=float, default=TUNED_FILTER.threshold)
     ap.add_argument("--flicker-min-len", type=int, default=TUNED_FILTER.min_len)
     ap.add_argument("--flicker-feed", action=argparse.BooleanOptionalAction,
@@ -512,8 +562,8 @@ def main(argv=None) -> int:
         if a.tune_filter:
             return _print_tuning(tune_filter(ds, Path(a.models), Path(a.cache) if a.cache
                                              else None), Path(a.out) / Path(a.data).resolve().name)
-        res = evaluate_all(ds, Path(a.models), FlickerConfig(a.flicker_threshold,
-                                                             a.flicker_min_len, a.flicker_feed),
+        res = evaluate_all(ds, Path(a.models), TUNED_FILTERS if a.flicker_per_task else
+                           FlickerConfig(a.flicker_threshold, a.flicker_min_len, a.flicker_feed),
                            Path(a.cache) if a.cache else None,
                            splits_for(ds, Path(a.models), a.splits))
     except (ValueError, FileNotFoundError) as e:
