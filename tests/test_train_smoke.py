@@ -216,6 +216,13 @@ def test_train_all_then_offline_eval_end_to_end(tmp_path):
     assert "splits train+val+test" in eval_offline.render_markdown(res, "fresh")
 
 
+def test_eval_filter_flags_conflict_is_a_clear_error(tmp_path, capsys):
+    with pytest.raises(SystemExit) as e:
+        eval_offline.main(["--data", str(tmp_path), "--flicker-per-task",
+                           "--flicker-threshold", "0.5"])
+    assert e.value.code == 2 and "--no-flicker-per-task" in capsys.readouterr().err
+
+
 def test_eval_without_models_is_a_clear_error(tmp_path):
     with pytest.raises(FileNotFoundError, match="no sequence model files"):
         eval_offline.evaluate_all(SyntheticDataset(per_task=1), tmp_path, FlickerConfig(), None)

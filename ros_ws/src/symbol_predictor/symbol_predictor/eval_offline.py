@@ -15,7 +15,7 @@ import re
 import sys
 import time
 from collections.abc import Mapping
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 from types import MappingProxyType
 
@@ -179,13 +179,14 @@ TUNE_GRID = (FlickerConfig(0.5, 3),) + tuple(FlickerConfig(t, n, True) for n in 
     FlickerConfig(t, 1, True, s) for s in (0.95, 0.98) for t in (0.5, 0.8, 0.9))
 
 
-#: The `+filter` rows' setting: the best of TUNE_GRID on the validation split of full-seed0
-#: (`eval_offline --data data/full-seed0 --tune-filter`; results/offline/full-seed0/
-#: filter_tuning.md): mean score 0.147 against 0.363 raw.
-TUNED_FILTER = FlickerConfig(threshold=0.95, min_len=1, feed_decoder=True)
+#: One setting for every task (`--no-flicker-per-task`): the best of TUNE_GRID on the validation
+#: split of full-seed0 (`eval_offline --data data/full-seed0 --tune-filter`;
+#: results/offline/full-seed0/filter_tuning.md): mean score 0.139 against 0.363 raw (0.147
+#: for the best setting without a first-action gate, thr 0.95).
+TUNED_FILTER = FlickerConfig(threshold=0.9, min_len=1, feed_decoder=True, start_threshold=0.95)
 
 #: The `+filter` rows' settings per task (the default): each task's best of TUNE_GRID on the
-#: same validation runs (filter_tuning.md, "best per task"). The robot runs one task at a time,
+#: same validation runs (filter_tuning.md, "best per task"; mean 0.092). The robot runs one task at a time,
 #: so a per-task setting is a fair choice; a task's first action is a coin flip in some tasks
 #: (ABCD: the start gate) and not in others (C: no gate needed).
 TUNED_FILTERS: Mapping[str, FlickerConfig] = MappingProxyType({
@@ -397,7 +398,8 @@ def render_markdown(res: dict, title: str) -> str:
               "frames, `feed`: the seq2seq decoder reads the filtered symbols, `start`: "
               "threshold of the first switch)" + (", each chosen on the validation split "
                                                    "(filter_tuning.md)" if tuned else "") + ": "
-              + "; ".join(f"{t} {filter_name(v)}" for t, v in f.items()), ""]
+              + "; ".join(f"{t} {filter_name(f[t])}" for t in sorted(
+                  f, key=lambda t: TABLE_TASKS.index(t) if t in TABLE_TASKS else 99)), ""]
     head = ("| Method | Task | " + " | ".join(f"{m} SL{sl}" for m in ("Symbol", "Structure", "Edit")
                                             for sl in (10, 20, 30)) + " |")
     L += [head, "|" + "---|" * 11]
@@ -534,13 +536,15 @@ def main(argv=None) -> int:
     ap.add_argument("--models", default="models")
     ap.add_argument("--out", default="results/offline")
     ap.add_argument("--cache", default="runs/cache/embeddings")
-    ap.add_argument("--flicker-per-task", action=argparse.BooleanOptionalAction, default=True,
-                    help="the `+filter` rows use TUNED_FILTERS (one tuned setting per task); "
-                         "--no-flicker-per-task: the --flicker-* settings for every task")
-    ap.add_argument("--flicker-threshold", type=float, default=TUNED_FILTER.threshold)
-    ap.add_argument("--flicker-min-len", type=int, default=TUNED_FILTER.min_len)
-    ap.add_argument("--flicker-feed", action=argparse.BooleanOptionalAction,
-                    default=TUNED_FILTER.feed_decoder,
+    ap.add_argument("--flicker-per-task", action=argparse.BooleanOptionalAction, default=None,
+                    help="the `+filter` rows use TUNED_FILTERS, one tuned setting per task (the "
+                         "default unless a --flicker-* setting is given, which then applies to "
+                         "every task, filled in from TUNED_FILTER)")
+    ap.add_argument("--flicker-threshold", type=float, default=None)
+    ap.add_argument("--flicker-min-len", type=int, default=None)
+    ap.add_argument("--flicker-start", type=float, default=None,
+                    help="threshold of the first switch (FlickerConfig.start_threshold)")
+    ap.add_argument("--flicker-feed", action=argparse.BooleanOptionalAction, default=None,
                     help="the seq2seq decoder reads the filtered symbols (FlickerConfig)")
     ap.add_argument("--tune-filter", action="store_true",
                     help="score the flicker-filter grid on the val split of --data (the "
@@ -553,6 +557,13 @@ def main(argv=None) -> int:
                     help="comma-separated splits to score, or auto: the test split of the "
                          "training data set, every split of a data set the models never saw")
     a = ap.parse_args(argv)
+    given = {k: v for k, v in (("threshold", a.flicker_threshold), ("min_len", a.flicker_min_len),
+                               ("feed_decoder", a.flicker_feed),
+                               ("start_threshold", a.flicker_start)) if v is not None}
+    per_task = a.flicker_per_task if a.flicker_per_task is not None else not given
+    if per_task and given:
+        ap.error("--flicker-per-task uses TUNED_FILTERS; drop the --flicker-* settings or pass "
+                 "--no-flicker-per-task")
     torch.set_num_threads(a.threads)
     from sil_common.dataset import Dataset
     try:
@@ -562,8 +573,8 @@ def main(argv=None) -> int:
         if a.tune_filter:
             return _print_tuning(tune_filter(ds, Path(a.models), Path(a.cache) if a.cache
                                              else None), Path(a.out) / Path(a.data).resolve().name)
-        res = evaluate_all(ds, Path(a.models), TUNED_FILTERS if a.flicker_per_task else
-                           FlickerConfig(a.flicker_threshold, a.flicker_min_len, a.flicker_feed),
+        res = evaluate_all(ds, Path(a.models), TUNED_FILTERS if per_task else
+                           replace(TUNED_FILTER, **given),
                            Path(a.cache) if a.cache else None,
                            splits_for(ds, Path(a.models), a.splits))
     except (ValueError, FileNotFoundError) as e:
