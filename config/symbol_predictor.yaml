@@ -4,6 +4,8 @@ symbol_predictor:
     publish_hz: 2.0
     flicker_min_len: 0
     flicker_threshold: 0.5
+    flicker_feed_decoder: false
+    flicker_start_threshold: -1.0     # < 0: the same as flicker_threshold
     threads: 1
     # Closed-loop masking rules (symbol_predictor/masking.py; each one an ablation row,
     # docs/evaluation.md). run_episode adds mask_all_done and idle_no_action_s for BLOCKS.

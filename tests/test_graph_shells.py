@@ -29,6 +29,13 @@ def test_node_configs_validate_with_clear_errors():
     with pytest.raises(ValueError, match="publish_hz"):
         PredictorNodeConfig(publish_hz=50.0)
     assert PredictorNodeConfig(task="ABC").model_path == "models/ABC/seq2seq_sl20.pt"
+    from symbol_predictor.postprocess import FlickerConfig
+    assert PredictorNodeConfig().flicker() is None
+    assert PredictorNodeConfig(flicker_min_len=1, flicker_feed_decoder=True,
+                               flicker_start_threshold=0.98).flicker() == \
+        FlickerConfig(0.5, 1, True, start_threshold=0.98)
+    with pytest.raises(ValueError, match="FlickerConfig.threshold"):
+        PredictorNodeConfig(flicker_min_len=1, flicker_threshold=1.5)
 
 
 def test_perception_extrinsics_default_is_the_simulated_camera():

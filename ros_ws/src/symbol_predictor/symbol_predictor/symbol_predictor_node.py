@@ -40,6 +40,10 @@ class PredictorNodeConfig:
     publish_hz: float = contract.SYMBOL_HZ
     flicker_min_len: int = 0        # 0: no flicker filter; else FlickerConfig.min_len
     flicker_threshold: float = 0.5
+    # The decoder reads the emitted symbols, and the first switch's own threshold (< 0: the
+    # same as flicker_threshold); FlickerConfig, eval_offline.TUNED_FILTERS for tuned values.
+    flicker_feed_decoder: bool = False
+    flicker_start_threshold: float = -1.0
     threads: int = 1
     # The closed-loop masking rules (masking.MaskConfig: why each one exists).
     mask_completed: bool = MaskConfig.mask_completed
@@ -61,6 +65,7 @@ class PredictorNodeConfig:
         if self.flicker_min_len < 0:
             raise ValueError(f"PredictorNodeConfig.flicker_min_len must be >= 0, got "
                              f"{self.flicker_min_len!r}")
+        self.flicker()          # a bad threshold fails here, naming the FlickerConfig field
         if not 1 <= self.threads <= 64:
             raise ValueError(f"PredictorNodeConfig.threads must be in 1..64, got {self.threads!r}")
         self.masks()
@@ -69,7 +74,9 @@ class PredictorNodeConfig:
         return MaskConfig(**{f: getattr(self, f) for f in MaskConfig.__dataclass_fields__})
 
     def flicker(self) -> FlickerConfig | None:
-        return (FlickerConfig(self.flicker_threshold, self.flicker_min_len)
+        start = self.flicker_start_threshold if self.flicker_start_threshold >= 0 else None
+        return (FlickerConfig(self.flicker_threshold, self.flicker_min_len,
+                              self.flicker_feed_decoder, start)
                 if self.flicker_min_len else None)
 
 
