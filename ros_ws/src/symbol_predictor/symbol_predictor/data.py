@@ -174,7 +174,7 @@ class Windows:
         self.idx = torch.from_numpy(np.concatenate(idx).astype(np.int64))
         self.start = torch.from_numpy(np.concatenate(start).astype(np.int64))
         self.task = torch.from_numpy(np.concatenate(task).astype(np.int64))
-        self.lengths = [len(e.labels) for e in episodes]
+        self.offsets = np.cumsum([0] + [len(e.labels) for e in episodes])   # episode k's frames
         self.own = None     # (N,) the model's own streamed predictions, see set_own
 
     def set_own(self, preds: list[np.ndarray], bos: int, episodes: list[int] | None = None
@@ -183,15 +183,15 @@ class Windows:
         of the episodes numbered ``episodes`` (default: all), stored so that ``own[frame j]`` is
         what the decoder reads at j at run time: the prediction for frame j made at frame j-1
         (BOS at frame 0). Episodes never given keep -1: their windows read labels."""
-        episodes = range(len(self.lengths)) if episodes is None else episodes
+        lengths = np.diff(self.offsets)
+        episodes = range(len(lengths)) if episodes is None else episodes
         if len(preds) != len(episodes) or any(
-                len(p) + 1 != self.lengths[i] for p, i in zip(preds, episodes)):
+                len(p) + 1 != lengths[i] for p, i in zip(preds, episodes)):
             raise ValueError("set_own: predictions do not match the episodes' lengths")
         if self.own is None:
             self.own = torch.full((len(self.labels),), -1, dtype=torch.long)
-        offsets = np.concatenate([[0], np.cumsum(self.lengths)])
         for p, i in zip(preds, episodes):
-            self.own[offsets[i]:offsets[i + 1]] = torch.from_numpy(
+            self.own[self.offsets[i]:self.offsets[i + 1]] = torch.from_numpy(
                 np.concatenate([[bos], np.asarray(p)]).astype(np.int64))
 
     def __len__(self) -> int:

@@ -186,9 +186,9 @@ TUNE_GRID = (FlickerConfig(0.5, 3),) + tuple(FlickerConfig(t, n, True) for n in 
 TUNED_FILTER = FlickerConfig(threshold=0.9, min_len=1, feed_decoder=True, start_threshold=0.95)
 
 #: The `+filter` rows' settings per task (the default): each task's best of TUNE_GRID on the
-#: same validation runs (filter_tuning.md, "best per task"; mean 0.092). The robot runs one task at a time,
-#: so a per-task setting is a fair choice; a task's first action is a coin flip in some tasks
-#: (ABCD: the start gate) and not in others (C: no gate needed).
+#: same validation runs (filter_tuning.md, "best per task"; mean 0.092). The robot runs one
+#: task at a time, so a per-task setting is a fair choice; a task's first action is a coin flip
+#: in some tasks (ABCD: the start gate) and not in others (C: no gate needed).
 TUNED_FILTERS: Mapping[str, FlickerConfig] = MappingProxyType({
     "ABCDEF": FlickerConfig(0.9, 1, True),
     "ABCD": FlickerConfig(0.5, 1, True, start_threshold=0.98),
@@ -494,8 +494,8 @@ def _print_tuning(tune: dict, out: Path) -> int:
          "| filter | " + " | ".join(TABLE_TASKS) + " | mean |", "|" + "---|" * 7]
     for key, mean in tune["mean_score"].items():
         per = {r["task"]: r["score"] for r in tune["rows"] if json.dumps(r["filter"]) == key}
-        L.append(f"| {filter_name(json.loads(key))} | " + " | ".join(f"{per[t]:.3f}" if t in per else "-"
-                                              for t in TABLE_TASKS) + f" | {mean:.3f} |")
+        L.append(f"| {filter_name(json.loads(key))} | " + " | ".join(
+            f"{per[t]:.3f}" if t in per else "-" for t in TABLE_TASKS) + f" | {mean:.3f} |")
     L += ["", f"Best: {tune['best']} (mean {tune['best_mean_score']:.3f}; raw "
           f"{tune['raw_mean_score']:.3f})", "",
           f"Best per task (mean {tune['best_per_task_mean_score']:.3f}): " + "; ".join(

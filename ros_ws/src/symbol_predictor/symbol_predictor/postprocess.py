@@ -53,7 +53,7 @@ class FlickerFilter:
         self.current = np.full(self.batch, -1)      # -1: nothing emitted yet
         self.pending = np.full(self.batch, -1)
         self.count = np.zeros(self.batch, dtype=int)
-        self.switches = np.zeros(self.batch, dtype=int)   # switches since the first emission
+        self.started = np.zeros(self.batch, dtype=bool)   # switched since the first emission
 
     def step(self, probs: np.ndarray) -> np.ndarray:
         probs = np.atleast_2d(np.asarray(probs, dtype=np.float64))
@@ -63,14 +63,14 @@ class FlickerFilter:
         first = self.current < 0
         thr = self.cfg.threshold
         if self.cfg.start_threshold is not None:
-            thr = np.where(self.switches == 0, self.cfg.start_threshold, thr)
+            thr = np.where(self.started, thr, self.cfg.start_threshold)
         sure = probs[np.arange(self.batch), cand] >= thr
         same = cand == self.current
         self.count = np.where(sure & ~same & (cand == self.pending), self.count + 1,
                               np.where(sure & ~same, 1, 0))
         self.pending = np.where(sure & ~same, cand, -1)
         switch = first | (self.count >= self.cfg.min_len)
-        self.switches += switch & ~first & (cand != self.current)
+        self.started |= switch & ~first
         self.current = np.where(switch, cand, self.current)
         self.count[switch] = 0
         self.pending[switch] = -1
