@@ -1,7 +1,7 @@
 """Training windows, a tiny training that really learns, and train -> eval end to end on the
 synthetic stand-in data set (symbol_predictor.synthetic)."""
 import json
-from dataclasses import asdict
+from dataclasses import asdict, replace
 
 import numpy as np
 import pytest
@@ -105,6 +105,13 @@ def test_budgets_and_job_plan():
         "attn_lstm_sl30"][1]
     assert cfg.fit_for("seq2seq", 20) == cfg.seq          # the shipped models' budget
     assert train.TrainConfig(seq_budget={}).fit_for("tcn", 30) == cfg.seq
+    # The decoder models train on their own history, the next-action model does not.
+    assert cfg.seq.own_history == 0.5
+    assert cfg.fit_for("seq2seq", 20, next_action=True) == replace(cfg.seq, own_history=0.0)
+    with pytest.raises(ValueError, match="next_action_fit"):
+        train.TrainConfig(next_action_fit={"own_hist": 0.0})
+    with pytest.raises(ValueError, match="own_history"):
+        train.TrainConfig(next_action_fit={"own_history": 1.5})
     with pytest.raises(ValueError, match="seq_budget"):
         train.TrainConfig(seq_budget={"gru_sl30": (8, 27)})
     with pytest.raises(ValueError, match="seq_budget"):

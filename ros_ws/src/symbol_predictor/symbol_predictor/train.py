@@ -99,7 +99,9 @@ class TrainConfig:
     headline_seeds: tuple[int, ...] = (0, 1, 2)
     cnn: FitConfig = FitConfig(epochs=5, batch=128, lr=3e-3, max_steps_per_epoch=0,
                                frame_stride=4)
-    seq: FitConfig = FitConfig()
+    # Own history for the decoder models (seq2seq, MULTI), chosen on validation: summed over the
+    # 20 Table 1 seq2seq models 1.755 against 1.842 without (docs/models.md, "Own-history").
+    seq: FitConfig = FitConfig(own_history=0.5)
     embedding: dict = field(default_factory=dict)      # EmbeddingConfig overrides
     seq_model: dict = field(default_factory=dict)      # SeqConfig overrides (e.g. hidden)
     # Sequence models learn the next action to run (data.next_action_targets) instead of the
@@ -109,15 +111,19 @@ class TrainConfig:
     # (task, kind, SL) models trained with next-action targets besides the Table 1 models (all
     # in one run: the robot-driving BLOCKS predictor), when that task, kind and SL are trained.
     next_action_models: tuple = (("BLOCKS", "seq2seq", 20),)
+    # FitConfig overrides of the next-action models on top of `seq`. Why no own history: it
+    # made the BLOCKS next-action model worse on validation (1.462 against 1.285).
+    next_action_fit: dict = field(default_factory=lambda: {"own_history": 0.0})
     # Optimisation budget per sequence model: "<kind>_sl<SL>" -> (epochs, max_steps_per_epoch)
     # replacing those of `seq`; models without an entry use `seq`. See SEQ_BUDGET.
     seq_budget: dict = field(default_factory=lambda: dict(SEQ_BUDGET))
 
-    def fit_for(self, kind: str, window: int) -> FitConfig:
+    def fit_for(self, kind: str, window: int, next_action: bool = False) -> FitConfig:
         """The FitConfig a sequence model of this kind and SL is trained with."""
         budget = self.seq_budget.get(f"{kind}_sl{window}")
-        return replace(self.seq, epochs=budget[0], max_steps_per_epoch=budget[1]) if budget \
+        fit = replace(self.seq, epochs=budget[0], max_steps_per_epoch=budget[1]) if budget \
             else self.seq
+        return replace(fit, **self.next_action_fit) if next_action else fit
 
     def __post_init__(self) -> None:
         for key, val in self.seq_budget.items():
@@ -137,6 +143,10 @@ class TrainConfig:
                 raise ValueError(f"TrainConfig.next_action_models: {m!r} is not (task, kind, SL) "
                                  f"with task in {ALL_TASKS} and kind in {SEQ_KINDS}")
         object.__setattr__(self, "windows", tuple(int(w) for w in self.windows))
+        try:        # a bad override fails here, not when the first next-action model starts
+            replace(self.seq, **self.next_action_fit)
+        except TypeError as e:
+            raise ValueError(f"TrainConfig.next_action_fit: {e}") from None
         object.__setattr__(self, "kinds", tuple(self.kinds))
         bad = [t for t in self.tasks if t not in ALL_TASKS]
         if bad or not self.tasks:
@@ -373,7 +383,7 @@ def _fit_sequence_job(args) -> tuple[str, dict, str]:
     torch.manual_seed(seed)
     model = build(kind, n_symbols=len(table), window=w,
                   n_tasks=len(MANIP_TASKS) if group == MULTI else 0, **cfg.seq_model)
-    fcfg = replace(cfg.fit_for(kind, w), seed=seed)
+    fcfg = replace(cfg.fit_for(kind, w, next_action), seed=seed)
     t0, c0 = time.time(), time.process_time()
     hist = fit_sequence(model, eps["train"], eps["val"], fcfg, table, task_index,
                         f"{group}/{name}")
@@ -717,8 +727,9 @@ def main(argv=None) -> int:
                     help="FitConfig overrides of the CNN training, e.g. frame_stride=8 "
                          "label_smoothing=0.1 (values are JSON)")
     ap.add_argument("--seq", nargs="+", action="extend", default=[], metavar="KEY=VALUE",
-                    help="FitConfig overrides of every sequence model, e.g. own_history=0.5 "
-                         "(values are JSON)")
+                    help="FitConfig overrides of every sequence model, e.g. own_history=0 "
+                         "(values are JSON; next-action models then apply "
+                         "TrainConfig.next_action_fit)")
     ap.add_argument("--embedding", nargs="+", action="extend", default=[], metavar="KEY=VALUE",
                     help="EmbeddingConfig overrides, e.g. input_size=96 "
                          "channels=[16,32,64,128] (values are JSON)")
@@ -744,7 +755,7 @@ def main(argv=None) -> int:
                                       **_overrides(a.cnn, "--cnn")),
                           embedding=_overrides(a.embedding, "--embedding"),
                           # An explicit --epochs/--steps applies to every model.
-                          seq=replace(FitConfig(), **{k: v for k, v in (
+                          seq=replace(TrainConfig.seq, **{k: v for k, v in (
                               ("epochs", a.epochs), ("max_steps_per_epoch", a.steps))
                               if v is not None}, **_overrides(a.seq, "--seq")),
                           seq_budget={} if (a.epochs, a.steps) != (None, None) else SEQ_BUDGET)
