@@ -181,20 +181,20 @@ TUNE_GRID = (FlickerConfig(0.5, 3),) + tuple(FlickerConfig(t, n, True) for n in 
 
 #: One setting for every task (`--no-flicker-per-task`): the best of TUNE_GRID on the validation
 #: split of full-seed0 (`eval_offline --data data/full-seed0 --tune-filter`;
-#: results/offline/full-seed0/filter_tuning.md): mean score 0.139 against 0.363 raw (0.147
-#: for the best setting without a first-action gate, thr 0.95).
-TUNED_FILTER = FlickerConfig(threshold=0.9, min_len=1, feed_decoder=True, start_threshold=0.95)
+#: results/offline/full-seed0/filter_tuning.md), tuned on the shipped own-history models: mean
+#: score 0.109 against 0.353 raw (0.111 with the first switch gated at 0.95).
+TUNED_FILTER = FlickerConfig(threshold=0.9, min_len=1, feed_decoder=True)
 
 #: The `+filter` rows' settings per task (the default): each task's best of TUNE_GRID on the
-#: same validation runs (filter_tuning.md, "best per task"; mean 0.092). The robot runs one
+#: same validation runs (filter_tuning.md, "best per task"; mean 0.099). The robot runs one
 #: task at a time, so a per-task setting is a fair choice; a task's first action is a coin flip
 #: in some tasks (ABCD: the start gate) and not in others (C: no gate needed).
 TUNED_FILTERS: Mapping[str, FlickerConfig] = MappingProxyType({
     "ABCDEF": FlickerConfig(0.9, 1, True),
-    "ABCD": FlickerConfig(0.5, 1, True, start_threshold=0.98),
-    "ABC": FlickerConfig(0.9, 1, True),
+    "ABCD": FlickerConfig(0.8, 1, True, start_threshold=0.95),
+    "ABC": FlickerConfig(0.98, 1, True),
     "C": FlickerConfig(0.5, 1, True),
-    "BLOCKS": FlickerConfig(0.8, 1, True),
+    "BLOCKS": FlickerConfig(0.9, 1, True),
 })
 
 
