@@ -181,6 +181,11 @@ def test_train_all_then_offline_eval_end_to_end(tmp_path):
     assert all(v > 0 for c in est["models"].values() for v in c.values())
     assert set(est["stages"]) == {"cnn_manip", "embed_manip", "sequence_models"}
     assert est["total_cpu_s"] == pytest.approx(sum(est["stages"].values()))
+    assert not any("own" in c for c in est["models"].values())
+    # Own history adds the refresh streams of every decoder model, and only those.
+    own = train.estimate_cost(ds, tmp_path / "models", replace(
+        cfg, seq=replace(cfg.seq, own_history=0.5, own_from=1)), tmp_path / "cache", probe=1)
+    assert all(c["own"] > 0 for c in own["models"].values())
     assert set(meta["cpu_s"]) == {"fit_cpu_s", "val_cpu_s", "test_cpu_s", "total_cpu_s"}
     # Filter tuning reads the validation split only and picks the best mean score.
     grid = (FlickerConfig(0.5, 3), FlickerConfig(0.9, 1, True))

@@ -626,10 +626,10 @@ def estimate_cost(dataset, out: Path, cfg: TrainConfig = TrainConfig(), cache: P
     probes: dict = {}
     ref_task, ref_eps = next(iter(_SPLIT_EPS.items()))
     for job in plan_jobs(cfg):
-        group, kind, w, seed, tasks, _ = job
-        fcfg = cfg.fit_for(kind, w)
+        group, kind, w, seed, tasks, next_action = job
+        fcfg = cfg.fit_for(kind, w, next_action)
         eps = {sp: [e for t in tasks for e in _SPLIT_EPS.get(t, {}).get(sp, [])]
-               for sp in ("val", "test")}
+               for sp in ("train", "val", "test")}
         n_win = sum((len(e.labels) - 1 + fcfg.window_stride - 1) // fcfg.window_stride
                     for t in tasks for e in _SPLIT_EPS.get(t, {}).get("train", []))
         n_tasks = len(MANIP_TASKS) if group == MULTI else 0
@@ -645,6 +645,10 @@ def estimate_cost(dataset, out: Path, cfg: TrainConfig = TrainConfig(), cache: P
                 "val": passes * max(len(e.labels) for e in val) * stream(val),
                 "test": sum(max(len(e.labels) for e in es) * stream(es) for t in tasks
                             if (es := [e for e in eps["test"] if e.task == t]))}
+        if fcfg.own_history > 0 and p["uses_symbols"]:     # fit_sequence's own-history refreshes
+            own = eps["train"][:fcfg.own_episodes or len(eps["train"])]
+            cost["own"] = (max(0, fcfg.epochs - fcfg.own_from + 1)
+                           * max(len(e.labels) for e in own) * stream(own))
         res["models"][f"{group}/{_job_name(job, cfg)}"] = cost
     res["stages"]["sequence_models"] = sum(sum(c.values()) for c in res["models"].values())
     res["total_cpu_s"] = sum(res["stages"].values())
@@ -681,6 +685,7 @@ def _probe_sequence(kind: str, w: int, n_tasks: int, ref_eps: dict, table_n: int
         cost[b] = sum(_cpu(sp.step, e) for _ in range(30)) / 30
     out["stream_b"] = (cost[64] - cost[16]) / 48
     out["stream_a"] = cost[16] - 16 * out["stream_b"]
+    out["uses_symbols"] = bool(getattr(model, "uses_symbols", False))
     return out
 
 
