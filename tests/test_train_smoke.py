@@ -118,6 +118,16 @@ def test_budgets_and_job_plan():
         train.TrainConfig(seq_budget={"tcn_sl30": (0, 27)})
 
 
+def test_validation_subset_spreads_over_tasks():
+    # A multi-task model's validation episodes come task by task (C, ABC, ABCD, ABCDEF x 20).
+    eps = [t for t in ("C", "ABC", "ABCD", "ABCDEF") for _ in range(20)]
+    sub = train.val_subset(eps)
+    assert len(sub) == train.VAL_EPISODES and sub[0] == "C" and sub[-1] == "ABCDEF"
+    assert {t: sub.count(t) for t in dict.fromkeys(eps)} == {"C": 16, "ABC": 16, "ABCD": 16,
+                                                              "ABCDEF": 16}
+    assert train.val_subset(eps[:20]) == eps[:20]      # a one-task model keeps all of them
+
+
 def test_fit_config_validation():
     with pytest.raises(ValueError, match="epochs"):
         train.FitConfig(epochs=0)

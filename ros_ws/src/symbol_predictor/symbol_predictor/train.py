@@ -265,11 +265,23 @@ def stream_metrics(model, episodes: list[Episode], table, task_index=None, flick
                             [table.decode(e.labels[1:]) for e in episodes])
 
 
+VAL_EPISODES = 64      # streaming validation is serial in time: a bounded subset
+
+
+def val_subset(eps: list, n: int = VAL_EPISODES) -> list:
+    """At most ``n`` of ``eps``, evenly spread (all of them when there are no more than n).
+    Why spread: a multi-task model's episodes come task by task, and the first 64 of its 80
+    held only 4 of ABCDEF's 20, so its checkpoint was chosen almost blind to that task."""
+    if len(eps) <= n:
+        return list(eps)
+    return [eps[i] for i in np.linspace(0, len(eps) - 1, n).round().astype(int)]
+
+
 def fit_sequence(model, train_eps: list[Episode], val_eps: list[Episode], cfg: FitConfig,
                  table, task_index=None, desc: str = "seq") -> dict:
     mc = model.cfg
     win = Windows(train_eps, mc.window, cfg.window_stride, task_index)
-    val_sub = val_eps[:64]      # streaming validation is serial in time: keep it bounded
+    val_sub = val_subset(val_eps)
 
     def loss_fn(rows, gen):
         x, sym, tgt, task = win.batch(rows, mc.bos, cfg.sym_noise, cfg.sym_lag, mc.n_symbols, gen,
@@ -638,7 +650,7 @@ def estimate_cost(dataset, out: Path, cfg: TrainConfig = TrainConfig(), cache: P
                 kind, w, n_tasks, ref_eps, len(symbol_table_for(ref_task)), fcfg, probe, cfg.seq_model)
         p = probes[(kind, w, n_tasks)]
         steps = min(-(-n_win // fcfg.batch), fcfg.max_steps_per_epoch or n_win)
-        val = eps["val"][:64]
+        val = val_subset(eps["val"])
         stream = lambda es: p["stream_a"] + p["stream_b"] * len(es)  # noqa: E731
         passes = fcfg.epochs - min(fcfg.epochs // 2 + 1, fcfg.epochs) + 1
         cost = {"fit": fcfg.epochs * steps * p["step"],
