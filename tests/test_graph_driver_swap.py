@@ -21,6 +21,7 @@ DRIVER = textwrap.dedent('''
     import json, signal, sys, time
     import numpy as np
     import rclpy
+    from rclpy.executors import ExternalShutdownException
     from rclpy.qos import QoSProfile, ReliabilityPolicy, DurabilityPolicy, HistoryPolicy
     from sensor_msgs.msg import Image, CameraInfo, JointState
     from std_msgs.msg import Float64
@@ -100,7 +101,10 @@ DRIVER = textwrap.dedent('''
     print("driver ready", flush=True)
     try:
         rclpy.spin(node)
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, ExternalShutdownException):
+        # SIGINT surfaces as either, depending on where it finds the main thread: rclpy's
+        # handler shuts the context down (spin raises ExternalShutdownException) and chains
+        # to Python's, which raises KeyboardInterrupt (seen in a session-8 CI run).
         pass
     with open(out, "w") as f:
         json.dump(got, f)
