@@ -643,7 +643,7 @@ def estimate_cost(dataset, out: Path, cfg: TrainConfig = TrainConfig(), cache: P
         eps = {sp: [e for t in tasks for e in _SPLIT_EPS.get(t, {}).get(sp, [])]
                for sp in ("train", "val", "test")}
         n_win = sum((len(e.labels) - 1 + fcfg.window_stride - 1) // fcfg.window_stride
-                    for t in tasks for e in _SPLIT_EPS.get(t, {}).get("train", []))
+                    for e in eps["train"])
         n_tasks = len(MANIP_TASKS) if group == MULTI else 0
         if (kind, w, n_tasks) not in probes:
             probes[(kind, w, n_tasks)] = _probe_sequence(
