@@ -11,3 +11,5 @@ action_queue:
     max_retries: 3          # ... at most 3 times per symbol since it last succeeded
     drop_done_pending: true # an action reported done drops its copies still pending
     home_after_failures: 2  # an action that failed twice is retried from home
+    requeue_standing: 6     # idle, nothing pending: the last symbol pushed, predicted 6 times
+                            # in a row (3 s), is queued again

@@ -8,10 +8,11 @@ symbol_predictor:
     flicker_start_threshold: -1.0     # < 0: the same as flicker_threshold
     threads: 1
     # Closed-loop masking rules (symbol_predictor/masking.py; each one an ablation row,
-    # docs/evaluation.md). run_episode adds mask_all_done and idle_no_action_s for BLOCKS.
+    # docs/evaluation.md). run_episode adds mask_all_done for BLOCKS.
     mask_completed: true
     mask_through_approach: true
     approach_grammar: true
     approach_first: true
     mask_dead_approach: true
     no_done_after_recovery: true
+    idle_no_action_s: 2.0   # `_` masked after 2 s sim at rest with work left (0: off)

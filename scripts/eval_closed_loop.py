@@ -145,12 +145,17 @@ def build_rows(cfg: EvalConfig, suites, models: Path, scenarios: Path,
         "done_after_recovery": {"args": ("-p", "symbol_predictor.no_done_after_recovery:=false")},
         "queue_keep_done": {"args": ("-p", "action_queue.drop_done_pending:=false")},
         "queue_retry_in_place": {"args": ("-p", "action_queue.home_after_failures:=0")},
+        # session 9: the idle robot with work left
+        "idle_no_action_off": {"args": ("-p", "symbol_predictor.idle_no_action_s:=0.0")},
+        "queue_no_requeue": {"args": ("-p", "action_queue.requeue_standing:=0")},
         "rules_s3": {"args": ("-p", "symbol_predictor.approach_grammar:=false",
                               "-p", "symbol_predictor.approach_first:=false",
                               "-p", "symbol_predictor.mask_dead_approach:=false",
                               "-p", "symbol_predictor.no_done_after_recovery:=false",
+                              "-p", "symbol_predictor.idle_no_action_s:=0.0",
                               "-p", "action_queue.drop_done_pending:=false",
-                              "-p", "action_queue.home_after_failures:=0")},
+                              "-p", "action_queue.home_after_failures:=0",
+                              "-p", "action_queue.requeue_standing:=0")},
     }
     # Perception reports the manipulation objects unless told otherwise (its config); the block
     # primitives target the blocks ("no recent pose of 'block_yellow'").
@@ -165,7 +170,7 @@ def build_rows(cfg: EvalConfig, suites, models: Path, scenarios: Path,
                              models / t / f"{v['predictor']}.pt", args=v.get("args", ()))
                          for t in cfg.tasks]
             # BLOCKS with only the last completed block masked (run_episode masks every one)
-            # ... and with `_` allowed at rest (run_episode masks it after 2 s there)
+            # ... and with `_` allowed at rest (masked after 2 s by default)
             rows += [row("ablation", name, "BLOCKS", models / "BLOCKS" / f"{cfg.blocks_model}.pt",
                          args=("-p", f"perception.objects:={blocks}", "-p", f"symbol_predictor.{p}"))
                      for name, p in (("blocks_mask_last", "mask_all_done:=false"),

@@ -86,11 +86,6 @@ def parse(argv=None):
     if a.task == "BLOCKS" and not any(x.startswith("symbol_predictor.mask_all_done:=")
                                       for x in a.param):
         a.param.append("symbol_predictor.mask_all_done:=true")
-    # ... and after 2 s sim at rest `_` (no action) is masked: the model said `_` for good
-    # beside unstacked blocks (scene 1002, docs/evaluation.md); the table has no `#`.
-    if a.task == "BLOCKS" and not any(x.startswith("symbol_predictor.idle_no_action_s:=")
-                                      for x in a.param):
-        a.param.append("symbol_predictor.idle_no_action_s:=2.0")
     need = [a.embedding, a.predictor] + ([f"{a.models}/primitives"] if a.primitives == "learned"
                                          else [])
     missing = [p for p in need if not Path(p).exists()]

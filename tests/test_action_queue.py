@@ -146,3 +146,40 @@ def test_blocks_green_is_not_an_approach():
     q = ActionQueue(QueueConfig(max_length=1), BLOCK_TABLE)
     assert q.primitive_failed("G") and q.pending == ()          # first failure: in place
     assert q.primitive_failed("G") and q.pending == ("#",)      # second: home, as any action
+
+
+def test_an_idle_controller_gets_the_standing_prediction_again():
+    # forced-J suite (session 8): H ran, the forced J ran, the model still said H, and the
+    # paper's rule (queue a change only) left the robot idle for the rest of the episode
+    q = ActionQueue(QueueConfig(max_length=1, requeue_standing=3))
+    assert q.offer("H") and q.pop() == "H"
+    q.controller_idle(False)                       # H runs
+    q.force("J")
+    assert feed(q, "HHHH") == [True, False, False, False]   # H differs from the forced J
+    q.primitive_done("H")                          # ... and is dropped as H ends
+    assert q.pop() == "J" and q.pending == ()
+    assert feed(q, "HHHH") == [False] * 4          # J runs: standing predictions wait
+    q.controller_idle(True)                        # J done, nothing pending, H still predicted
+    assert feed(q, "HHH") == [False, False, True] and q.pending == ("H",) and q.requeued == 1
+    assert feed(q, "HHH") == [False] * 3           # something pending: no more copies
+    assert q.pop() == "H" and feed(q, "HHH") == [False, False, True] and q.requeued == 2
+    q.pop()
+    q.controller_idle(False)                       # a primitive starting resets the count
+    q.controller_idle(True)
+    assert feed(q, "HH") == [False, False]
+
+
+def test_the_standing_prediction_rule_spares_home_and_given_up_symbols():
+    q = ActionQueue(QueueConfig(max_length=1, requeue_standing=2, max_retries=0))
+    q.controller_idle(True)
+    assert q.offer("#") and q.pop() == "#"
+    assert feed(q, "####") == [False] * 4          # an arm that is home stays there
+    assert q.offer("D") and q.pop() == "D"
+    assert not q.primitive_failed("D") and q.gave_up == ["D"]
+    assert feed(q, "DDDD") == [False] * 4          # the retry cap holds
+    off = ActionQueue(QueueConfig(requeue_standing=0))
+    off.controller_idle(True)
+    assert off.offer("H") and off.pop() == "H" and feed(off, "H" * 20) == [False] * 20
+    with pytest.raises(ValueError, match="requeue_standing"):
+        QueueConfig(requeue_standing=-1)
+

@@ -35,7 +35,7 @@ def test_rows_of_each_suite(tmp_path):
         by.setdefault(r.suite, []).append(r)
     assert [(r.name, r.task, r.limit) for r in by["main"]] == [("seq2seq_sl20", "C", 30.0),
                                                                ("seq2seq_sl20", "ABC", 60.0)]
-    assert len(by["ablation"]) == 18 * 2 + 2 and len(by["multi"]) == 2 and len(by["wrong"]) == 2
+    assert len(by["ablation"]) == 20 * 2 + 2 and len(by["multi"]) == 2 and len(by["wrong"]) == 2
     strict = next(r for r in by["ablation"] if r.name == "queue_no_retry")
     assert strict.args == ("-p", "action_queue.retry_failed:=false")
     unmasked = next(r for r in by["ablation"] if r.name == "no_completed_mask")
@@ -45,8 +45,13 @@ def test_rows_of_each_suite(tmp_path):
                         "-p", "symbol_predictor.approach_first:=false",
                         "-p", "symbol_predictor.mask_dead_approach:=false",
                         "-p", "symbol_predictor.no_done_after_recovery:=false",
+                        "-p", "symbol_predictor.idle_no_action_s:=0.0",
                         "-p", "action_queue.drop_done_pending:=false",
-                        "-p", "action_queue.home_after_failures:=0")
+                        "-p", "action_queue.home_after_failures:=0",
+                        "-p", "action_queue.requeue_standing:=0")
+    for name, arg in (("idle_no_action_off", "symbol_predictor.idle_no_action_s:=0.0"),
+                      ("queue_no_requeue", "action_queue.requeue_standing:=0")):
+        assert next(r for r in by["ablation"] if r.name == name).args == ("-p", arg)
     idle = next(r for r in by["ablation"] if r.name == "blocks_idle_no_action_off")
     assert idle.task == "BLOCKS" and "symbol_predictor.idle_no_action_s:=0.0" in idle.args
     assert {r.name for r in by["perturb"]} == {p.stem for p in SCEN.glob("*.yaml")}

@@ -126,6 +126,26 @@ def test_idle_no_action_masks_no_action_at_rest_only():
     assert BL.index("_") not in m.mask(20.0) and BL.index("_") not in m.mask(30.0)  # ... `_` free
 
 
+def test_idle_no_action_stops_once_a_terminal_has_finished_the_task():
+    m = SymbolMasker(MaskConfig(), M)
+    no = M.index("_")
+    m.on_controller("E", "running")
+    m.on_controller("E", "done")
+    assert no not in m.mask(10.0) and no in m.mask(12.0)       # 2 s at rest, work left
+    m.on_controller("#", "running")
+    m.on_controller("#", "done")                               # a `#` the model chose: done
+    assert no not in m.mask(20.0) and no not in m.mask(40.0)
+    m.on_controller("G", "running")                            # a person undid something
+    m.on_controller("G", "done")
+    assert no not in m.mask(50.0) and no in m.mask(52.0)
+    # A `#` after a failure is a recovery, not the end: `_` stays masked at rest after it.
+    m.on_controller("D", "running")
+    m.on_controller("D", "failed_stalled")
+    m.on_controller("#", "running")
+    m.on_controller("#", "done")
+    assert no not in m.mask(60.0) and no in m.mask(62.5)
+
+
 def test_reset_forgets_the_episode():
     m = masker(BL, mask_all_done=True)
     run(m, [("Y", "done")])
@@ -137,7 +157,7 @@ def test_the_shipped_defaults():
     c = MaskConfig()
     assert (c.mask_completed, c.mask_through_approach, c.approach_grammar, c.approach_first,
             c.no_done_after_recovery, c.mask_all_done, c.idle_no_action_s,
-            c.mask_dead_approach) == (True, True, True, True, True, False, 0.0, True)
+            c.mask_dead_approach) == (True, True, True, True, True, False, 2.0, True)
 
 
 def test_unknown_symbol_and_bad_config_raise():

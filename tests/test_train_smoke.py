@@ -202,10 +202,19 @@ def test_train_all_then_offline_eval_end_to_end(tmp_path):
     tune = eval_offline.tune_filter(ds, tmp_path / "models", tmp_path / "cache", grid, window=4)
     assert {r["task"] for r in tune["rows"]} == {"C", "ABC"} and tune["split"] == "val"
     assert tune["best_mean_score"] == min(list(tune["mean_score"].values())[1:])
-    for task, best in tune["best_per_task"].items():
-        mine = [r["score"] for r in tune["rows"] if r["task"] == task and r["filter"]]
-        assert [r["score"] for r in tune["rows"] if r["filter"] == best and
-                r["task"] == task] == [min(mine)]
+    # The multi-task model is tuned on each of its tasks on its own (its confidence is not the
+    # one-task models'), and its rows stay out of the one-task models' choice.
+    assert {(r["model"], r["task"]) for r in tune["rows"]} == {
+        (m, t) for m in ("seq2seq", "multitask") for t in ("C", "ABC")}
+    for family, key in (("seq2seq", "best_per_task"), ("multitask", "best_per_task_multitask")):
+        for task, best in tune[key].items():
+            mine = [r["score"] for r in tune["rows"]
+                    if r["model"] == family and r["task"] == task and r["filter"]]
+            assert [r["score"] for r in tune["rows"] if r["filter"] == best and
+                    r["model"] == family and r["task"] == task] == [min(mine)]
+    assert tune["best_mean_score"] == pytest.approx(min(
+        np.mean([r["score"] for r in tune["rows"] if r["model"] == "seq2seq" and
+                 r["filter"] == asdict(g)]) for g in grid))
     assert tune["best_per_task_mean_score"] <= tune["best_mean_score"] + 1e-12
     fed = eval_offline.evaluate_all(ds, tmp_path / "models", grid[1], tmp_path / "cache")
     assert fed["flicker"]["feed_decoder"] is True
@@ -226,6 +235,20 @@ def test_train_all_then_offline_eval_end_to_end(tmp_path):
     assert filtered(per, "ABC") == filtered(runs[always], "ABC") != filtered(runs[never], "ABC")
     assert per["flicker"]["C"] == asdict(never)
     assert "C thr 1.0, min 1, feed" in eval_offline.render_markdown(per, "per task")
+    # The multi-task rows take their own settings; the one-task rows keep theirs.
+    mt = eval_offline.evaluate_all(ds, tmp_path / "models", {"C": never, "ABC": always},
+                                   tmp_path / "cache", flicker_multitask={"C": always,
+                                                                          "ABC": never})
+
+    def filtered_mt(r, task):
+        return {k: r["cells"][task]["multitask"]["filtered"][4][k]
+                for k in ("symbol_error", "edit_distance_raw", "structure_error")}
+    assert filtered(mt, "ABC") == filtered(per, "ABC")
+    assert filtered_mt(mt, "ABC") == filtered_mt(runs[never], "ABC") != \
+        filtered_mt(runs[always], "ABC")
+    assert mt["flicker_multitask"] == {"C": asdict(always), "ABC": asdict(never)}
+    assert "multi-task model: its own setting per task: ABC thr 1.0" in \
+        eval_offline.render_markdown(mt, "per task")
 
     # A data set of another seed was never trained on: every split of it is scored.
     assert eval_offline.splits_for(ds, tmp_path / "models", "auto") == ("test",)

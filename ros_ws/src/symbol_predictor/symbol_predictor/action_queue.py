@@ -52,6 +52,15 @@ ball already in the cup, failed, and the episode ended in ``#`` (session-3 Table
 predictor's ``mask_completed`` keeps it from being predicted again until another action starts;
 a person undoing it later (ball knocked out) gets it predicted, and queued, afresh.
 
+``requeue_standing``: a controller idle with nothing pending does not wait for the prediction
+to change. When the same symbol has been predicted this many times in a row (at 2 Hz) while
+the controller was idle and nothing was pending, and it is the symbol pushed last, it is queued
+again: the scene still asks for it and nothing runs. After a forced wrong ``J`` had run, the
+model kept predicting ``H``, pushed (and run) before ``J``, and the robot idled for the rest of
+the episode (forced-``J`` suite, session 8: 7 of 20 episodes). ``#`` and ``_`` are not
+queued again this way (an arm that is home stays there), nor a symbol the queue gave up on
+(``max_retries``).
+
 ``_`` (no action) is never queued: it resets nothing and asks the controller for nothing, but it
 does count as a change, so ``H _ H`` pushes ``H`` twice (the scene asked for it again).
 """
@@ -75,6 +84,8 @@ class QueueConfig:
     max_retries: int = 3       # failures of one symbol (since it succeeded) that are retried
     drop_done_pending: bool = True  # an action reported done drops its pending copies
     home_after_failures: int = 2    # an action failed this often is retried from home (0: never)
+    requeue_standing: int = 6  # predictions in a row of the last symbol pushed, controller idle
+    #                            and nothing pending, that queue it again (0: never)
 
     def __post_init__(self) -> None:
         if self.rule not in RULES:
@@ -88,6 +99,9 @@ class QueueConfig:
                              f"{self.home_after_failures}")
         if self.max_retries < 0:
             raise ValueError(f"QueueConfig.max_retries must be >= 0, got {self.max_retries}")
+        if self.requeue_standing < 0:
+            raise ValueError(f"QueueConfig.requeue_standing must be >= 0, got "
+                             f"{self.requeue_standing}")
 
 
 @dataclass
@@ -107,6 +121,9 @@ class ActionQueue:
         self.recoveries = 0
         self.gave_up: list[str] = []           # symbols no longer retried
         self._fails: dict[str | None, int] = {}   # failures per symbol since its last success
+        self._idle = False                     # the controller runs nothing (controller_idle)
+        self._standing = 0                     # offers of the last pushed symbol while idle
+        self.requeued = 0
 
     def offer(self, symbol: str) -> bool:
         """Offer one prediction; returns True when it was queued. Unknown symbols raise."""
@@ -116,6 +133,11 @@ class ActionQueue:
         else:
             self._candidate, self._repeats = symbol, 1
         needed = self.config.min_repeats if self.config.rule == "debounce" else 1
+        if symbol != self._last_pushed:
+            self._standing = 0
+        elif self._stands(symbol):
+            self._last_pushed = None
+            self.requeued += 1
         if self._repeats < needed or symbol == self._last_pushed:
             return False
         self._last_pushed = symbol
@@ -127,6 +149,27 @@ class ActionQueue:
         self._queue.append(symbol)
         self.pushed.append(symbol)
         return True
+
+    def _stands(self, symbol: str) -> bool:
+        """Counts ``symbol`` (the last pushed) offered while nothing runs or waits; True once
+        it has stood ``requeue_standing`` times in a row (then the count starts again)."""
+        n = self.config.requeue_standing
+        if not n or not self._idle or len(self) or symbol in (NO_ACTION, TERMINAL) or \
+                symbol in self.gave_up:
+            self._standing = 0
+            return False
+        self._standing += 1
+        if self._standing < n:
+            return False
+        self._standing = 0
+        return True
+
+    def controller_idle(self, idle: bool) -> None:
+        """The controller's latest report: ``idle`` when no primitive runs (done, failed or
+        not started). A primitive starting resets ``requeue_standing``'s count."""
+        if not idle:
+            self._standing = 0
+        self._idle = idle
 
     def force(self, symbol: str) -> None:
         """Queue a symbol regardless of the rule (used to inject a wrong action in evaluation).
@@ -181,7 +224,7 @@ class ActionQueue:
         self._queue.clear()
         self._forced.clear()
         self._last_pushed = self._candidate = None
-        self._repeats = 0
+        self._repeats = self._standing = 0
 
     @property
     def pending(self) -> tuple[str, ...]:

@@ -67,8 +67,12 @@ class ActionQueueNode(Node):
             return
         self.diag.input(msg.stamp)
         self.last_prediction, self.last_stamp_ns = symbol, stamp_to_ns(msg.stamp)
+        again = self.queue.requeued
         if self.queue.offer(symbol):
-            self.get_logger().info(f"queued {symbol}; pending {''.join(self.queue.pending)}")
+            again = " again (standing prediction, controller idle)" \
+                if self.queue.requeued > again else ""
+            self.get_logger().info(f"queued {symbol}{again}; pending "
+                                   f"{''.join(self.queue.pending)}")
         self.publish_state()
         self.diag.latency_from(msg.stamp)
         self.diag.tick()
@@ -86,6 +90,7 @@ class ActionQueueNode(Node):
         except MessageError as e:
             self.log.warn("controller_state", f"dropped {e}")
             return
+        self.queue.controller_idle(st.status != "running")
         key = (st.symbol, st.executed)
         # The state repeats at 20 Hz: act once per action that ended.
         if st.status == "done" and key != self._done_key:
@@ -125,7 +130,7 @@ class ActionQueueNode(Node):
             "prediction_stamp_ns": self.last_stamp_ns, "pushed": self.queue.pushed[-50:],
             "popped": self.popped[-50:], "dropped": self.queue.dropped,
             "retries": self.queue.retries, "recoveries": self.queue.recoveries,
-            "gave_up": self.queue.gave_up})))
+            "gave_up": self.queue.gave_up, "requeued": self.queue.requeued})))
         self.diag.set_value("pending", "".join(self.queue.pending) or "-")
 
 

@@ -113,12 +113,16 @@ def _timing(cnn, seq_model, frames: np.ndarray) -> dict:
 
 
 def evaluate_all(dataset, models: Path, flicker: FlickerConfig | Mapping[str, FlickerConfig],
-                 cache: Path | None, splits: tuple[str, ...] = ("test",)) -> dict:
+                 cache: Path | None, splits: tuple[str, ...] = ("test",),
+                 flicker_multitask: FlickerConfig | Mapping[str, FlickerConfig] | None = None
+                 ) -> dict:
     """``flicker``: the `+filter` rows' setting, one for all tasks or one per task (a task
-    missing from the mapping gets TUNED_FILTER). ``splits``: which splits of ``dataset`` are
+    missing from the mapping gets TUNED_FILTER); ``flicker_multitask``: the same for the
+    multi-task model's rows (None: ``flicker``). ``splits``: which splits of ``dataset`` are
     scored (all of them for a data set the models never saw, see ``splits_for``)."""
-    def filter_for(task: str) -> FlickerConfig:
-        return flicker.get(task, TUNED_FILTER) if isinstance(flicker, Mapping) else flicker
+    def filter_for(task: str, family: str = "seq2seq") -> FlickerConfig:
+        f = flicker_multitask if family == "multitask" and flicker_multitask else flicker
+        return f.get(task, TUNED_FILTER) if isinstance(f, Mapping) else f
 
     models = Path(models)
     files = _model_files(models)
@@ -151,7 +155,7 @@ def evaluate_all(dataset, models: Path, flicker: FlickerConfig | Mapping[str, Fl
             if not eps:
                 continue
             table = symbol_table_for(task)
-            for filt, fc in (("raw", None), ("filtered", filter_for(task))):
+            for filt, fc in (("raw", None), ("filtered", filter_for(task, family))):
                 m = stream_metrics(model, eps, table, task_index, fc)
                 if seed is None:
                     res["cells"].setdefault(task, {}).setdefault(family, {}).setdefault(
@@ -167,6 +171,9 @@ def evaluate_all(dataset, models: Path, flicker: FlickerConfig | Mapping[str, Fl
                                 timing_ref.load_rgb()[:30])
     res["flicker"] = ({t: asdict(filter_for(t)) for t in test_eps}
                       if isinstance(flicker, Mapping) else asdict(flicker))
+    if flicker_multitask:
+        res["flicker_multitask"] = {t: asdict(filter_for(t, "multitask")) for t in test_eps
+                                    if t in MANIP_TASKS}
     res["test_episodes"] = {t: len(e) for t, e in test_eps.items()}
     res["splits"] = list(splits)
     return res
@@ -198,6 +205,18 @@ TUNED_FILTERS: Mapping[str, FlickerConfig] = MappingProxyType({
 })
 
 
+#: The multi-task model's `+filter` rows (the default): its own best of TUNE_GRID per task on
+#: the validation runs (filter_tuning.md, "best per task, multi-task model"; mean 0.091
+#: against 0.400 raw). The one-task models' settings do not suit it: on ABCDEF thr 0.9 scores
+#: 0.715 on validation (0.8: 0.134), and gave +filter structure 50 % on full-seed0 test.
+TUNED_FILTERS_MULTITASK: Mapping[str, FlickerConfig] = MappingProxyType({
+    "ABCDEF": FlickerConfig(0.8, 1, True),
+    "ABCD": FlickerConfig(0.5, 1, True, start_threshold=0.95),
+    "ABC": FlickerConfig(0.95, 1, True),
+    "C": FlickerConfig(0.5, 1, True),
+})
+
+
 def filter_name(f: dict | None) -> str:
     """asdict(FlickerConfig) -> 'thr 0.9, min 1, feed, start 0.98'; None -> 'raw'."""
     if f is None:
@@ -210,10 +229,13 @@ def filter_name(f: dict | None) -> str:
 def tune_filter(dataset, models: Path, cache: Path | None, grid=TUNE_GRID,
                 window: int = HEADLINE[1]) -> dict:
     """Score each flicker-filter setting on the VALIDATION split with the shipped model of every
-    task (seq2seq, SL ``window``); the best is the one with the lowest mean over tasks of symbol error +
-    structure error + edit distance. The test split is never read."""
+    task (seq2seq, SL ``window``), and with the multi-task model (MULTI, same SL) on each of its
+    tasks when it exists; the best is the one with the lowest mean over tasks of symbol error +
+    structure error + edit distance (``best``, ``best_per_task``: the seq2seq models;
+    ``best_per_task_multitask``: the multi-task model's own per-task choice, since its
+    confidence differs from the one-task models'). The test split is never read."""
     models = Path(models)
-    rows, cnns = [], {}
+    rows, cnns, val = [], {}, {}
     for task in TABLE_TASKS:
         path = models / task / f"seq2seq_sl{window}.pt"
         if not path.is_file():
@@ -221,28 +243,50 @@ def tune_filter(dataset, models: Path, cache: Path | None, grid=TUNE_GRID,
         dom = domain_of(task)
         if dom not in cnns:
             cnns[dom] = load_checkpoint(models / f"embedding_{dom}.pt", "embedding")[0]
-        eps = embed_episodes(cnns[dom], episodes_of(dataset, "val", [task]), DOMAINS[dom], cache,
-                             f"embed {task}/val")
-        model, _ = load_checkpoint(path, "seq2seq")
-        for fc in (None,) + tuple(grid):
-            m = stream_metrics(model, eps, symbol_table_for(task), None, fc)
-            rows.append({"task": task, "filter": None if fc is None else asdict(fc),
-                         **{k: m[k] for k in PAPER_METRICS},
-                         "score": sum(m[k] for k in PAPER_METRICS)})
+        val[task] = embed_episodes(cnns[dom], episodes_of(dataset, "val", [task]), DOMAINS[dom],
+                                   cache, f"embed {task}/val")
+        rows += _tune_rows(load_checkpoint(path, "seq2seq")[0], "seq2seq", {task: val[task]},
+                           None, grid)
     if not rows:
         raise FileNotFoundError(f"no {models}/<TASK>/seq2seq_sl{window}.pt to tune on")
+    multi = models / MULTI / f"seq2seq_sl{window}.pt"
+    if multi.is_file():
+        model, meta = load_checkpoint(multi, "seq2seq")
+        rows += _tune_rows(model, "multitask", {t: val[t] for t in meta.get("tasks", [])
+                                                if t in val}, meta.get("task_index"), grid)
     keys = [None] + [asdict(fc) for fc in grid]
-    mean = [float(np.mean([r["score"] for r in rows if r["filter"] == k])) for k in keys]
+    own = [r for r in rows if r["model"] == "seq2seq"]
+    mean = [float(np.mean([r["score"] for r in own if r["filter"] == k])) for k in keys]
     best = int(np.argmin(mean[1:])) + 1
-    per_task = {}
-    for task in dict.fromkeys(r["task"] for r in rows):
-        mine = [r for r in rows if r["task"] == task and r["filter"] is not None]
-        per_task[task] = min(mine, key=lambda r: r["score"])     # first of equal scores
-    return {"rows": rows, "mean_score": dict(zip(map(json.dumps, keys), mean)),
-            "best": keys[best], "best_mean_score": mean[best], "raw_mean_score": mean[0],
-            "best_per_task": {t: r["filter"] for t, r in per_task.items()},
-            "best_per_task_mean_score": float(np.mean([r["score"] for r in per_task.values()])),
-            "split": "val"}
+    out = {"rows": rows, "mean_score": dict(zip(map(json.dumps, keys), mean)),
+           "best": keys[best], "best_mean_score": mean[best], "raw_mean_score": mean[0],
+           "split": "val"}
+    for family, suffix in (("seq2seq", ""), ("multitask", "_multitask")):
+        per_task = {}
+        for task in dict.fromkeys(r["task"] for r in rows if r["model"] == family):
+            mine = [r for r in rows if r["model"] == family and r["task"] == task and
+                    r["filter"] is not None]
+            per_task[task] = min(mine, key=lambda r: r["score"])     # first of equal scores
+        if per_task:
+            out[f"best_per_task{suffix}"] = {t: r["filter"] for t, r in per_task.items()}
+            out[f"best_per_task{suffix}_mean_score"] = float(np.mean(
+                [r["score"] for r in per_task.values()]))
+            out[f"raw_per_task{suffix}_mean_score"] = float(np.mean(
+                [r["score"] for r in rows if r["model"] == family and r["filter"] is None]))
+    return out
+
+
+def _tune_rows(model, family: str, eps_by_task: dict, task_index, grid) -> list[dict]:
+    """One row per (task, setting) of ``grid`` (and raw) for one model on validation episodes."""
+    rows = []
+    for task, eps in eps_by_task.items():
+        for fc in (None,) + tuple(grid):
+            m = stream_metrics(model, eps, symbol_table_for(task), task_index, fc)
+            rows.append({"model": family, "task": task,
+                         "filter": None if fc is None else asdict(fc),
+                         **{k: m[k] for k in PAPER_METRICS},
+                         "score": sum(m[k] for k in PAPER_METRICS)})
+    return rows
 
 
 def embedding_errors(dataset, models: Path, cache: Path | None, splits: tuple[str, ...]
@@ -400,6 +444,13 @@ def render_markdown(res: dict, title: str) -> str:
                                                    "(filter_tuning.md)" if tuned else "") + ": "
               + "; ".join(f"{t} {filter_name(f[t])}" for t in sorted(
                   f, key=lambda t: TABLE_TASKS.index(t) if t in TABLE_TASKS else 99)), ""]
+    fm = res.get("flicker_multitask")
+    if fm:
+        tuned = all(FlickerConfig(**v) == TUNED_FILTERS_MULTITASK.get(t) for t, v in fm.items())
+        L[-1:-1] = ["- `+filter` of the multi-task model: its own setting per task" + (
+            ", chosen on the validation split (filter_tuning.md)" if tuned else "") + ": " +
+            "; ".join(f"{t} {filter_name(fm[t])}" for t in sorted(
+                fm, key=lambda t: TABLE_TASKS.index(t) if t in TABLE_TASKS else 99))]
     head = ("| Method | Task | " + " | ".join(f"{m} SL{sl}" for m in ("Symbol", "Structure", "Edit")
                                             for sl in (10, 20, 30)) + " |")
     L += [head, "|" + "---|" * 11]
@@ -488,26 +539,38 @@ def headline(res: dict) -> dict:
 
 
 def _print_tuning(tune: dict, out: Path) -> int:
-    L = ["# Flicker-filter tuning on the validation split (seq2seq SL20, shipped models)", "",
+    L = ["# Flicker-filter tuning on the validation split (SL20, shipped models)", "",
          "Score = symbol error + structure error + edit distance (fractions); per task, then "
-         "the mean. `feed`: the decoder reads the emitted symbol.", "",
-         "| filter | " + " | ".join(TABLE_TASKS) + " | mean |", "|" + "---|" * 7]
-    for key, mean in tune["mean_score"].items():
-        per = {r["task"]: r["score"] for r in tune["rows"] if json.dumps(r["filter"]) == key}
-        L.append(f"| {filter_name(json.loads(key))} | " + " | ".join(
-            f"{per[t]:.3f}" if t in per else "-" for t in TABLE_TASKS) + f" | {mean:.3f} |")
-    L += ["", f"Best: {tune['best']} (mean {tune['best_mean_score']:.3f}; raw "
-          f"{tune['raw_mean_score']:.3f})", "",
-          f"Best per task (mean {tune['best_per_task_mean_score']:.3f}): " + "; ".join(
-              f"{t} {filter_name(f)}" for t, f in tune["best_per_task"].items()), ""]
+         "the mean. `feed`: the decoder reads the emitted symbol.", ""]
+    for family, title in (("seq2seq", "Seq2seq, one model per task"),
+                          ("multitask", "Multi-task seq2seq (MULTI)")):
+        rows = [r for r in tune["rows"] if r.get("model", "seq2seq") == family]
+        if not rows:
+            continue
+        tasks = [t for t in TABLE_TASKS if any(r["task"] == t for r in rows)]
+        L += [f"## {title}", "", "| filter | " + " | ".join(tasks) + " | mean |",
+              "|" + "---|" * (len(tasks) + 2)]
+        for key in tune["mean_score"]:
+            per = {r["task"]: r["score"] for r in rows if json.dumps(r["filter"]) == key}
+            L.append(f"| {filter_name(json.loads(key))} | " + " | ".join(
+                f"{per[t]:.3f}" if t in per else "-" for t in tasks) +
+                f" | {np.mean(list(per.values())):.3f} |")
+        L.append("")
+    L += [f"Best for every seq2seq model: {tune['best']} (mean {tune['best_mean_score']:.3f}; "
+          f"raw {tune['raw_mean_score']:.3f})", ""]
+    for suffix, who in (("", "seq2seq"), ("_multitask", "multi-task model")):
+        if f"best_per_task{suffix}" in tune:
+            L += [f"Best per task, {who} (mean {tune[f'best_per_task{suffix}_mean_score']:.3f}; "
+                  f"raw {tune[f'raw_per_task{suffix}_mean_score']:.3f}): " + "; ".join(
+                      f"{t} {filter_name(f)}" for t, f in tune[f"best_per_task{suffix}"].items()),
+                  ""]
     out.mkdir(parents=True, exist_ok=True)
     (out / "filter_tuning.md").write_text("\n".join(L))
     save_json(out / "filter_tuning.json", tune)
     print("\n".join(L))
-    print(json.dumps({"best_filter": tune["best"], "best_mean_score": tune["best_mean_score"],
-                      "raw_mean_score": tune["raw_mean_score"],
-                      "best_per_task": tune["best_per_task"],
-                      "best_per_task_mean_score": tune["best_per_task_mean_score"]}))
+    print(json.dumps({"best_filter": tune["best"]} | {k: tune[k] for k in (
+        "best_mean_score", "raw_mean_score", "best_per_task", "best_per_task_mean_score",
+        "best_per_task_multitask", "best_per_task_multitask_mean_score") if k in tune}))
     return 0
 
 
@@ -576,7 +639,8 @@ def main(argv=None) -> int:
         res = evaluate_all(ds, Path(a.models), TUNED_FILTERS if per_task else
                            replace(TUNED_FILTER, **given),
                            Path(a.cache) if a.cache else None,
-                           splits_for(ds, Path(a.models), a.splits))
+                           splits_for(ds, Path(a.models), a.splits),
+                           TUNED_FILTERS_MULTITASK if per_task else None)
     except (ValueError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

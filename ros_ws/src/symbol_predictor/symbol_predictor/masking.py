@@ -58,10 +58,13 @@ class MaskConfig:
     # idled for the rest of the episode (both ABCDEF failures of the session-3 Table 2).
     no_done_after_recovery: bool = True
     # > 0: once the arm has been at rest (no primitive running) this many sim seconds, `_` (no
-    # action) is masked unless every other symbol is: a robot at rest with work left does not
-    # finish it by doing nothing. For BLOCKS (run_episode sets it), whose table has no `#` to
-    # say "done": the model predicted `_` for good after two blocks (scene 1002). 0: off.
-    idle_no_action_s: float = 0.0
+    # action) is masked unless every other symbol is, or a `#` that was no recovery has
+    # finished the task: a robot at rest with work left does not finish it by doing nothing.
+    # BLOCKS (session 4), whose table has no `#` to say "done": the model predicted `_` for
+    # good after two blocks (scene 1002). The manipulation tasks since session 9: after
+    # `GAHBHCGDD#IE` (D blocked by a shut door, home, door opened) the model said `_` to the
+    # arm resting at the door for the last 250 s (door-shut scene 1002, session 8). 0: off.
+    idle_no_action_s: float = 2.0
 
     def __post_init__(self) -> None:
         for f in ("mask_completed", "mask_all_done", "mask_through_approach",
@@ -113,6 +116,7 @@ class SymbolMasker:
         self._recovery_for = -1     # a recovery `#` ran for this failed symbol, not yet done
         self._busy = False          # a primitive runs
         self._rest_since: float | None = None  # sim s the arm came to rest (set by mask())
+        self._finished = False      # a `#` that was no recovery is done, nothing started since
 
     def on_published(self, symbol: str) -> None:
         """The predictor published ``symbol`` (what the queue hears). A symbol not in the
@@ -149,6 +153,10 @@ class SymbolMasker:
             self._failed = index
         if status == "done" and index == self._recovery_for:
             self._recovery_for = -1
+        if status == "done" and symbol == contract.TERMINAL:
+            self._finished = self._recovery_for < 0
+        elif running and symbol != contract.TERMINAL:
+            self._finished = False
         if running != self._busy:
             self._busy, self._rest_since = running, None
 
@@ -172,7 +180,7 @@ class SymbolMasker:
             masked.add(self._terminal)
         if not self._busy and self._rest_since is None:
             self._rest_since = t_s
-        if (c.idle_no_action_s and not self._busy
+        if (c.idle_no_action_s and not self._busy and not self._finished
                 and t_s - self._rest_since >= c.idle_no_action_s
                 and len(masked - {-1, self._no_action}) < len(self.table) - 1):
             masked.add(self._no_action)
