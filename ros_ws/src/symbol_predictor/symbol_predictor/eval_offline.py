@@ -28,6 +28,7 @@ from sil_common.contract import ALL_TASKS, MANIP_TASKS, symbol_table_for
 from . import metrics
 from .checkpoint import load_checkpoint
 from .data import DOMAINS, domain_of, embed_episodes, episodes_of, frame_accuracy, save_json
+from .malloc import keep_freed_memory
 from .models import SEQ_KINDS
 from .postprocess import FlickerConfig
 from .streaming import StreamingPredictor
@@ -620,6 +621,7 @@ def main(argv=None) -> int:
                     help="comma-separated splits to score, or auto: the test split of the "
                          "training data set, every split of a data set the models never saw")
     a = ap.parse_args(argv)
+    keep_freed_memory()      # before the first big tensor: see malloc.py
     given = {k: v for k, v in (("threshold", a.flicker_threshold), ("min_len", a.flicker_min_len),
                                ("feed_decoder", a.flicker_feed),
                                ("start_threshold", a.flicker_start)) if v is not None}

@@ -28,6 +28,7 @@ from . import metrics
 from .checkpoint import load_checkpoint, save_checkpoint
 from .data import DOMAINS, Episode, Windows, domain_of, embed_episodes, episodes_of, \
     frame_accuracy, frame_samples, next_action_targets, save_json
+from .malloc import keep_freed_memory
 from .models import SEQ_KINDS, EmbeddingConfig, EmbeddingNet, build, resize_frames
 from .streaming import StreamingPredictor, predict_episodes
 
@@ -758,6 +759,7 @@ def main(argv=None) -> int:
     ap.add_argument("--jobs", type=int, default=1,
                     help="worker processes (CNNs of both domains, then sequence models)")
     a = ap.parse_args(argv)
+    keep_freed_memory()      # before the first big tensor: see malloc.py
     if a.jobs < 1:
         ap.error(f"--jobs must be >= 1, got {a.jobs}")
     # Forking after multi-threaded torch work can deadlock the workers: one thread with jobs.

@@ -1,0 +1,41 @@
+"""symbol_predictor.malloc: freed training-size blocks are reused instead of faulted in again."""
+import subprocess
+import sys
+
+import pytest
+
+# A few training steps of the paper's seq2seq model at its training batch (256 windows of SL
+# 20): prints the minor page faults they take.
+PROBE = """
+import resource, sys
+import torch
+if sys.argv[1] == "on":
+    from symbol_predictor.malloc import keep_freed_memory
+    assert keep_freed_memory()
+from symbol_predictor.models import build
+torch.manual_seed(0)
+torch.set_num_threads(1)
+m = build("seq2seq", window=20)
+opt = torch.optim.AdamW(m.parameters(), lr=1e-3)
+x, s = torch.randn(256, 20, 16), torch.randint(0, 12, (256, 20))
+f0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+for _ in range(16):
+    opt.zero_grad()
+    m(x, s).logsumexp(-1).mean().backward()
+    opt.step()
+print(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - f0)
+"""
+
+
+def faults(mode: str) -> int:
+    out = subprocess.run([sys.executable, "-c", PROBE, mode], capture_output=True, text=True,
+                         timeout=300, check=True)
+    return int(out.stdout.split()[-1])
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's mallopt")
+def test_training_steps_reuse_freed_blocks_instead_of_faulting_them_in():
+    off, on = faults("off"), faults("on")
+    # glibc's defaults map the step's large blocks afresh and trim them back every step (about
+    # 30 000 faults a step here); kept, only the first step's heap growth faults
+    assert on * 3 < off, (on, off)
