@@ -250,6 +250,14 @@ def test_train_all_then_offline_eval_end_to_end(tmp_path):
     assert "multi-task model: its own setting per task: ABC thr 1.0" in \
         eval_offline.render_markdown(mt, "per task")
 
+    # A folder holding only the multi-task model is scored too (its latency probe included).
+    only = tmp_path / "only_multi"
+    (only / "MULTI").mkdir(parents=True)
+    for f in ("embedding_manip.pt", "MULTI/seq2seq_sl4.pt"):
+        (only / f).write_bytes((tmp_path / "models" / f).read_bytes())
+    alone = eval_offline.evaluate_all(ds, only, FlickerConfig(), tmp_path / "cache")
+    assert set(alone["cells"]["ABC"]) == {"multitask"} and alone["timing"]["predict_ms_per_step"] > 0
+
     # A data set of another seed was never trained on: every split of it is scored.
     assert eval_offline.splits_for(ds, tmp_path / "models", "auto") == ("test",)
     fresh = SyntheticDataset(tasks=("C", "ABC"), per_task=4, run=(2, 4), seed=5)

@@ -102,7 +102,8 @@ def _timing(cnn, seq_model, frames: np.ndarray) -> dict:
     """Per-frame embedding and per-prediction-step latency at batch 1 (what the nodes run)."""
     emb_ms, n = _embed_ms(cnn, frames), 30
     with torch.no_grad():
-        sp = StreamingPredictor(seq_model)
+        # a goal-conditioned model (the only file of a MULTI-only folder) needs a task index
+        sp = StreamingPredictor(seq_model, 1, 0 if seq_model.cfg.n_tasks else None)
         e = np.zeros((1, seq_model.cfg.embed_dim), np.float32)
         for _ in range(3):
             sp.step(e)
