@@ -256,7 +256,8 @@ def test_train_all_then_offline_eval_end_to_end(tmp_path):
     for f in ("embedding_manip.pt", "MULTI/seq2seq_sl4.pt"):
         (only / f).write_bytes((tmp_path / "models" / f).read_bytes())
     alone = eval_offline.evaluate_all(ds, only, FlickerConfig(), tmp_path / "cache")
-    assert set(alone["cells"]["ABC"]) == {"multitask"} and alone["timing"]["predict_ms_per_step"] > 0
+    assert set(alone["cells"]["ABC"]) == {"multitask"}
+    assert alone["timing"]["predict_ms_per_step"] > 0
 
     # A data set of another seed was never trained on: every split of it is scored.
     assert eval_offline.splits_for(ds, tmp_path / "models", "auto") == ("test",)
