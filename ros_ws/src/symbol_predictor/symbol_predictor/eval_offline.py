@@ -418,6 +418,12 @@ def compare(res: dict, filt: str = "raw") -> dict:
     return out
 
 
+def _filters_text(per_task: dict) -> str:
+    """{task: asdict(FlickerConfig)} -> 'ABCDEF thr 0.9, min 1, feed; ...' in table order."""
+    return "; ".join(f"{t} {filter_name(per_task[t])}" for t in sorted(
+        per_task, key=lambda t: TABLE_TASKS.index(t) if t in TABLE_TASKS else 99))
+
+
 def render_markdown(res: dict, title: str) -> str:
     L = [f"# Table 1 on {title}", "",
          "Errors in % (lower is better), every frame of every test episode predicted by "
@@ -444,15 +450,13 @@ def render_markdown(res: dict, title: str) -> str:
               "frames, `feed`: the seq2seq decoder reads the filtered symbols, `start`: "
               "threshold of the first switch)" + (", each chosen on the validation split "
                                                    "(filter_tuning.md)" if tuned else "") + ": "
-              + "; ".join(f"{t} {filter_name(f[t])}" for t in sorted(
-                  f, key=lambda t: TABLE_TASKS.index(t) if t in TABLE_TASKS else 99)), ""]
+              + _filters_text(f), ""]
     fm = res.get("flicker_multitask")
     if fm:
         tuned = all(FlickerConfig(**v) == TUNED_FILTERS_MULTITASK.get(t) for t, v in fm.items())
         L[-1:-1] = ["- `+filter` of the multi-task model: its own setting per task" + (
             ", chosen on the validation split (filter_tuning.md)" if tuned else "") + ": " +
-            "; ".join(f"{t} {filter_name(fm[t])}" for t in sorted(
-                fm, key=lambda t: TABLE_TASKS.index(t) if t in TABLE_TASKS else 99))]
+            _filters_text(fm)]
     head = ("| Method | Task | " + " | ".join(f"{m} SL{sl}" for m in ("Symbol", "Structure", "Edit")
                                             for sl in (10, 20, 30)) + " |")
     L += [head, "|" + "---|" * 11]
@@ -546,7 +550,7 @@ def _print_tuning(tune: dict, out: Path) -> int:
          "the mean. `feed`: the decoder reads the emitted symbol.", ""]
     for family, title in (("seq2seq", "Seq2seq, one model per task"),
                           ("multitask", "Multi-task seq2seq (MULTI)")):
-        rows = [r for r in tune["rows"] if r.get("model", "seq2seq") == family]
+        rows = [r for r in tune["rows"] if r["model"] == family]
         if not rows:
             continue
         tasks = [t for t in TABLE_TASKS if any(r["task"] == t for r in rows)]
