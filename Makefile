@@ -1,6 +1,7 @@
 # Sequential interaction landscapes on ROS 2: every user-facing command.
 # `make run` and `make test` set everything up first (a venv in .venv), so two commands work on
 # a fresh machine. Setup is re-run only when requirements.txt or a package's setup.py changes.
+# No pip cache: on a small CI disk the cached wheels would double the install's footprint.
 
 PYTHON ?= python3
 VENV   := .venv
@@ -32,8 +33,8 @@ help:
 
 $(STAMP): requirements.txt $(addsuffix setup.py,$(PKG_DIRS))
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
-	$(BIN)/pip install --quiet --disable-pip-version-check -r requirements.txt
-	$(BIN)/pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation \
+	$(BIN)/pip install --quiet --disable-pip-version-check --no-cache-dir -r requirements.txt
+	$(BIN)/pip install --quiet --disable-pip-version-check --no-cache-dir --no-deps --no-build-isolation \
 		$(addprefix -e ,$(PKG_DIRS))
 	@touch $@
 
