@@ -6,7 +6,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dsp_primitives.demos import Demo, TeachConfig, load_demos, save_demos, select_diverse
+from dsp_primitives.demos import (Demo, TeachConfig, load_demos, record_demos, save_demos,
+                                  select_diverse)
 from dsp_primitives.fit_primitives import complete_demo
 from dsp_primitives.library import all_ds_names, load_primitives
 
@@ -76,6 +77,20 @@ def test_shipped_demos_file_is_readable_when_present():
         pytest.skip("no demos generated here (make data)")
     demos = load_demos(d)
     assert set(demos) == set(all_ds_names()) and all(len(v) == 5 for v in demos.values())
+
+
+def test_one_teaching_episode_in_the_world_records_demos_that_reach_their_attractor():
+    # Regression: with the controller's hybrid switch on, every phase's last 15 cm went to the
+    # linear DS, no run reached x = 0 and `make data` recorded no demonstration at all.
+    used_by_c = ("approach_ball", "carry", "grasp", "home", "lift", "retreat")
+    demos = record_demos(TeachConfig(tasks=("C",), max_episodes=1, n_demos=1, candidates=1,
+                                     names=used_by_c), progress=False)
+    assert set(demos) == set(used_by_c)
+    for name, (d,) in demos.items():
+        r = np.linalg.norm(d.x, axis=1)
+        assert r[0] > 0.03 and r[-1] <= 0.035, name
+        assert len(d.t) == len(d.x) == len(d.v) == len(d.quat) >= 8 and np.all(np.diff(d.t) > 0)
+        assert d.meta["task"] == "C" and d.meta["symbol"] in "CH#", name
 
 
 def test_completed_demo_reaches_the_attractor_monotonically():

@@ -167,7 +167,9 @@ def record_demos(config: TeachConfig = TeachConfig(), progress: bool = True) -> 
     from .controller import Controller, ControllerConfig, Status
     from .library import places_from_layout
 
-    cfg = ControllerConfig(home_q=assets.HOME_Q, cabinet_front_x=assets.CAB_FRONT)
+    # The teacher leads each phase all the way to its attractor: with the controller's hybrid
+    # switch (final_radius) the last 15 cm would go to the linear DS and no run would reach x = 0.
+    cfg = ControllerConfig(home_q=assets.HOME_Q, cabinet_front_x=assets.CAB_FRONT, final_radius=0.0)
     session = _Session(assets.CAB_FRONT)
     names = all_ds_names()
     teachers = {n: Teacher(n, session, cfg.dt) for n in names}
