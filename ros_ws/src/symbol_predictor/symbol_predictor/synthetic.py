@@ -75,7 +75,8 @@ class SyntheticDataset:
     def __init__(self, tasks=MANIP_TASKS + ("BLOCKS",), per_task: int = 8, seed: int = 0,
                  run=(3, 8)):
         rng = np.random.default_rng(seed)
-        self.meta = {"seed": seed, "version": "synthetic", "root": f"synthetic-seed{seed}"}
+        self.meta = {"seed": seed, "version": "synthetic", "root": f"synthetic-seed{seed}",
+                     "code_commit": "synthetic"}
         self._eps = {sp: [] for sp in SPLITS}
         for sp in SPLITS:
             for task in tasks:
