@@ -6,7 +6,7 @@ import torch
 from symbol_predictor.models import (SEQ_KINDS, EmbeddingConfig, EmbeddingNet, ResNet50,
                                      Seq2SeqConfig, TCNConfig, build, resize_frames)
 from symbol_predictor.postprocess import FlickerConfig, FlickerFilter
-from symbol_predictor.streaming import StreamingPredictor, predict_episodes
+from symbol_predictor.streaming import FrameEmbedder, StreamingPredictor, predict_episodes
 
 
 SMALL = dict(hidden=24, window=6)
@@ -34,6 +34,45 @@ def test_embedding_config_validation():
         EmbeddingConfig(embed_dim=0)
     with pytest.raises(ValueError, match="too small"):
         EmbeddingConfig(input_size=8, channels=(4, 4, 4, 4))
+    with pytest.raises(ValueError, match="motion_lag"):
+        EmbeddingConfig(motion_lag=-1)
+    with pytest.raises(ValueError, match="needs backbone 'cnn'"):
+        EmbeddingConfig(backbone="resnet50", motion_lag=2)
+
+
+def test_motion_cnn_sees_the_lagged_frame_and_never_a_later_one():
+    net = EmbeddingNet(EmbeddingConfig(n_classes=12, input_size=32, channels=(8, 16),
+                                       motion_lag=3)).eval()
+    frames = np.random.default_rng(3).integers(0, 256, (9, 48, 48, 3), dtype=np.uint8)
+    x = net.preprocess(frames)
+    assert x.shape == (9, 32, 32, 6)
+    small = resize_frames(frames, 32)
+    # Frame i beside frame max(i - 3, 0).
+    assert (x[5, ..., 3:].numpy() == small[2]).all() and (x[1, ..., 3:].numpy() == small[0]).all()
+    emb = net.embed_frames(frames, batch=4)
+    later = frames.copy()
+    later[6:] = 0
+    emb2 = net.embed_frames(later, batch=4)
+    np.testing.assert_allclose(emb[:6], emb2[:6], atol=1e-6)
+    assert not np.allclose(emb[6], emb2[6])
+    # The lagged frame matters: the same frame after another past embeds differently.
+    past = frames.copy()
+    past[2] = 255 - past[2]
+    assert not np.allclose(net.embed_frames(past)[5], emb[5])
+
+
+@pytest.mark.parametrize("lag", [0, 2])
+def test_frame_embedder_one_frame_at_a_time_equals_the_whole_stream(lag):
+    net = EmbeddingNet(EmbeddingConfig(n_classes=12, input_size=32, channels=(8, 16),
+                                       motion_lag=lag))
+    frames = np.random.default_rng(4).integers(0, 256, (7, 40, 40, 3), dtype=np.uint8)
+    fe = FrameEmbedder(net)
+    online = np.stack([fe(f) for f in frames])
+    np.testing.assert_allclose(online, net.embed_frames(frames), atol=1e-5)
+    # A reset starts a new episode: its first frames pair with its own first frame.
+    fe.reset()
+    np.testing.assert_allclose(np.stack([fe(f) for f in frames[3:]]),
+                               net.embed_frames(frames[3:]), atol=1e-5)
 
 
 def test_resnet50_loads_a_local_torchvision_layout_file(tmp_path):

@@ -409,3 +409,20 @@ def test_streaming_exclude_masks_a_symbol_and_feeds_the_choice_back():
     p[first[0]] = 0
     assert got[0] == p.argmax()
     assert masked.next_raw.tolist() == got.tolist()
+
+
+def test_frame_samples_pair_each_sampled_frame_with_its_lagged_one():
+    from symbol_predictor.data import frame_samples
+    from symbol_predictor.models import stack_lagged
+
+    rgb = (np.arange(12, dtype=np.uint8)[:, None, None, None] * np.ones((1, 4, 4, 3), np.uint8))
+    ref = SimpleNamespace(id="C-0001", task="C", length=12, labels="AAAABBBBCCCC",
+                          load_rgb=lambda: rgb)
+    x1, y1 = frame_samples([ref], MANIP_TABLE, lambda f: f, 3, "t")
+    x2, y2 = frame_samples([ref], MANIP_TABLE, lambda f: f, 3, "t", lag=5)
+    assert x1.shape[-1] == 3 and x2.shape == x1.shape[:-1] + (6,)
+    np.testing.assert_array_equal(y1, y2)
+    frames = x2[:, 0, 0, 0]
+    np.testing.assert_array_equal(x2[:, 0, 0, 3], np.maximum(frames.astype(int) - 5, 0))
+    # The same pairs the run-time stacking makes over the whole episode.
+    np.testing.assert_array_equal(x2, stack_lagged(rgb, 5)[frames])

@@ -68,9 +68,10 @@ def episodes_of(dataset, split: str, tasks) -> list:
     return refs
 
 
-def frame_samples(refs, table: SymbolTable, resize, stride: int, desc: str
+def frame_samples(refs, table: SymbolTable, resize, stride: int, desc: str, lag: int = 0
                   ) -> tuple[np.ndarray, np.ndarray]:
-    """Every ``stride``-th frame of each episode, resized: (N, S, S, 3) uint8 and (N,) labels.
+    """Every ``stride``-th frame of each episode, resized: (N, S, S, 3) uint8 and (N,) labels;
+    with ``lag`` > 0, (N, S, S, 6): each beside the frame ``lag`` before it (models.stack_lagged).
     Consecutive 10 Hz frames are near-duplicates, so striding loses little and saves memory."""
     xs, ys = [], []
     for r in tqdm(refs, desc=desc, unit="ep", leave=False):
@@ -78,8 +79,18 @@ def frame_samples(refs, table: SymbolTable, resize, stride: int, desc: str
         rgb = r.load_rgb()
         if len(rgb) != r.length:
             raise ValueError(f"episode {episode_key(r)}: {len(rgb)} frames, {r.length} expected")
-        xs.append(resize(rgb[off::stride]))
-        ys.append(np.array(table.encode(r.labels[off::stride])))
+        idx = np.arange(off, r.length, stride)
+        if lag:
+            # Only the frames the samples use are resized; the lagged ones are clamped at 0.
+            both = np.unique(np.concatenate([idx, np.maximum(idx - lag, 0)]))
+            small = resize(rgb[both])
+            pos = {int(f): i for i, f in enumerate(both)}
+            cur = small[[pos[int(f)] for f in idx]]
+            prev = small[[pos[int(max(f - lag, 0))] for f in idx]]
+            xs.append(np.concatenate([cur, prev], axis=-1))
+        else:
+            xs.append(resize(rgb[idx]))
+        ys.append(np.array(table.encode(r.labels))[idx])
     return np.concatenate(xs), np.concatenate(ys)
 
 

@@ -14,12 +14,13 @@ import torch
 from rclpy.node import Node
 
 from sil_common import contract
-from sil_common.msg_convert import MessageError, array_to_image, image_to_array
+from sil_common.msg_convert import MessageError, array_to_image, image_to_array, stamp_to_ns
 from sil_common.node_utils import (Diagnostics, NodeConfigError, ThrottledLog,
                                    contract_publisher, contract_subscription,
                                    declare_params_from_dataclass, run_node)
 
 from .checkpoint import load_checkpoint
+from .streaming import FrameEmbedder
 
 
 @dataclass(frozen=True)
@@ -49,12 +50,15 @@ class EmbeddingNode(Node):
         self.cfg = declare_params_from_dataclass(self, EmbeddingNodeConfig)
         torch.set_num_threads(self.cfg.threads)
         self.model, self.meta = load_model(self, self.cfg.model_path, "embedding")
+        self.embedder = FrameEmbedder(self.model)
+        self._last_ns = -1
         self.log = ThrottledLog(self)
         self.diag = Diagnostics(self, expected_rate_hz=contract.CAMERA_HZ, max_input_age_s=0.5)
         self.pub = contract_publisher(self, "embedding")
         contract_subscription(self, "color_image", self.on_image)
         self.get_logger().info(f"embedding: {self.cfg.model_path} "
-                               f"({self.model.cfg.embed_dim}-d, {self.model.cfg.backbone})")
+                               f"({self.model.cfg.embed_dim}-d, {self.model.cfg.backbone}, "
+                               f"motion lag {self.model.cfg.motion_lag} frames)")
 
     def on_image(self, msg) -> None:
         try:
@@ -62,8 +66,14 @@ class EmbeddingNode(Node):
         except MessageError as e:
             self.log.warn("image", f"dropped image: {e}")
             return
+        ns = stamp_to_ns(msg.header.stamp)
+        if ns < self._last_ns:
+            # The clock went back (world reset): a motion CNN must not pair this frame with
+            # one of the episode before (the predictor resets on the same sign).
+            self.embedder.reset()
+        self._last_ns = ns
         self.diag.input(msg.header.stamp)
-        emb = self.model.embed_frames(rgb[None])[0].astype(np.float32)
+        emb = self.embedder(rgb).astype(np.float32)
         self.pub.publish(array_to_image(emb[None], "32FC1", msg.header.stamp,
                                         msg.header.frame_id))
         self.diag.latency_from(msg.header.stamp)

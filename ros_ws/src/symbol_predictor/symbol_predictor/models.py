@@ -56,8 +56,20 @@ class EmbeddingConfig:
     channels: tuple[int, ...] = (16, 32, 64, 128)
     dropout: float = 0.1
     resnet_weights: str = ""            # local torchvision-layout state dict (backbone=resnet50)
+    # > 0: the CNN also sees the frame this many camera frames (10 Hz) earlier, as three more
+    # input channels. Why: one frame cannot show which way the arm moves, and the labels turn
+    # on it (label_ceiling: a per-frame classifier on the exact simulator state tops out at
+    # 94.6 % on the manipulation test split, 98.1 % with the change since the frame before).
+    # 0: one frame, as the paper.
+    motion_lag: int = 0
 
     def __post_init__(self) -> None:
+        if not isinstance(self.motion_lag, int) or not 0 <= self.motion_lag <= 50:
+            raise ValueError(f"EmbeddingConfig.motion_lag must be an int in 0..50 camera frames, "
+                             f"got {self.motion_lag!r}")
+        if self.motion_lag and self.backbone != "cnn":
+            raise ValueError("EmbeddingConfig.motion_lag needs backbone 'cnn' (a pretrained "
+                             "ResNet50 takes one RGB frame)")
         if self.backbone not in BACKBONES:
             raise ValueError(f"EmbeddingConfig.backbone must be one of {BACKBONES}, "
                              f"got {self.backbone!r}")
@@ -82,6 +94,13 @@ def resize_frames(frames: np.ndarray, size: int) -> np.ndarray:
     if frames.shape[1:3] == (size, size):
         return np.ascontiguousarray(frames)
     return np.stack([cv2.resize(f, (size, size), interpolation=cv2.INTER_AREA) for f in frames])
+
+
+def stack_lagged(frames: np.ndarray, lag: int) -> np.ndarray:
+    """(T, S, S, 3) consecutive frames -> (T, S, S, 6): each frame with the one ``lag`` frames
+    before it (the first frame's for the first ``lag``: causal, never a later frame)."""
+    idx = np.maximum(np.arange(len(frames)) - lag, 0)
+    return np.concatenate([frames, frames[idx]], axis=-1)
 
 
 class _ConvStage(nn.Sequential):
@@ -175,7 +194,7 @@ class EmbeddingNet(nn.Module):
         super().__init__()
         self.cfg = cfg
         if cfg.backbone == "cnn":
-            chans = (3,) + cfg.channels
+            chans = (self.in_channels,) + cfg.channels
             self.trunk = nn.Sequential(*[_ConvStage(a, b) for a, b in zip(chans, chans[1:])],
                                        nn.AdaptiveAvgPool2d(1), nn.Flatten())
             feat = cfg.channels[-1]
@@ -188,29 +207,40 @@ class EmbeddingNet(nn.Module):
                                    nn.Tanh())
         self.head = nn.Linear(cfg.embed_dim, cfg.n_classes)
         # ImageNet statistics: what a pretrained ResNet50 expects, harmless for the CNN.
-        self.register_buffer("mean", torch.tensor([0.485, 0.456, 0.406]).view(1, 3, 1, 1) * 255)
-        self.register_buffer("std", torch.tensor([0.229, 0.224, 0.225]).view(1, 3, 1, 1) * 255)
+        rep = self.in_channels // 3
+        self.register_buffer("mean", torch.tensor([0.485, 0.456, 0.406] * rep).view(1, -1, 1, 1)
+                             * 255)
+        self.register_buffer("std", torch.tensor([0.229, 0.224, 0.225] * rep).view(1, -1, 1, 1)
+                             * 255)
+
+    @property
+    def in_channels(self) -> int:
+        return 6 if self.cfg.motion_lag else 3
 
     def preprocess(self, frames: np.ndarray) -> torch.Tensor:
-        """(N, H, W, 3) uint8 camera frames -> (N, S, S, 3) uint8 tensor the forward takes."""
-        return torch.from_numpy(resize_frames(frames, self.cfg.input_size))
+        """(N, H, W, 3) uint8 CONSECUTIVE camera frames -> (N, S, S, C) uint8 tensor the forward
+        takes (C = 6 with motion_lag: each frame beside its lagged one, within ``frames``)."""
+        x = resize_frames(frames, self.cfg.input_size)
+        return torch.from_numpy(stack_lagged(x, self.cfg.motion_lag) if self.cfg.motion_lag
+                                else x)
 
     def embedding(self, x: torch.Tensor) -> torch.Tensor:
-        # x: (N, S, S, 3) pixel values 0..255 (uint8, or float after augmentation) -> (N, 16)
+        # x: (N, S, S, C) pixel values 0..255 (uint8, or float after augmentation) -> (N, 16)
         x = (x.permute(0, 3, 1, 2).float() - self.mean) / self.std
         return self.embed(self.trunk(x))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        # x: (N, S, S, 3) uint8 -> logits (N, n_classes)
+        # x: (N, S, S, C) uint8 -> logits (N, n_classes)
         return self.head(self.embedding(x))
 
     @torch.no_grad()
     def embed_frames(self, frames: np.ndarray, batch: int = 256) -> np.ndarray:
-        """(N, H, W, 3) uint8 -> (N, 16) float32, in eval mode."""
+        """(N, H, W, 3) uint8 consecutive frames (a whole episode) -> (N, 16) float32, in eval
+        mode. With motion_lag, frame i is paired with frame max(i - lag, 0) of ``frames``."""
         was = self.training
         self.eval()
-        out = [self.embedding(self.preprocess(frames[i:i + batch])).numpy()
-               for i in range(0, len(frames), batch)]
+        x = self.preprocess(frames)
+        out = [self.embedding(x[i:i + batch]).numpy() for i in range(0, len(x), batch)]
         self.train(was)
         return np.concatenate(out) if out else np.zeros((0, self.cfg.embed_dim), np.float32)
 

@@ -9,6 +9,7 @@ j-1, BOS where none exists (frame 0 and padding) -- exactly the inputs it was tr
 """
 from __future__ import annotations
 
+from collections import deque
 from pathlib import Path
 
 import numpy as np
@@ -105,6 +106,35 @@ def predict_episodes(model: nn.Module, embeddings: list[np.ndarray],
     return out
 
 
+class FrameEmbedder:
+    """Camera frames one at a time -> their embeddings, as ``EmbeddingNet.embed_frames`` gives
+    for the whole stream at once. A motion CNN (``motion_lag`` > 0) pairs each frame with the
+    one ``motion_lag`` frames before it, so this keeps those frames; until that many have come
+    it uses the first one, as offline. Feed every 10 Hz frame, in order; ``reset`` at a new
+    episode."""
+
+    def __init__(self, cnn):
+        self.cnn = cnn.eval()
+        self.lag = cnn.cfg.motion_lag
+        self._past: deque = deque(maxlen=self.lag + 1)
+
+    def reset(self) -> None:
+        self._past.clear()
+
+    @torch.no_grad()
+    def __call__(self, frame: np.ndarray) -> np.ndarray:
+        """(H, W, 3) uint8 -> (16,) float32."""
+        from .models import resize_frames
+
+        x = resize_frames(np.asarray(frame)[None], self.cnn.cfg.input_size)[0]
+        if self.lag:
+            if not self._past:
+                self._past.extend([x] * self.lag)
+            self._past.append(x)
+            x = np.concatenate([x, self._past[0]], axis=-1)
+        return self.cnn.embedding(torch.from_numpy(x[None])).numpy()[0]
+
+
 class SymbolPipeline:
     """Camera frame -> embedding -> next-symbol prediction, from the shipped model files.
 
@@ -122,6 +152,7 @@ class SymbolPipeline:
         models = Path(models)
         self.task, self.table = task, symbol_table_for(task)
         self.cnn, _ = load_checkpoint(models / f"embedding_{domain_of(task)}.pt", "embedding")
+        self.embedder = FrameEmbedder(self.cnn)
         path = models / ("MULTI" if multitask else task) / f"{kind}_sl{window}.pt"
         model, self.meta = load_checkpoint(path, kind)
         index = self.meta.get("task_index") or {}
@@ -131,8 +162,9 @@ class SymbolPipeline:
 
     def reset(self) -> None:
         self.predictor.reset()
+        self.embedder.reset()
 
     def step(self, frame: np.ndarray) -> tuple[str, np.ndarray]:
         """(H, W, 3) uint8 camera frame -> (symbol predicted for the next frame, (16,) embedding)."""
-        emb = self.cnn.embed_frames(np.asarray(frame)[None])
-        return self.table.symbol(int(self.predictor.step(emb)[0])), emb[0]
+        emb = self.embedder(frame)
+        return self.table.symbol(int(self.predictor.step(emb[None])[0])), emb

@@ -332,11 +332,13 @@ def _fit_embedding(dataset, dom: str, out: Path, cfg: TrainConfig, cache: Path |
     cnn = EmbeddingNet(ecfg)
     t0, c0 = time.time(), time.process_time()
     resize = lambda f: resize_frames(f, ecfg.input_size)  # noqa: E731
-    tr = frame_samples(refs["train"], table, resize, cfg.cnn.frame_stride, f"frames {dom}/train")
+    lag = ecfg.motion_lag
+    tr = frame_samples(refs["train"], table, resize, cfg.cnn.frame_stride, f"frames {dom}/train",
+                       lag)
     # At least every 4th validation frame: a sparse training sample (experiments) is still
     # ranked on the same, large enough validation set.
     va = frame_samples(refs["val"], table, resize, min(cfg.cnn.frame_stride, 4),
-                       f"frames {dom}/val")
+                       f"frames {dom}/val", lag)
     hist = fit_cnn(cnn, tr, va, cfg.cnn, f"cnn {dom}")
     n_train = len(tr[0])
     del tr, va
@@ -616,7 +618,7 @@ def estimate_cost(dataset, out: Path, cfg: TrainConfig = TrainConfig(), cache: P
         decode = sum(_cpu(r.load_rgb) for r in some) / sum(r.length for r in some)
         rgb = some[0].load_rgb()[:256]
         embed = _cpu(cnn.embed_frames, rgb) / len(rgb)
-        x = torch.from_numpy(resize_frames(rgb[:cfg.cnn.batch], cnn.cfg.input_size))
+        x = cnn.preprocess(rgb[:cfg.cnn.batch])
         y = torch.zeros(len(x), dtype=torch.long)
         opt = torch.optim.AdamW(cnn.parameters(), lr=1e-9)
         cnn.train()
