@@ -80,16 +80,10 @@ def frame_samples(refs, table: SymbolTable, resize, stride: int, desc: str, lag:
         if len(rgb) != r.length:
             raise ValueError(f"episode {episode_key(r)}: {len(rgb)} frames, {r.length} expected")
         idx = np.arange(off, r.length, stride)
-        if lag:
-            # Only the frames the samples use are resized; the lagged ones are clamped at 0.
-            both = np.unique(np.concatenate([idx, np.maximum(idx - lag, 0)]))
-            small = resize(rgb[both])
-            pos = {int(f): i for i, f in enumerate(both)}
-            cur = small[[pos[int(f)] for f in idx]]
-            prev = small[[pos[int(max(f - lag, 0))] for f in idx]]
-            xs.append(np.concatenate([cur, prev], axis=-1))
-        else:
-            xs.append(resize(rgb[idx]))
+        x = resize(rgb[idx])
+        # The lagged frames clamp at frame 0, as stack_lagged does at run time.
+        xs.append(np.concatenate([x, resize(rgb[np.maximum(idx - lag, 0)])], axis=-1)
+                  if lag else x)
         ys.append(np.array(table.encode(r.labels))[idx])
     return np.concatenate(xs), np.concatenate(ys)
 

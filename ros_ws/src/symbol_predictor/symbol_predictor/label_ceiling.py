@@ -31,7 +31,7 @@ from tqdm import tqdm
 from sil_common.contract import MANIP_TASKS
 from sil_common.dataset import Dataset
 
-from .data import DOMAINS, domain_of
+from .data import DOMAINS, episodes_of
 from .malloc import keep_freed_memory
 
 FEATURE_SETS = ("state", "state+vel", "state+hist")
@@ -73,11 +73,9 @@ def with_context(x: np.ndarray, kind: str) -> np.ndarray:
 
 def load_split(ds, split: str, tasks, table) -> tuple[list[np.ndarray], list[np.ndarray]]:
     feats, labels = [], []
-    for ref in tqdm(list(ds.episodes(split)), desc=f"states {split}", leave=False):
-        if ref.task not in tasks:
-            continue
+    for ref in tqdm(episodes_of(ds, split, tasks), desc=f"states {split}", leave=False):
         feats.append(state_features(ref.load_states(), ref.length))
-        labels.append(np.array([table.index(s) for s in ref.labels], np.int64))
+        labels.append(np.array(table.encode(ref.labels), np.int64))
     if not feats:
         raise ValueError(f"no {split} episodes of {sorted(tasks)} in {ds.root}")
     return feats, labels
@@ -121,9 +119,9 @@ def ceiling(data: Path, epochs: int = 20, seed: int = 0, kinds=FEATURE_SETS) -> 
         for kind in kinds:
             tr = ([with_context(x, kind) for x in train[0]], train[1])
             te = ([with_context(x, kind) for x in test[0]], test[1])
-            out[f"{domain}/{kind}"] = fit_and_score(tr, te, len(table), epochs, seed)
-            print(f"{domain:6s} {kind:10s} test {out[f'{domain}/{kind}']['test_accuracy']:.4f} "
-                  f"train {out[f'{domain}/{kind}']['train_accuracy']:.4f}", file=sys.stderr)
+            res = out[f"{domain}/{kind}"] = fit_and_score(tr, te, len(table), epochs, seed)
+            print(f"{domain:6s} {kind:10s} test {res['test_accuracy']:.4f} "
+                  f"train {res['train_accuracy']:.4f}", file=sys.stderr)
     return out
 
 

@@ -16,6 +16,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from .models import resize_frames
 from .postprocess import FlickerConfig, FlickerFilter
 
 
@@ -124,8 +125,6 @@ class FrameEmbedder:
     @torch.no_grad()
     def __call__(self, frame: np.ndarray) -> np.ndarray:
         """(H, W, 3) uint8 -> (16,) float32."""
-        from .models import resize_frames
-
         x = resize_frames(np.asarray(frame)[None], self.cnn.cfg.input_size)[0]
         if self.lag:
             if not self._past:
