@@ -7,6 +7,9 @@ symbol_predictor:
     flicker_feed_decoder: false
     flicker_start_threshold: -1.0     # < 0: the same as flicker_threshold
     threads: 1
+    # Models that read the joint state too (<kind>_joints_sl<SL>.pt): the largest gap between
+    # a camera frame's stamp and the /joint_states sample paired with it.
+    joint_tolerance_s: 0.05
     # Closed-loop masking rules (symbol_predictor/masking.py; each one an ablation row,
     # docs/evaluation.md). run_episode adds mask_all_done for BLOCKS.
     mask_completed: true

@@ -64,6 +64,9 @@ def test_round_trip(ds):
     np.testing.assert_allclose(s["stamps"], rec.stamps)
     np.testing.assert_allclose(s["object_poses"]["cup"], rec.object_poses["cup"], rtol=1e-6)
     np.testing.assert_allclose(s["K"], rec.K)
+    # The joint positions alone (what the joint-state sequence models read), same values.
+    np.testing.assert_array_equal(ref.load_joint_positions(), s["joint_positions"])
+    np.testing.assert_allclose(ref.load_joint_positions(), rec.joint_positions, rtol=1e-6)
     back = ref.load_record()
     assert back.labels == rec.labels and back.scenario == rec.scenario
     ref.verify()
@@ -113,6 +116,8 @@ def test_corrupt_and_missing_files_name_the_file(ds):
     os.remove(ref.path / "states.npz")
     with pytest.raises(DatasetError, match=r"missing file .*states\.npz"):
         ref.load_states()
+    with pytest.raises(DatasetError, match=r"missing file .*states\.npz"):
+        ref.load_joint_positions()
     (ref.path / "episode.json").write_text("{not json")
     with pytest.raises(DatasetError, match=r"corrupt file .*episode\.json"):
         ds.episodes()

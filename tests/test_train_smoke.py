@@ -93,15 +93,21 @@ def test_budgets_and_job_plan():
     cfg = train.TrainConfig()
     jobs = train.plan_jobs(cfg)
     # 5 tasks x 3 SL x 3 kinds, 2 more headline seeds, multi-task at 3 SL, the next-action
-    # BLOCKS model; the shipped ones first.
-    assert len(jobs) == 45 + 2 + 3 + 1
+    # BLOCKS model, the joint-state ABCDEF and BLOCKS models; the shipped ones first.
+    assert len(jobs) == 45 + 2 + 3 + 1 + 2
     assert [j[0] for j in jobs[:7]] == ["MULTI", "ABCDEF", "BLOCKS", "BLOCKS", "ABCD", "ABC",
                                         "C"]
     assert [j[5] for j in jobs].count(True) == 1 and jobs[3][5]
-    assert all(j[1:3] == ("seq2seq", 20) for j in jobs[:9])
+    assert all(j[1:3] == ("seq2seq", 20) for j in jobs[:11])
     assert not any(j[5] for j in train.plan_jobs(train.TrainConfig(windows=(10,))))
+    joint = [j for j in jobs if j[6]]
+    assert [(j[0], j[3], j[5]) for j in joint] == [("ABCDEF", 0, False), ("BLOCKS", 0, False)]
+    assert [train._job_name(j, cfg) for j in joint] == ["seq2seq_joints_sl20"] * 2
+    assert not any(j[6] for j in train.plan_jobs(train.TrainConfig(joint_models=())))
     with pytest.raises(ValueError, match="next_action_models"):
         train.TrainConfig(next_action_models=(("BLOCKS", "gru", 20),))
+    with pytest.raises(ValueError, match="joint_models"):
+        train.TrainConfig(joint_models=(("ABCDEF", "seq2seq"),))
     assert cfg.fit_for("attn_lstm", 30).max_steps_per_epoch == train.SEQ_BUDGET[
         "attn_lstm_sl30"][1]
     assert cfg.fit_for("seq2seq", 20) == cfg.seq          # the shipped models' budget

@@ -301,7 +301,8 @@ class EpisodeRef:
     def meta(self) -> dict:
         return self.info["meta"]
 
-    def _npz(self, name: str) -> dict[str, np.ndarray]:
+    def _npz(self, name: str, keys: tuple[str, ...] | None = None) -> dict[str, np.ndarray]:
+        """The arrays of ``name`` (only ``keys`` when given: the others are not decompressed)."""
         path = self.path / name
         expected = self.info["files"].get(name)
         if expected is None:
@@ -313,12 +314,12 @@ class EpisodeRef:
                                f"episode.json expects {expected['bytes']}")
         try:
             with np.load(path, allow_pickle=False) as z:
-                return {k: z[k] for k in z.files}
+                return {k: z[k] for k in z.files if keys is None or k in keys}
         except (zipfile.BadZipFile, ValueError, OSError, EOFError, KeyError) as e:
             raise DatasetError(f"corrupt file {path}: cannot read npz ({e})") from None
 
     def _array(self, name: str, key: str, shape_head: tuple) -> np.ndarray:
-        a = self._npz(name).get(key)
+        a = self._npz(name, (key,)).get(key)
         if a is None or a.shape[:len(shape_head)] != shape_head:
             raise DatasetError(f"corrupt file {self.path / name}: expected array {key!r} with "
                                f"leading shape {shape_head}, got "
@@ -328,6 +329,11 @@ class EpisodeRef:
     def load_rgb(self) -> np.ndarray:
         """(T,H,W,3) uint8."""
         return self._array("rgb.npz", "rgb", (self.length,))
+
+    def load_joint_positions(self) -> np.ndarray:
+        """(T, 9) the 7 arm and 2 finger joint positions at the camera frames, read from
+        states.npz without the rest of it (the block states of BLOCKS are large)."""
+        return self._array("states.npz", "joint_positions", (self.length,))
 
     def load_depth(self) -> np.ndarray:
         """(T,H,W) float16 metres; DatasetError if the episode has no depth."""

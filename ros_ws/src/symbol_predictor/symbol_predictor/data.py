@@ -19,6 +19,8 @@ from tqdm import tqdm
 
 from sil_common.contract import BLOCK_TABLE, MANIP_TABLE, MANIP_TASKS, SymbolTable
 
+from .joints import joint_features
+
 DOMAINS = {"manip": MANIP_TABLE, "blocks": BLOCK_TABLE}
 
 
@@ -57,6 +59,20 @@ class Episode:
     task: str
     emb: np.ndarray         # (T, E) float32
     labels: np.ndarray      # (T,) int64 symbol indices
+    joints: np.ndarray | None = None    # (T, J) float32 joints.joint_features, where recorded
+
+
+def model_inputs(cfg, episode: Episode) -> np.ndarray:
+    """(T, cfg.input_dim) what a sequence model with config ``cfg`` reads per frame of
+    ``episode``: the embeddings, then the joint features when the model reads them."""
+    if not cfg.joint_dim:
+        return episode.emb
+    if episode.joints is None or episode.joints.shape != (len(episode.emb), cfg.joint_dim):
+        got = None if episode.joints is None else episode.joints.shape
+        raise ValueError(f"episode {episode.key}: the model reads {cfg.joint_dim} joint "
+                         f"features per frame, the episode has {got} (no joint positions "
+                         f"recorded?)")
+    return np.concatenate([episode.emb, episode.joints], axis=1)
 
 
 def episodes_of(dataset, split: str, tasks) -> list:
@@ -98,7 +114,8 @@ def cnn_fingerprint(model) -> str:
 
 def embed_episodes(cnn, refs, table: SymbolTable, cache: Path | None, desc: str = "embed"
                    ) -> list[Episode]:
-    """Embeddings of every frame, computed once per (CNN weights, episode) and cached as npz."""
+    """Embeddings of every frame, computed once per (CNN weights, episode) and cached as npz,
+    with the episode's joint features where the data records joint positions."""
     fp = cnn_fingerprint(cnn)
     out = []
     for r in tqdm(refs, desc=desc, unit="ep", leave=False):
@@ -120,7 +137,9 @@ def embed_episodes(cnn, refs, table: SymbolTable, cache: Path | None, desc: str 
                 np.savez(tmp, emb=emb, key=np.array(key))
                 tmp.replace(f)
         labels = np.array(table.encode(r.labels), dtype=np.int64)
-        out.append(Episode(episode_key(r), r.task, emb, labels))
+        joints = (joint_features(r.load_joint_positions())
+                  if hasattr(r, "load_joint_positions") else None)
+        out.append(Episode(episode_key(r), r.task, emb, labels, joints))
     return out
 
 

@@ -32,7 +32,7 @@ from .malloc import keep_freed_memory
 from .models import SEQ_KINDS
 from .postprocess import FlickerConfig
 from .streaming import StreamingPredictor
-from .train import HEADLINE, MULTI, stream_metrics
+from .train import HEADLINE, JOINTS_SUFFIX, MULTI, stream_metrics
 
 PAPER_METRICS = ("symbol_error", "structure_error", "edit_distance")
 EXTRA_METRICS = ("edit_distance_raw", "edit_score", "f1@10", "f1@25", "f1@50",
@@ -66,8 +66,16 @@ PAPER = {
         "C": "8.80 7.39 6.92 | 25.92 29.62 25.93 | 7.27 6.81 5.92",
         "BLOCKS": "12.44 10.31 10.85 | 38.57 51.14 44.28 | 10.48 9.03 9.37"}),
 }
-MODEL_LABEL = {"seq2seq": "Seq2seq (paper's model)", "attn_lstm": "LSTM + attention (paper's "
-               "baseline)", "tcn": "Causal TCN (ours)", "multitask": "Multi-task seq2seq (ours)"}
+MODEL_LABEL = {"seq2seq": "Seq2seq (paper's model)",
+               "seq2seq" + JOINTS_SUFFIX: "Seq2seq + joint states (ours)",
+               "attn_lstm": "LSTM + attention (paper's baseline)", "tcn": "Causal TCN (ours)",
+               "multitask": "Multi-task seq2seq (ours)"}
+#: Table rows in order; a family is a model kind, the kind reading joint states too
+#: (train.JOINTS_SUFFIX), or the multi-task model.
+FAMILIES = tuple(MODEL_LABEL)
+#: The paper's row each of our families is counted against in ``compare``.
+PAPER_ROW = {"seq2seq": "seq2seq", "seq2seq" + JOINTS_SUFFIX: "seq2seq",
+             "attn_lstm": "attn_lstm"}
 
 
 def _model_files(models: Path) -> list[tuple[str, str, int, int, Path]]:
@@ -75,14 +83,14 @@ def _model_files(models: Path) -> list[tuple[str, str, int, int, Path]]:
     out = []
     for group in TABLE_TASKS + (MULTI,):
         for p in sorted((models / group).glob("*.pt")):
-            # <kind>_sl<SL>[_seed<N>] only: other files (e.g. train.NEXT_SUFFIX models, trained
-            # on other targets) are no Table 1 cell.
-            m = re.fullmatch(r"(\w+?)_sl(\d+)(?:_seed(\d+))?", p.stem)
+            # <kind>[_joints]_sl<SL>[_seed<N>] only: other files (e.g. train.NEXT_SUFFIX
+            # models, trained on other targets) are no Table 1 cell.
+            m = re.fullmatch(rf"(\w+?)({JOINTS_SUFFIX})?_sl(\d+)(?:_seed(\d+))?", p.stem)
             if not m or m[1] not in SEQ_KINDS:
                 continue
-            family = "multitask" if group == MULTI else m[1]
+            family = "multitask" if group == MULTI else m[1] + (m[2] or "")
             # The file without a seed suffix is the shipped model (seed None in the tables).
-            out.append((group, family, int(m[2]), int(m[3]) if m[3] else None, p))
+            out.append((group, family, int(m[3]), int(m[4]) if m[4] else None, p))
     return out
 
 
@@ -104,7 +112,7 @@ def _timing(cnn, seq_model, frames: np.ndarray) -> dict:
     with torch.no_grad():
         # a goal-conditioned model (the only file of a MULTI-only folder) needs a task index
         sp = StreamingPredictor(seq_model, 1, 0 if seq_model.cfg.n_tasks else None)
-        e = np.zeros((1, seq_model.cfg.embed_dim), np.float32)
+        e = np.zeros((1, seq_model.cfg.input_dim), np.float32)
         for _ in range(3):
             sp.step(e)
         t = time.perf_counter()
@@ -424,18 +432,20 @@ def _fmt(v) -> str:
 
 def compare(res: dict, filt: str = "raw") -> dict:
     """Cells (task, SL, metric) where our model (``filt``: raw or filtered) is strictly better
-    than the paper's."""
+    than the paper's (its own row, or for a model beyond the paper the row of ``PAPER_ROW``),
+    per family that has cells."""
     out = {}
-    for family in PAPER:
+    for family, row in PAPER_ROW.items():
         n = beat = 0
-        for task, per in PAPER[family].items():
+        for task, per in PAPER[row].items():
             ours = res["cells"].get(task, {}).get(family, {}).get(filt, {})
             for metric, by_sl in per.items():
                 for sl, p in by_sl.items():
                     if sl in ours:
                         n += 1
                         beat += ours[sl][metric] < p
-        out[family] = (beat, n)
+        if n or family in PAPER:
+            out[family] = (beat, n)
     return out
 
 
@@ -484,13 +494,14 @@ def render_markdown(res: dict, title: str) -> str:
     head = ("| Method | Task | " + " | ".join(f"{m} SL{sl}" for m in ("Symbol", "Structure", "Edit")
                                             for sl in (10, 20, 30)) + " |")
     L += [head, "|" + "---|" * 11]
-    for family in ("seq2seq", "attn_lstm", "tcn", "multitask"):
+    for family in FAMILIES:
         for filt in ("raw", "filtered"):
             for task in TABLE_TASKS:
                 ours = res["cells"].get(task, {}).get(family, {}).get(filt)
                 if not ours:
                     continue
-                paper = PAPER.get(family, {}).get(task) if filt == "raw" else None
+                paper = (PAPER.get(PAPER_ROW.get(family), {}).get(task) if filt == "raw"
+                         else None)
                 cells = []
                 for metric in PAPER_METRICS:
                     for sl in (10, 20, 30):
@@ -503,7 +514,7 @@ def render_markdown(res: dict, title: str) -> str:
     L += ["", "## Segmentation metrics (MS-TCN style), SL20", "",
           "| Method | Task | Edit dist raw % | Edit score % | F1@10 % | F1@25 % | F1@50 % | "
           "Over-seg (x) | Switch delay (frames) |", "|" + "---|" * 9]
-    for family in ("seq2seq", "attn_lstm", "tcn", "multitask"):
+    for family in FAMILIES:
         for filt in ("raw", "filtered"):
             for task in TABLE_TASKS:
                 m = res["cells"].get(task, {}).get(family, {}).get(filt, {}).get(20)
@@ -554,6 +565,13 @@ def headline(res: dict) -> dict:
     line["cells_beating_paper"], line["cells_total"] = beat["seq2seq"]
     line["lstm_cells_beating_paper"], line["lstm_cells_total"] = beat["attn_lstm"]
     line["cells_beating_paper_filtered"] = compare(res, "filtered")["seq2seq"][0]
+    joints = "seq2seq" + JOINTS_SUFFIX
+    if joints in beat:      # the model beyond the paper that also reads the joint state
+        line["joints_cells_beating_paper"], line["joints_cells_total"] = beat[joints]
+        for task in ("ABCDEF", "BLOCKS"):
+            c = res["cells"].get(task, {}).get(joints, {}).get("raw", {}).get(20)
+            if c:
+                line.update({f"{task.lower()}_sl20_joints_{m}": c[m] for m in PAPER_METRICS})
     filt = res["cells"].get("ABCDEF", {}).get("seq2seq", {}).get("filtered", {}).get(20, {})
     line.update({f"abcdef_sl20_{m}_filtered": filt.get(m) for m in PAPER_METRICS})
     if len(res["seeds"]) > 1:

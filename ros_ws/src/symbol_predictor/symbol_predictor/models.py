@@ -256,6 +256,9 @@ class SeqConfig:
 
     n_symbols: int = 12
     embed_dim: int = 16
+    # > 0: each frame's input also carries this many joint-state features after the embedding
+    # (joints.JOINT_FEATURES: positions and velocities), normalised inside the model.
+    joint_dim: int = 0
     window: int = 20            # SL: frames of history per prediction
     n_tasks: int = 0            # > 0: goal-conditioned on a task index in [0, n_tasks)
     task_dim: int = 8
@@ -265,9 +268,15 @@ class SeqConfig:
     def __post_init__(self) -> None:
         _positive(self, "n_symbols", "embed_dim", "window", "task_dim", "hidden")
         _fraction(self, "dropout")
-        if not isinstance(self.n_tasks, int) or self.n_tasks < 0:
-            raise ValueError(f"{type(self).__name__}.n_tasks must be an int >= 0, "
-                             f"got {self.n_tasks!r}")
+        for n in ("n_tasks", "joint_dim"):
+            if not isinstance(getattr(self, n), int) or getattr(self, n) < 0:
+                raise ValueError(f"{type(self).__name__}.{n} must be an int >= 0, "
+                                 f"got {getattr(self, n)!r}")
+
+    @property
+    def input_dim(self) -> int:
+        """Width of one frame's input: the embedding, then the joint features."""
+        return self.embed_dim + self.joint_dim
 
     @property
     def bos(self) -> int:
@@ -300,14 +309,35 @@ class TCNConfig(SeqConfig):
 
 
 class _TaskInput(nn.Module):
-    """Appends a learned task embedding to every frame embedding (identity when n_tasks == 0)."""
+    """Per-frame input of every sequence model: the embedding, the joint features standardised
+    with the training split's statistics (buffers, so the checkpoint carries them; see
+    ``set_joint_norm``), and a learned task embedding (multi-task models only)."""
 
     def __init__(self, cfg: SeqConfig):
         super().__init__()
+        self.embed_dim, self.joint_dim = cfg.embed_dim, cfg.joint_dim
         self.table = nn.Embedding(cfg.n_tasks, cfg.task_dim) if cfg.n_tasks else None
-        self.out_dim = cfg.embed_dim + (cfg.task_dim if cfg.n_tasks else 0)
+        self.out_dim = cfg.input_dim + (cfg.task_dim if cfg.n_tasks else 0)
+        if cfg.joint_dim:
+            self.register_buffer("joint_mean", torch.zeros(cfg.joint_dim))
+            self.register_buffer("joint_std", torch.ones(cfg.joint_dim))
+
+    def set_joint_norm(self, mean, std) -> None:
+        """Standardise the joint features with these (J,) statistics (the training split's)."""
+        mean = torch.as_tensor(np.asarray(mean, np.float32))
+        std = torch.as_tensor(np.asarray(std, np.float32))
+        if not self.joint_dim or mean.shape != (self.joint_dim,) or std.shape != mean.shape:
+            raise ValueError(f"joint statistics must be ({self.joint_dim},), got "
+                             f"{tuple(mean.shape)} and {tuple(std.shape)}")
+        if not torch.all(std > 0) or not torch.all(torch.isfinite(mean)):
+            raise ValueError("joint statistics need finite means and positive spreads")
+        self.joint_mean.copy_(mean)
+        self.joint_std.copy_(std)
 
     def forward(self, x: torch.Tensor, task: torch.Tensor | None) -> torch.Tensor:
+        if self.joint_dim:
+            e = self.embed_dim
+            x = torch.cat([x[..., :e], (x[..., e:] - self.joint_mean) / self.joint_std], dim=-1)
         if self.table is None:
             return x
         if task is None:

@@ -41,7 +41,7 @@ class StreamingPredictor:
     def reset(self) -> None:
         L, B = self.cfg.window, self.batch
         self.t = 0
-        self.x = torch.zeros(B, L, self.cfg.embed_dim)
+        self.x = torch.zeros(B, L, self.cfg.input_dim)
         self.sym = torch.full((B, L), self.cfg.bos, dtype=torch.long)
         self.next_raw = None      # the model's own prediction for the coming frame
         self.probs = None
@@ -58,8 +58,11 @@ class StreamingPredictor:
         none), e.g. the action the robot has just completed (see ``symbol_predictor_node``).
         The masked choice is also what the decoder reads next, as any own prediction."""
         e = torch.as_tensor(np.asarray(emb, dtype=np.float32)).reshape(self.batch, -1)
-        if e.shape[1] != self.cfg.embed_dim:
-            raise ValueError(f"expected {self.cfg.embed_dim}-d embeddings, got {tuple(e.shape)}")
+        if e.shape[1] != self.cfg.input_dim:
+            what = (f"{self.cfg.embed_dim}-d embedding + {self.cfg.joint_dim} joint features"
+                    if self.cfg.joint_dim else "embeddings")
+            raise ValueError(f"expected {self.cfg.input_dim}-d inputs ({what}), got "
+                             f"{tuple(e.shape)}")
         if self.t == 0:
             self.x[:] = e[:, None]
         else:

@@ -9,6 +9,10 @@ arrives: the camera-to-symbol latency is embedding + one model step, not a timer
 Outputs: /symbol_predictor/symbol (std_msgs/String, the bare symbol: readable in an echo) and
 /symbol_predictor/symbol_stamped (std_msgs/Header: stamp = the source camera frame's stamp,
 frame_id = the symbol), which the action queue reads.
+
+A model that also reads the arm's joint state (``SeqConfig.joint_dim``, joints.py) makes the
+node subscribe to /joint_states and pair each embedding with the joint state nearest its stamp;
+a frame with none within ``joint_tolerance_s`` is logged and skipped.
 """
 from __future__ import annotations
 
@@ -22,12 +26,13 @@ from std_msgs.msg import Header, String
 
 from sil_common import contract
 from sil_common.msg_convert import (MessageError, controller_state_from_msg, image_to_array,
-                                    stamp_to_ns)
+                                    joint_state_to_arrays, stamp_to_ns)
 from sil_common.node_utils import (Diagnostics, NodeConfigError, ThrottledLog,
                                    contract_publisher, contract_subscription,
                                    declare_params_from_dataclass, run_node)
 
 from .embedding_node import load_model
+from .joints import JOINT_FEATURES, JOINT_NAMES, JointBuffer, JointFeatures
 from .masking import MaskConfig, SymbolMasker
 from .postprocess import FlickerConfig
 from .streaming import StreamingPredictor
@@ -45,6 +50,9 @@ class PredictorNodeConfig:
     flicker_feed_decoder: bool = False
     flicker_start_threshold: float = -1.0
     threads: int = 1
+    # Joint-state models only: how far the /joint_states sample paired with a camera frame may
+    # lie from the frame's stamp (the sim publishes at 60 Hz: the nearest is <= 8 ms away).
+    joint_tolerance_s: float = 0.05
     # The closed-loop masking rules (masking.MaskConfig: why each one exists).
     mask_completed: bool = MaskConfig.mask_completed
     mask_all_done: bool = MaskConfig.mask_all_done
@@ -68,6 +76,9 @@ class PredictorNodeConfig:
         self.flicker()          # a bad threshold fails here, naming the FlickerConfig field
         if not 1 <= self.threads <= 64:
             raise ValueError(f"PredictorNodeConfig.threads must be in 1..64, got {self.threads!r}")
+        if not 0 < self.joint_tolerance_s <= 1.0:
+            raise ValueError(f"PredictorNodeConfig.joint_tolerance_s must be in (0, 1] s, got "
+                             f"{self.joint_tolerance_s!r}")
         self.masks()
 
     def masks(self) -> MaskConfig:
@@ -99,16 +110,32 @@ class SymbolPredictorNode(Node):
             self.get_logger().error(f"model {self.cfg.model_path}: {e}")
             raise NodeConfigError(str(e)) from None
         self.dim = model.cfg.embed_dim
+        if model.cfg.joint_dim not in (0, JOINT_FEATURES):
+            msg = (f"model {self.cfg.model_path} reads {model.cfg.joint_dim} joint features per "
+                   f"frame; this code computes {JOINT_FEATURES} (joints.py)")
+            self.get_logger().error(msg)
+            raise NodeConfigError(msg)
+        self.joint_buffer = JointBuffer() if model.cfg.joint_dim else None
+        self.joint_features = JointFeatures()
         self.log = ThrottledLog(self)
         self.diag = Diagnostics(self, expected_rate_hz=self.cfg.publish_hz, max_input_age_s=0.5)
         self.pub = contract_publisher(self, "symbol")
         self.pub_stamped = contract_publisher(self, "symbol_stamped")
         contract_subscription(self, "embedding", self.on_embedding)
         contract_subscription(self, "controller_state", self.on_controller_state)
+        if self.joint_buffer is not None:
+            contract_subscription(self, "joint_states", self.on_joint_states)
         self.masker = SymbolMasker(self.cfg.masks(), self.table)
         self._last_ns, self._last_slot = -1, None
         self.get_logger().info(f"symbol_predictor: {self.cfg.model_path} (task {self.cfg.task}, "
                                f"SL {model.cfg.window}, flicker {self.cfg.flicker()})")
+
+    def on_joint_states(self, msg) -> None:
+        try:
+            pos, _, _ = joint_state_to_arrays(msg, JOINT_NAMES)
+            self.joint_buffer.add(stamp_to_ns(msg.header.stamp) * 1e-9, pos)
+        except (MessageError, ValueError) as e:
+            self.log.warn("joint_states", f"dropped joint state: {e}")
 
     def on_controller_state(self, msg) -> None:
         try:
@@ -131,14 +158,23 @@ class SymbolPredictorNode(Node):
             if ns < self._last_ns:          # the clock went back (world reset): a new episode
                 self.get_logger().info("stamps went back in time: predictor reset")
                 self.sp.reset()
+                self.joint_features.reset()
                 self._last_slot = None
                 self.masker.reset()
             else:
                 return                      # a duplicate frame
+        x = emb
+        if self.joint_buffer is not None:
+            q = self.joint_buffer.at(ns * 1e-9, self.cfg.joint_tolerance_s)
+            if q is None:
+                self.log.warn("joints", f"skipped a frame: no /joint_states within "
+                                        f"{self.cfg.joint_tolerance_s} s of its stamp")
+                return
+            x = np.concatenate([emb, self.joint_features(q, ns * 1e-9)])
         self._last_ns = ns
         self.diag.input(msg.header.stamp)
         exclude = np.array([self.masker.mask(ns * 1e-9) or [-1]])
-        index = int(self.sp.step(emb[None], exclude)[0])
+        index = int(self.sp.step(x[None], exclude)[0])
         slot = int(ns * 1e-9 * self.cfg.publish_hz)
         if slot == self._last_slot or index < 0:    # index -1: flicker filter has no symbol yet
             return

@@ -54,6 +54,15 @@ def render(labels: str, rng: np.random.Generator, size: int = 128) -> np.ndarray
     return np.clip(img.astype(np.int16) + noise, 0, 255).astype(np.uint8)
 
 
+def joint_path(labels: str, rng: np.random.Generator, n_joints: int = 9) -> np.ndarray:
+    """(T, n_joints) positions: each symbol drives the arm along its own direction, so the
+    joint velocity tells the symbol (as reaching for one object or another does)."""
+    codes = {s: i for i, s in enumerate(sorted(set("ABCDEFGHIJ_#BRYGP")))}
+    dirs = np.random.default_rng(7).normal(size=(len(codes), n_joints))
+    vel = np.stack([dirs[codes[s]] for s in labels]) * 0.05
+    return np.cumsum(vel + rng.normal(scale=0.005, size=vel.shape), axis=0)
+
+
 @dataclass(frozen=True)
 class SyntheticEpisode:
     episode_id: str
@@ -67,6 +76,9 @@ class SyntheticEpisode:
 
     def load_rgb(self) -> np.ndarray:
         return render(self.labels, np.random.default_rng(self.seed))
+
+    def load_joint_positions(self) -> np.ndarray:
+        return joint_path(self.labels, np.random.default_rng(self.seed + 1))
 
 
 class SyntheticDataset:

@@ -27,8 +27,9 @@ from sil_common.contract import ALL_TASKS, MANIP_TASKS, NO_ACTION, symbol_table_
 from . import metrics
 from .checkpoint import load_checkpoint, save_checkpoint
 from .data import DOMAINS, Episode, Windows, domain_of, embed_episodes, episodes_of, \
-    frame_accuracy, frame_samples, next_action_targets, save_json
+    frame_accuracy, frame_samples, model_inputs, next_action_targets, save_json
 from .malloc import keep_freed_memory
+from .joints import JOINT_FEATURES
 from .models import SEQ_KINDS, EmbeddingConfig, EmbeddingNet, build, resize_frames
 from .streaming import StreamingPredictor, predict_episodes
 
@@ -42,6 +43,9 @@ HEADLINE = ("ABCDEF", 20)
 SEQ_BUDGET: dict[str, tuple[int, int]] = {"attn_lstm_sl30": (8, 27)}
 MULTI = "MULTI"
 NEXT_SUFFIX = "_next"
+#: After the kind in the file name of a model that also reads the joint state (joints.py):
+#: "<kind>_joints_sl<SL>.pt".
+JOINTS_SUFFIX = "_joints"
 
 
 @dataclass(frozen=True)
@@ -115,6 +119,11 @@ class TrainConfig:
     # FitConfig overrides of the next-action models on top of `seq`. Why no own history: it
     # made the BLOCKS next-action model worse on validation (1.462 against 1.285).
     next_action_fit: dict = field(default_factory=lambda: {"own_history": 0.0})
+    # (task, kind, SL) models that also read the arm's joint state (joints.py), trained besides
+    # the image-only models when that task, kind and SL are trained: Table 1's "+ joint
+    # states" rows. The headline task and BLOCKS only: each costs as much as its image-only
+    # twin, and `make train` has a 60-minute budget.
+    joint_models: tuple = (("ABCDEF", "seq2seq", 20), ("BLOCKS", "seq2seq", 20))
     # Optimisation budget per sequence model: "<kind>_sl<SL>" -> (epochs, max_steps_per_epoch)
     # replacing those of `seq`; models without an entry use `seq`. See SEQ_BUDGET.
     seq_budget: dict = field(default_factory=lambda: dict(SEQ_BUDGET))
@@ -137,12 +146,12 @@ class TrainConfig:
                 raise ValueError(f"TrainConfig.seq_budget[{key!r}] must be (epochs >= 1, "
                                  f"max_steps_per_epoch >= 0), got {val!r}")
         object.__setattr__(self, "tasks", tuple(self.tasks))
-        object.__setattr__(self, "next_action_models",
-                           tuple(tuple(m) for m in self.next_action_models))
-        for m in self.next_action_models:
-            if len(m) != 3 or m[0] not in ALL_TASKS or m[1] not in SEQ_KINDS:
-                raise ValueError(f"TrainConfig.next_action_models: {m!r} is not (task, kind, SL) "
-                                 f"with task in {ALL_TASKS} and kind in {SEQ_KINDS}")
+        for name in ("next_action_models", "joint_models"):
+            object.__setattr__(self, name, tuple(tuple(m) for m in getattr(self, name)))
+            for m in getattr(self, name):
+                if len(m) != 3 or m[0] not in ALL_TASKS or m[1] not in SEQ_KINDS:
+                    raise ValueError(f"TrainConfig.{name}: {m!r} is not (task, kind, SL) with "
+                                     f"task in {ALL_TASKS} and kind in {SEQ_KINDS}")
         object.__setattr__(self, "windows", tuple(int(w) for w in self.windows))
         try:        # a bad override fails here, not when the first next-action model starts
             replace(self.seq, **self.next_action_fit)
@@ -261,12 +270,16 @@ def fit_cnn(cnn: EmbeddingNet, train_xy, val_xy, cfg: FitConfig, desc: str = "cn
 def stream_metrics(model, episodes: list[Episode], table, task_index=None, flicker=None) -> dict:
     """Streaming predictions over whole episodes, scored on frames 1..T-1 (docs/metrics.md)."""
     tasks = None if task_index is None else [task_index[e.task] for e in episodes]
-    preds = predict_episodes(model, [e.emb for e in episodes], tasks, flicker)
+    preds = predict_episodes(model, [model_inputs(model.cfg, e) for e in episodes], tasks,
+                             flicker)
     return metrics.evaluate([table.decode(p) for p in preds],
                             [table.decode(e.labels[1:]) for e in episodes])
 
 
 VAL_EPISODES = 64      # streaming validation is serial in time: a bounded subset
+# Added to the joint features' spread: a joint that never moves in training (std 0) stays 0
+# after standardising instead of blowing up a tiny difference seen at run time.
+JOINT_STD_FLOOR = 1e-3
 
 
 def val_subset(eps: list, n: int = VAL_EPISODES) -> list:
@@ -281,6 +294,10 @@ def val_subset(eps: list, n: int = VAL_EPISODES) -> list:
 def fit_sequence(model, train_eps: list[Episode], val_eps: list[Episode], cfg: FitConfig,
                  table, task_index=None, desc: str = "seq") -> dict:
     mc = model.cfg
+    if mc.joint_dim:    # the joint features join the embeddings, standardised on this split
+        joints = np.concatenate([model_inputs(mc, e)[:, mc.embed_dim:] for e in train_eps])
+        model.task_in.set_joint_norm(joints.mean(0), joints.std(0) + JOINT_STD_FLOOR)
+    train_eps = [replace(e, emb=model_inputs(mc, e), joints=None) for e in train_eps]
     win = Windows(train_eps, mc.window, cfg.window_stride, task_index)
     val_sub = val_subset(val_eps)
 
@@ -380,7 +397,7 @@ _LOADED: set[str] = set()       # domains whose episodes are in _SPLIT_EPS
 def _fit_sequence_job(args) -> tuple[str, dict, str]:
     """Train, test and save one sequence model; -> (summary key, test metrics, log line)."""
     job, out, cfg, dmeta, dataset, cache = args
-    group, kind, w, seed, tasks, next_action = job
+    group, kind, w, seed, tasks, next_action, joints = job
     if dataset is not None:     # a pipelined worker loads what it needs from the cache
         for dom in sorted({domain_of(t) for t in tasks} - _LOADED):
             _load_domain(dataset, out, dom, cache)
@@ -397,7 +414,8 @@ def _fit_sequence_job(args) -> tuple[str, dict, str]:
     name = _job_name(job, cfg)
     torch.manual_seed(seed)
     model = build(kind, n_symbols=len(table), window=w,
-                  n_tasks=len(MANIP_TASKS) if group == MULTI else 0, **cfg.seq_model)
+                  n_tasks=len(MANIP_TASKS) if group == MULTI else 0,
+                  joint_dim=JOINT_FEATURES if joints else 0, **cfg.seq_model)
     fcfg = replace(cfg.fit_for(kind, w, next_action), seed=seed)
     t0, c0 = time.time(), time.process_time()
     hist = fit_sequence(model, eps["train"], eps["val"], fcfg, table, task_index,
@@ -411,7 +429,8 @@ def _fit_sequence_job(args) -> tuple[str, dict, str]:
             "".join(table.symbols), "task_index": task_index, "fit": asdict(fcfg),
             "history": hist, "train_s": round(time.time() - t0, 1), "metrics": test,
             "cpu_s": {k: round(v, 1) for k, v in cpu.items()},
-            "targets": "next_action" if next_action else "labels"}
+            "targets": "next_action" if next_action else "labels",
+            "inputs": "embedding+joints" if joints else "embedding"}
     save_checkpoint(out / group / f"{name}.pt", model, meta)
     plot_curves(out / "curves" / f"{group}_{name}.png", f"{group} {name}", hist)
     first = next(iter(test.values()), {})
@@ -423,8 +442,9 @@ def _fit_sequence_job(args) -> tuple[str, dict, str]:
 
 
 def _job_name(job, cfg: TrainConfig) -> str:
-    _, kind, w, seed, _, next_action = job
-    return f"{kind}_sl{w}" + (f"_seed{seed}" if seed != cfg.headline_seeds[0] else "") + (
+    _, kind, w, seed, _, next_action, joints = job
+    return f"{kind}{JOINTS_SUFFIX if joints else ''}_sl{w}" + (
+        f"_seed{seed}" if seed != cfg.headline_seeds[0] else "") + (
         NEXT_SUFFIX if next_action else "")
 
 
@@ -440,7 +460,8 @@ def _pool(jobs: int):
 
 
 def plan_jobs(cfg: TrainConfig) -> list[tuple]:
-    """Every sequence model of ``cfg`` as (group, kind, window, seed, tasks, next_action), in
+    """Every sequence model of ``cfg`` as (group, kind, window, seed, tasks, next_action,
+    joints), in
     training order: the shipped defaults (seq2seq SL20 per task and the next-action models:
     what the graph runs) first, then the other headline seeds, then the rest longest first
     (multi-task, long windows, long tasks), so a run cut short leaves usable models and parallel
@@ -452,18 +473,20 @@ def plan_jobs(cfg: TrainConfig) -> list[tuple]:
             for kind in cfg.kinds:
                 seeds = cfg.headline_seeds if (task, w) == HEADLINE and kind == "seq2seq" \
                     else cfg.headline_seeds[:1]
-                todo += [(task, kind, w, s, (task,), nxt) for s in seeds]
+                todo += [(task, kind, w, s, (task,), nxt, False) for s in seeds]
                 if not nxt and (task, kind, w) in cfg.next_action_models:
-                    todo.append((task, kind, w, cfg.headline_seeds[0], (task,), True))
+                    todo.append((task, kind, w, cfg.headline_seeds[0], (task,), True, False))
+                if not nxt and (task, kind, w) in cfg.joint_models:
+                    todo.append((task, kind, w, cfg.headline_seeds[0], (task,), False, True))
     manip = tuple(t for t in cfg.tasks if t in MANIP_TASKS)
     if cfg.multitask and len(manip) > 1:
-        todo += [(MULTI, "seq2seq", w, cfg.headline_seeds[0], MANIP_TASKS, nxt)
+        todo += [(MULTI, "seq2seq", w, cfg.headline_seeds[0], MANIP_TASKS, nxt, False)
                  for w in cfg.windows]
 
     def priority(j):
-        group, kind, w, seed, tasks, next_action = j
-        shipped = (kind == "seq2seq" and w == HEADLINE[1] and seed == cfg.headline_seeds[0]) \
-            or next_action
+        group, kind, w, seed, tasks, next_action, joints = j
+        shipped = (kind == "seq2seq" and w == HEADLINE[1] and seed == cfg.headline_seeds[0]
+                   and not joints) or next_action
         headline = kind == "seq2seq" and w == HEADLINE[1]
         return (not shipped, not headline, -(len(tasks) * 4 + w / 10 + len(group)))
     return sorted(todo, key=priority)
@@ -641,7 +664,7 @@ def estimate_cost(dataset, out: Path, cfg: TrainConfig = TrainConfig(), cache: P
     probes: dict = {}
     ref_task, ref_eps = next(iter(_SPLIT_EPS.items()))
     for job in plan_jobs(cfg):
-        group, kind, w, seed, tasks, next_action = job
+        group, kind, w, seed, tasks, next_action, joints = job
         fcfg = cfg.fit_for(kind, w, next_action)
         eps = {sp: [e for t in tasks for e in _SPLIT_EPS.get(t, {}).get(sp, [])]
                for sp in ("train", "val", "test")}
@@ -695,7 +718,7 @@ def _probe_sequence(kind: str, w: int, n_tasks: int, ref_eps: dict, table_n: int
     cost = {}
     for b in (16, 64):
         sp = StreamingPredictor(model, b, 0 if n_tasks else None)
-        e = np.zeros((b, model.cfg.embed_dim), np.float32)
+        e = np.zeros((b, model.cfg.input_dim), np.float32)
         sp.step(e)
         cost[b] = sum(_cpu(sp.step, e) for _ in range(30)) / 30
     out["stream_b"] = (cost[64] - cost[16]) / 48
