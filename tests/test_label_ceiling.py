@@ -61,3 +61,22 @@ def test_a_label_of_the_motion_is_out_of_one_states_reach_but_not_two_frames():
     assert one["test_accuracy"] < 0.7
     assert two["test_accuracy"] > 0.95
     assert two["train_frames"] == 3000 and two["test_frames"] == 1000
+
+
+def test_first_action_floor_counts_the_scenes_where_the_first_action_is_a_coin_flip():
+    from types import SimpleNamespace
+
+    from sim_bridge.scenario import sample_scenario
+    from symbol_predictor.label_ceiling import first_action_floor
+    rng = np.random.default_rng(0)
+    refs = lambda task, n: [SimpleNamespace(task=task, scenario=sample_scenario(  # noqa: E731
+        task, rng).to_dict()) for _ in range(n)]
+    # ABC: the cup (A) or the ball (B) first, always both valid; C: one action.
+    assert first_action_floor(refs("ABC", 6)) == {"episodes": 6, "choice_scenes": 6,
+                                                  "expected_first_action_error": 0.5}
+    assert first_action_floor(refs("C", 4))["expected_first_action_error"] == 0.0
+    abcdef = first_action_floor(refs("ABCDEF", 40))
+    # Some scenes force the first action (e.g. the cup sits behind the shut door), some not.
+    assert 0 < abcdef["choice_scenes"] < 40
+    assert abcdef["expected_first_action_error"] == pytest.approx(
+        0.5 * abcdef["choice_scenes"] / 40)

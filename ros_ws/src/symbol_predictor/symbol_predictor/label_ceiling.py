@@ -125,6 +125,30 @@ def ceiling(data: Path, epochs: int = 20, seed: int = 0, kinds=FEATURE_SETS) -> 
     return out
 
 
+def first_action_floor(refs) -> dict:
+    """The first-action error no predictor that commits to an action can beat on these episodes.
+
+    The demonstrator draws its plan uniformly over the valid orders of the scene
+    (``task_model.valid_orders``), and every first approach starts with the same joint motion
+    from home towards a common ready pose (12 of full-seed0's 20 ABCDEF test episodes stop
+    there, ~1.3 s in), whatever the arm goes for next: nothing seen that early tells two valid
+    first actions apart. A predictor that commits (names an approach) in that time is at
+    best right with the probability of the scene's likeliest first action; only waiting (the
+    flicker filter's gate) avoids the guess. Reads each scene's initial state (ground truth),
+    for this bound only."""
+    from collections import Counter
+
+    from sil_common import task_model
+    floors, choice = [], 0
+    for r in refs:
+        orders = task_model.valid_orders(r.task, task_model.state_from_scenario(r.scenario))
+        firsts = Counter(o[0] for o in orders)
+        choice += len(firsts) > 1
+        floors.append(1.0 - max(firsts.values()) / len(orders))
+    return {"episodes": len(floors), "choice_scenes": choice,
+            "expected_first_action_error": float(np.mean(floors)) if floors else float("nan")}
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--data", type=Path, required=True)
@@ -132,7 +156,19 @@ def main(argv=None) -> int:
     p.add_argument("--epochs", type=int, default=20)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--first-action", action="store_true",
+                   help="only the first-action floor (first_action_floor) per manipulation task "
+                        "and split: seconds, no training")
     a = p.parse_args(argv)
+    if a.first_action:
+        ds = Dataset(a.data)
+        res = {f"{t}/{sp}": first_action_floor(episodes_of(ds, sp, {t}))
+               for t in MANIP_TASKS for sp in ("train", "val", "test")}
+        if a.out is not None:
+            a.out.mkdir(parents=True, exist_ok=True)
+            (a.out / "first_action_floor.json").write_text(json.dumps(res, indent=1) + "\n")
+        print(json.dumps({k: round(v["expected_first_action_error"], 4) for k, v in res.items()}))
+        return 0
     if a.epochs < 1:
         p.error("--epochs must be >= 1")
     keep_freed_memory()
