@@ -126,6 +126,9 @@ def build_rows(cfg: EvalConfig, suites, models: Path, scenarios: Path,
     ablations = {
         "seq2seq_sl10": {"predictor": "seq2seq_sl10"}, "seq2seq_sl30": {"predictor": "seq2seq_sl30"},
         "attn_lstm_sl20": {"predictor": "attn_lstm_sl20"}, "tcn_sl20": {"predictor": "tcn_sl20"},
+        # session 12: the seq2seq that also reads /joint_states (shipped for ABCDEF; the other
+        # tasks' rows are skipped for lack of the file unless `make train` was told to train it)
+        "seq2seq_joints_sl20": {"predictor": "seq2seq_joints_sl20"},
         "flicker": {"args": ("-p", f"symbol_predictor.flicker_min_len:={cfg.flicker_min_len}")},
         "queue_debounce": {"args": ("--arg", "queue_rule:=debounce", "--arg",
                                     f"queue_min_repeats:={cfg.debounce_repeats}")},

@@ -35,7 +35,7 @@ def test_rows_of_each_suite(tmp_path):
         by.setdefault(r.suite, []).append(r)
     assert [(r.name, r.task, r.limit) for r in by["main"]] == [("seq2seq_sl20", "C", 30.0),
                                                                ("seq2seq_sl20", "ABC", 60.0)]
-    assert len(by["ablation"]) == 20 * 2 + 2 and len(by["multi"]) == 2 and len(by["wrong"]) == 2
+    assert len(by["ablation"]) == 21 * 2 + 2 and len(by["multi"]) == 2 and len(by["wrong"]) == 2
     strict = next(r for r in by["ablation"] if r.name == "queue_no_retry")
     assert strict.args == ("-p", "action_queue.retry_failed:=false")
     unmasked = next(r for r in by["ablation"] if r.name == "no_completed_mask")
@@ -58,6 +58,8 @@ def test_rows_of_each_suite(tmp_path):
     assert by["blocks"][0].embedding.endswith("embedding_blocks.pt")
     tcn = next(r for r in by["ablation"] if r.name == "tcn_sl20" and r.task == "ABC")
     assert tcn.predictor == str(tmp_path / "m" / "ABC" / "tcn_sl20.pt")
+    joints = next(r for r in by["ablation"] if r.name == "seq2seq_joints_sl20" and r.task == "C")
+    assert joints.predictor == str(tmp_path / "m" / "C" / "seq2seq_joints_sl20.pt")
     flick = next(r for r in by["ablation"] if r.name == "flicker")
     assert "symbol_predictor.flicker_min_len:=3" in flick.args
     wrong = by["wrong"][0]
