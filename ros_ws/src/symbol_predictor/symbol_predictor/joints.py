@@ -33,6 +33,11 @@ def _positions(q) -> np.ndarray:
     return q
 
 
+def _position_vector(q) -> np.ndarray:
+    """One state's (J,) positions, checked as ``_positions`` checks a stream."""
+    return _positions(np.asarray(q, dtype=np.float64).reshape(1, -1))[0]
+
+
 def joint_features(positions, hz: float = CAMERA_HZ) -> np.ndarray:
     """(T, J) positions at the camera frames -> (T, 2J) float32 [q, dq/dt]; the first frame's
     velocity is 0 (nothing before it: the episode starts at rest)."""
@@ -56,7 +61,7 @@ class JointFeatures:
         self._t: float | None = None
 
     def __call__(self, q, stamp_s: float) -> np.ndarray:
-        q = _positions(np.asarray(q, dtype=np.float64).reshape(1, -1))[0]
+        q = _position_vector(q)
         if self._q is None:
             vel = np.zeros_like(q)
         else:
@@ -84,7 +89,7 @@ class JointBuffer:
         self._q: list[np.ndarray] = []
 
     def add(self, stamp_s: float, q) -> None:
-        q = _positions(np.asarray(q, dtype=np.float64).reshape(1, -1))[0]
+        q = _position_vector(q)
         if self._t and stamp_s < self._t[-1]:
             self.reset()                # the clock went back (a world reset): a new episode
         self._t.append(float(stamp_s))

@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -28,6 +29,7 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
+from sil_common import task_model
 from sil_common.contract import MANIP_TASKS
 from sil_common.dataset import Dataset
 
@@ -136,9 +138,6 @@ def first_action_floor(refs) -> dict:
     best right with the probability of the scene's likeliest first action; only waiting (the
     flicker filter's gate) avoids the guess. Reads each scene's initial state (ground truth),
     for this bound only."""
-    from collections import Counter
-
-    from sil_common import task_model
     floors, choice = [], 0
     for r in refs:
         orders = task_model.valid_orders(r.task, task_model.state_from_scenario(r.scenario))

@@ -308,7 +308,7 @@ class TCNConfig(SeqConfig):
                              f"{self.kernel}, dilations={self.dilations}")
 
 
-class _TaskInput(nn.Module):
+class _FrameInput(nn.Module):
     """Per-frame input of every sequence model: the embedding, the joint features standardised
     with the training split's statistics (buffers, so the checkpoint carries them; see
     ``set_joint_norm``), and a learned task embedding (multi-task models only)."""
@@ -354,7 +354,7 @@ class Seq2Seq(nn.Module):
     def __init__(self, cfg: Seq2SeqConfig):
         super().__init__()
         self.cfg = cfg
-        self.task_in = _TaskInput(cfg)
+        self.task_in = _FrameInput(cfg)
         self.encoder = nn.LSTM(self.task_in.out_dim, cfg.hidden, batch_first=True)
         self.symbols = nn.Embedding(cfg.n_symbols + 1, cfg.symbol_dim)   # + BOS
         self.decoder = nn.LSTM(cfg.symbol_dim, cfg.hidden, batch_first=True)
@@ -377,7 +377,7 @@ class AttentionLSTM(nn.Module):
     def __init__(self, cfg: AttentionLSTMConfig):
         super().__init__()
         self.cfg = cfg
-        self.task_in = _TaskInput(cfg)
+        self.task_in = _FrameInput(cfg)
         self.lstm = nn.LSTM(self.task_in.out_dim, cfg.hidden, batch_first=True)
         self.w_key = nn.Linear(cfg.hidden, cfg.attn_dim, bias=False)
         self.w_query = nn.Linear(cfg.hidden, cfg.attn_dim)
@@ -403,7 +403,7 @@ class CausalTCN(nn.Module):
     def __init__(self, cfg: TCNConfig):
         super().__init__()
         self.cfg = cfg
-        self.task_in = _TaskInput(cfg)
+        self.task_in = _FrameInput(cfg)
         self.inp = nn.Conv1d(self.task_in.out_dim, cfg.hidden, 1)
         self.convs = nn.ModuleList(nn.Conv1d(cfg.hidden, cfg.hidden, cfg.kernel, dilation=d)
                                    for d in cfg.dilations)

@@ -294,10 +294,10 @@ def val_subset(eps: list, n: int = VAL_EPISODES) -> list:
 def fit_sequence(model, train_eps: list[Episode], val_eps: list[Episode], cfg: FitConfig,
                  table, task_index=None, desc: str = "seq") -> dict:
     mc = model.cfg
-    if mc.joint_dim:    # the joint features join the embeddings, standardised on this split
-        joints = np.concatenate([model_inputs(mc, e)[:, mc.embed_dim:] for e in train_eps])
-        model.task_in.set_joint_norm(joints.mean(0), joints.std(0) + JOINT_STD_FLOOR)
     train_eps = [replace(e, emb=model_inputs(mc, e), joints=None) for e in train_eps]
+    if mc.joint_dim:    # the joint features join the embeddings, standardised on this split
+        joints = np.concatenate([e.emb[:, mc.embed_dim:] for e in train_eps])
+        model.task_in.set_joint_norm(joints.mean(0), joints.std(0) + JOINT_STD_FLOOR)
     win = Windows(train_eps, mc.window, cfg.window_stride, task_index)
     val_sub = val_subset(val_eps)
 
