@@ -93,17 +93,32 @@ def test_budgets_and_job_plan():
     cfg = train.TrainConfig()
     jobs = train.plan_jobs(cfg)
     # 5 tasks x 3 SL x 3 kinds, 2 more headline seeds, multi-task at 3 SL, the next-action
-    # BLOCKS model, the joint-state ABCDEF and BLOCKS models; the shipped ones first.
-    assert len(jobs) == 45 + 2 + 3 + 1 + 2
+    # BLOCKS model, the joint-state ABCDEF and BLOCKS models, the deferring ABC, ABCD and
+    # ABCDEF models; the shipped ones first.
+    assert len(jobs) == 45 + 2 + 3 + 1 + 2 + 3
     assert [j[0] for j in jobs[:7]] == ["MULTI", "ABCDEF", "BLOCKS", "BLOCKS", "ABCD", "ABC",
                                         "C"]
     assert [j[5] for j in jobs].count(True) == 1 and jobs[3][5]
-    assert all(j[1:3] == ("seq2seq", 20) for j in jobs[:11])
+    assert all(j[1:3] == ("seq2seq", 20) for j in jobs[:14])
     assert not any(j[5] for j in train.plan_jobs(train.TrainConfig(windows=(10,))))
-    joint = [j for j in jobs if j[6]]
+    joint = [j for j in jobs if j[6] == "joints"]
     assert [(j[0], j[3], j[5]) for j in joint] == [("ABCDEF", 0, False), ("BLOCKS", 0, False)]
     assert [train._job_name(j, cfg) for j in joint] == ["seq2seq_joints_sl20"] * 2
-    assert not any(j[6] for j in train.plan_jobs(train.TrainConfig(joint_models=())))
+    assert not any(j[6] == "joints" for j in train.plan_jobs(train.TrainConfig(joint_models=())))
+    defer = [j for j in jobs if j[6] == "defer"]
+    assert sorted((j[0], j[3], j[5]) for j in defer) == [
+        ("ABC", 0, False), ("ABCD", 0, False), ("ABCDEF", 0, False)]
+    assert [train._job_name(j, cfg) for j in defer] == ["seq2seq_defer_sl20"] * 3
+    assert {j[0]: cfg.defer_frames(j[0], "seq2seq", 20) for j in defer} == {
+        "ABC": 30, "ABCD": 25, "ABCDEF": 15}
+    assert not any(j[6] for j in train.plan_jobs(train.TrainConfig(
+        joint_models=(), defer_models=(), next_action_targets=True)))
+    with pytest.raises(ValueError, match="defer_models"):
+        train.TrainConfig(defer_models=(("ABC", "seq2seq", 20),))
+    with pytest.raises(ValueError, match="defer_models"):
+        train.TrainConfig(defer_models=(("ABC", "seq2seq", 20, 0),))
+    with pytest.raises(ValueError, match="defer_first"):
+        train.FitConfig(defer_first=-1)
     with pytest.raises(ValueError, match="next_action_models"):
         train.TrainConfig(next_action_models=(("BLOCKS", "gru", 20),))
     with pytest.raises(ValueError, match="joint_models"):

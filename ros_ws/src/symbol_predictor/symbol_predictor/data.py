@@ -10,6 +10,7 @@ from __future__ import annotations
 import hashlib
 import json
 import zlib
+from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -17,6 +18,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from sil_common import task_model
 from sil_common.contract import BLOCK_TABLE, MANIP_TABLE, MANIP_TASKS, SymbolTable
 
 from .joints import joint_features
@@ -60,6 +62,7 @@ class Episode:
     emb: np.ndarray         # (T, E) float32
     labels: np.ndarray      # (T,) int64 symbol indices
     joints: np.ndarray | None = None    # (T, J) float32 joints.joint_features, where recorded
+    first_choices: int = 1      # different first actions of the scene's valid plans
 
 
 def model_inputs(cfg, episode: Episode) -> np.ndarray:
@@ -139,7 +142,50 @@ def embed_episodes(cnn, refs, table: SymbolTable, cache: Path | None, desc: str 
         labels = np.array(table.encode(r.labels), dtype=np.int64)
         joints = (joint_features(r.load_joint_positions())
                   if hasattr(r, "load_joint_positions") else None)
-        out.append(Episode(episode_key(r), r.task, emb, labels, joints))
+        out.append(Episode(episode_key(r), r.task, emb, labels, joints, first_choices(r)))
+    return out
+
+
+def first_actions(ref) -> Counter:
+    """How many of the valid plans of the episode's scene (``task_model.valid_orders`` of its
+    initial state) begin with each action; empty for a ref without a scenario. Reads the
+    scene's ground truth: training supervision and bounds only, like the labels."""
+    scenario = getattr(ref, "scenario", None)
+    if not scenario:
+        return Counter()
+    orders = task_model.valid_orders(ref.task, task_model.state_from_scenario(scenario))
+    return Counter(o[0] for o in orders)
+
+
+def first_choices(ref) -> int:
+    """How many different actions the scene's valid plans begin with (1 where unknown)."""
+    return max(1, len(first_actions(ref)))
+
+
+def defer_first_action(labels: np.ndarray, no_action: int, frames: int) -> np.ndarray:
+    """The first ``frames`` frames of the first action relabelled ``no_action`` (its last
+    frame always keeps the action, so no action vanishes from the sequence).
+
+    Why: where a scene allows several first actions, the demonstrator's first reach looks the
+    same whichever it goes for (label_ceiling.first_action_floor), so a model trained on the
+    labels commits to the training majority and is wrong as often as the minority is drawn:
+    a structure error the frames cannot prevent. Trained on these targets, the model waits
+    (says ``_``) until the reach shows its target; the compact sequence is then right, at the
+    cost of the waited frames' symbol error."""
+    labels = np.asarray(labels)
+    if labels.ndim != 1:
+        raise ValueError(f"defer_first_action: labels must be 1-D, got shape {labels.shape}")
+    if frames < 0:
+        raise ValueError(f"defer_first_action: frames must be >= 0, got {frames}")
+    out = labels.copy()
+    act = np.nonzero(out != no_action)[0]
+    if not len(act) or not frames:
+        return out
+    start = int(act[0])
+    end = start + 1
+    while end < len(out) and out[end] == out[start]:
+        end += 1
+    out[start:min(start + frames, end - 1)] = no_action
     return out
 
 

@@ -32,7 +32,7 @@ from .malloc import keep_freed_memory
 from .models import SEQ_KINDS
 from .postprocess import FlickerConfig
 from .streaming import StreamingPredictor
-from .train import HEADLINE, JOINTS_SUFFIX, MULTI, stream_metrics
+from .train import DEFER_SUFFIX, HEADLINE, JOINTS_SUFFIX, MULTI, stream_metrics
 
 PAPER_METRICS = ("symbol_error", "structure_error", "edit_distance")
 EXTRA_METRICS = ("edit_distance_raw", "edit_score", "f1@10", "f1@25", "f1@50",
@@ -68,13 +68,16 @@ PAPER = {
 }
 MODEL_LABEL = {"seq2seq": "Seq2seq (paper's model)",
                "seq2seq" + JOINTS_SUFFIX: "Seq2seq + joint states (ours)",
+               "seq2seq" + DEFER_SUFFIX: "Seq2seq, deferred first action (ours)",
                "attn_lstm": "LSTM + attention (paper's baseline)", "tcn": "Causal TCN (ours)",
                "multitask": "Multi-task seq2seq (ours)"}
 #: Table rows in order; a family is a model kind, the kind reading joint states too
-#: (train.JOINTS_SUFFIX), or the multi-task model.
+#: (train.JOINTS_SUFFIX), the kind trained to defer its first action (train.DEFER_SUFFIX), or
+#: the multi-task model.
 FAMILIES = tuple(MODEL_LABEL)
 #: The paper's row each of our families is counted against in ``compare``.
 PAPER_ROW = {"seq2seq": "seq2seq", "seq2seq" + JOINTS_SUFFIX: "seq2seq",
+             "seq2seq" + DEFER_SUFFIX: "seq2seq",
              "attn_lstm": "attn_lstm"}
 
 
@@ -83,9 +86,10 @@ def _model_files(models: Path) -> list[tuple[str, str, int, int, Path]]:
     out = []
     for group in TABLE_TASKS + (MULTI,):
         for p in sorted((models / group).glob("*.pt")):
-            # <kind>[_joints]_sl<SL>[_seed<N>] only: other files (e.g. train.NEXT_SUFFIX
+            # <kind>[_joints|_defer]_sl<SL>[_seed<N>] only: other files (e.g. train.NEXT_SUFFIX
             # models, trained on other targets) are no Table 1 cell.
-            m = re.fullmatch(rf"(\w+?)({JOINTS_SUFFIX})?_sl(\d+)(?:_seed(\d+))?", p.stem)
+            m = re.fullmatch(rf"(\w+?)({JOINTS_SUFFIX}|{DEFER_SUFFIX})?_sl(\d+)(?:_seed(\d+))?",
+                             p.stem)
             if not m or m[1] not in SEQ_KINDS:
                 continue
             family = "multitask" if group == MULTI else m[1] + (m[2] or "")
@@ -565,13 +569,16 @@ def headline(res: dict) -> dict:
     line["cells_beating_paper"], line["cells_total"] = beat["seq2seq"]
     line["lstm_cells_beating_paper"], line["lstm_cells_total"] = beat["attn_lstm"]
     line["cells_beating_paper_filtered"] = compare(res, "filtered")["seq2seq"][0]
-    joints = "seq2seq" + JOINTS_SUFFIX
-    if joints in beat:      # the model beyond the paper that also reads the joint state
-        line["joints_cells_beating_paper"], line["joints_cells_total"] = beat[joints]
-        for task in ("ABCDEF", "BLOCKS"):
-            c = res["cells"].get(task, {}).get(joints, {}).get("raw", {}).get(20)
+    # The models beyond the paper: reading the joint state too; deferring the first action.
+    for name, family, tasks in (("joints", "seq2seq" + JOINTS_SUFFIX, ("ABCDEF", "BLOCKS")),
+                                ("defer", "seq2seq" + DEFER_SUFFIX, ("ABCDEF", "ABCD", "ABC"))):
+        if family not in beat:
+            continue
+        line[f"{name}_cells_beating_paper"], line[f"{name}_cells_total"] = beat[family]
+        for task in tasks:
+            c = res["cells"].get(task, {}).get(family, {}).get("raw", {}).get(20)
             if c:
-                line.update({f"{task.lower()}_sl20_joints_{m}": c[m] for m in PAPER_METRICS})
+                line.update({f"{task.lower()}_sl20_{name}_{m}": c[m] for m in PAPER_METRICS})
     filt = res["cells"].get("ABCDEF", {}).get("seq2seq", {}).get("filtered", {}).get(20, {})
     line.update({f"abcdef_sl20_{m}_filtered": filt.get(m) for m in PAPER_METRICS})
     if len(res["seeds"]) > 1:

@@ -21,7 +21,6 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -29,11 +28,10 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
-from sil_common import task_model
 from sil_common.contract import MANIP_TASKS
 from sil_common.dataset import Dataset
 
-from .data import DOMAINS, episodes_of
+from .data import DOMAINS, episodes_of, first_actions
 from .malloc import keep_freed_memory
 
 FEATURE_SETS = ("state", "state+vel", "state+hist")
@@ -140,10 +138,9 @@ def first_action_floor(refs) -> dict:
     for this bound only."""
     floors, choice = [], 0
     for r in refs:
-        orders = task_model.valid_orders(r.task, task_model.state_from_scenario(r.scenario))
-        firsts = Counter(o[0] for o in orders)
+        firsts = first_actions(r)
         choice += len(firsts) > 1
-        floors.append(1.0 - max(firsts.values()) / len(orders))
+        floors.append(1.0 - max(firsts.values()) / sum(firsts.values()))
     return {"episodes": len(floors), "choice_scenes": choice,
             "expected_first_action_error": float(np.mean(floors)) if floors else float("nan")}
 

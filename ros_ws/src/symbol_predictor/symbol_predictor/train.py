@@ -26,8 +26,8 @@ from sil_common.contract import ALL_TASKS, MANIP_TASKS, NO_ACTION, symbol_table_
 
 from . import metrics
 from .checkpoint import load_checkpoint, save_checkpoint
-from .data import DOMAINS, Episode, Windows, domain_of, embed_episodes, episodes_of, \
-    frame_accuracy, frame_samples, model_inputs, next_action_targets, save_json
+from .data import DOMAINS, Episode, Windows, defer_first_action, domain_of, embed_episodes, \
+    episodes_of, frame_accuracy, frame_samples, model_inputs, next_action_targets, save_json
 from .malloc import keep_freed_memory
 from .joints import JOINT_FEATURES
 from .models import SEQ_KINDS, EmbeddingConfig, EmbeddingNet, build, resize_frames
@@ -46,6 +46,11 @@ NEXT_SUFFIX = "_next"
 #: After the kind in the file name of a model that also reads the joint state (joints.py):
 #: "<kind>_joints_sl<SL>.pt".
 JOINTS_SUFFIX = "_joints"
+#: ... of a model trained to defer the first action (data.defer_first_action):
+#: "<kind>_defer_sl<SL>.pt".
+DEFER_SUFFIX = "_defer"
+#: A sequence job's variant (its 7th field) -> the suffix after the kind in its file name.
+VARIANT_SUFFIX = {"": "", "joints": JOINTS_SUFFIX, "defer": DEFER_SUFFIX}
 
 
 @dataclass(frozen=True)
@@ -71,6 +76,9 @@ class FitConfig:
     own_history: float = 0.0
     own_from: int = 2
     own_episodes: int = 48      # episodes streamed per refresh, a random subset (0: all)
+    # Frames at the start of the first action that train as `_` in episodes whose scene allows
+    # several first actions (data.defer_first_action; 0: the labels as they are).
+    defer_first: int = 0
     # CNN: every n-th frame, random shift (pixels) augmentation, label smoothing.
     frame_stride: int = 3
     shift: int = 3
@@ -80,7 +88,7 @@ class FitConfig:
         for n in ("epochs", "batch", "window_stride", "frame_stride", "own_from"):
             if not isinstance(getattr(self, n), int) or getattr(self, n) < 1:
                 raise ValueError(f"FitConfig.{n} must be an int >= 1, got {getattr(self, n)!r}")
-        for n in ("max_steps_per_epoch", "shift", "seed", "own_episodes"):
+        for n in ("max_steps_per_epoch", "shift", "seed", "own_episodes", "defer_first"):
             if not isinstance(getattr(self, n), int) or getattr(self, n) < 0:
                 raise ValueError(f"FitConfig.{n} must be an int >= 0, got {getattr(self, n)!r}")
         if not self.lr > 0 or self.weight_decay < 0:
@@ -124,9 +132,22 @@ class TrainConfig:
     # states" rows. The headline task and BLOCKS only: each costs as much as its image-only
     # twin, and `make train` has a 60-minute budget.
     joint_models: tuple = (("ABCDEF", "seq2seq", 20), ("BLOCKS", "seq2seq", 20))
+    # (task, kind, SL, frames) models trained to defer the first action that many frames
+    # (FitConfig.defer_first) besides the Table 1 models: the "deferred first action" rows.
+    # Frames chosen per task on validation (symbol + structure + edit; docs/models.md): the
+    # tasks whose scenes allow a choice of first action.
+    defer_models: tuple = (("ABC", "seq2seq", 20, 30), ("ABCD", "seq2seq", 20, 25),
+                           ("ABCDEF", "seq2seq", 20, 15))
     # Optimisation budget per sequence model: "<kind>_sl<SL>" -> (epochs, max_steps_per_epoch)
     # replacing those of `seq`; models without an entry use `seq`. See SEQ_BUDGET.
     seq_budget: dict = field(default_factory=lambda: dict(SEQ_BUDGET))
+
+    def defer_frames(self, task: str, kind: str, window: int) -> int:
+        """The deferral (frames) of that defer model in ``defer_models``."""
+        for m in self.defer_models:
+            if m[:3] == (task, kind, window):
+                return m[3]
+        raise KeyError(f"no defer model ({task}, {kind}, {window}) in TrainConfig.defer_models")
 
     def fit_for(self, kind: str, window: int, next_action: bool = False) -> FitConfig:
         """The FitConfig a sequence model of this kind and SL is trained with."""
@@ -152,6 +173,13 @@ class TrainConfig:
                 if len(m) != 3 or m[0] not in ALL_TASKS or m[1] not in SEQ_KINDS:
                     raise ValueError(f"TrainConfig.{name}: {m!r} is not (task, kind, SL) with "
                                      f"task in {ALL_TASKS} and kind in {SEQ_KINDS}")
+        object.__setattr__(self, "defer_models", tuple(tuple(m) for m in self.defer_models))
+        for m in self.defer_models:
+            if (len(m) != 4 or m[0] not in ALL_TASKS or m[1] not in SEQ_KINDS
+                    or not isinstance(m[3], int) or m[3] < 1):
+                raise ValueError(f"TrainConfig.defer_models: {m!r} is not (task, kind, SL, "
+                                 f"frames >= 1) with task in {ALL_TASKS} and kind in "
+                                 f"{SEQ_KINDS}")
         object.__setattr__(self, "windows", tuple(int(w) for w in self.windows))
         try:        # a bad override fails here, not when the first next-action model starts
             replace(self.seq, **self.next_action_fit)
@@ -295,6 +323,10 @@ def fit_sequence(model, train_eps: list[Episode], val_eps: list[Episode], cfg: F
                  table, task_index=None, desc: str = "seq") -> dict:
     mc = model.cfg
     train_eps = [replace(e, emb=model_inputs(mc, e), joints=None) for e in train_eps]
+    if cfg.defer_first:     # validation keeps the labels: it scores what is evaluated
+        no_action = table.index(NO_ACTION)
+        train_eps = [replace(e, labels=defer_first_action(e.labels, no_action, cfg.defer_first))
+                     if e.first_choices > 1 else e for e in train_eps]
     if mc.joint_dim:    # the joint features join the embeddings, standardised on this split
         joints = np.concatenate([e.emb[:, mc.embed_dim:] for e in train_eps])
         model.task_in.set_joint_norm(joints.mean(0), joints.std(0) + JOINT_STD_FLOOR)
@@ -397,7 +429,8 @@ _LOADED: set[str] = set()       # domains whose episodes are in _SPLIT_EPS
 def _fit_sequence_job(args) -> tuple[str, dict, str]:
     """Train, test and save one sequence model; -> (summary key, test metrics, log line)."""
     job, out, cfg, dmeta, dataset, cache = args
-    group, kind, w, seed, tasks, next_action, joints = job
+    group, kind, w, seed, tasks, next_action, variant = job
+    joints = variant == "joints"
     if dataset is not None:     # a pipelined worker loads what it needs from the cache
         for dom in sorted({domain_of(t) for t in tasks} - _LOADED):
             _load_domain(dataset, out, dom, cache)
@@ -417,6 +450,8 @@ def _fit_sequence_job(args) -> tuple[str, dict, str]:
                   n_tasks=len(MANIP_TASKS) if group == MULTI else 0,
                   joint_dim=JOINT_FEATURES if joints else 0, **cfg.seq_model)
     fcfg = replace(cfg.fit_for(kind, w, next_action), seed=seed)
+    if variant == "defer":
+        fcfg = replace(fcfg, defer_first=cfg.defer_frames(group, kind, w))
     t0, c0 = time.time(), time.process_time()
     hist = fit_sequence(model, eps["train"], eps["val"], fcfg, table, task_index,
                         f"{group}/{name}")
@@ -429,7 +464,9 @@ def _fit_sequence_job(args) -> tuple[str, dict, str]:
             "".join(table.symbols), "task_index": task_index, "fit": asdict(fcfg),
             "history": hist, "train_s": round(time.time() - t0, 1), "metrics": test,
             "cpu_s": {k: round(v, 1) for k, v in cpu.items()},
-            "targets": "next_action" if next_action else "labels",
+            "targets": "next_action" if next_action else (
+                f"labels, first action deferred {fcfg.defer_first} frames"
+                if fcfg.defer_first else "labels"),
             "inputs": "embedding+joints" if joints else "embedding"}
     save_checkpoint(out / group / f"{name}.pt", model, meta)
     plot_curves(out / "curves" / f"{group}_{name}.png", f"{group} {name}", hist)
@@ -442,8 +479,8 @@ def _fit_sequence_job(args) -> tuple[str, dict, str]:
 
 
 def _job_name(job, cfg: TrainConfig) -> str:
-    _, kind, w, seed, _, next_action, joints = job
-    return f"{kind}{JOINTS_SUFFIX if joints else ''}_sl{w}" + (
+    _, kind, w, seed, _, next_action, variant = job
+    return f"{kind}{VARIANT_SUFFIX[variant]}_sl{w}" + (
         f"_seed{seed}" if seed != cfg.headline_seeds[0] else "") + (
         NEXT_SUFFIX if next_action else "")
 
@@ -461,8 +498,8 @@ def _pool(jobs: int):
 
 def plan_jobs(cfg: TrainConfig) -> list[tuple]:
     """Every sequence model of ``cfg`` as (group, kind, window, seed, tasks, next_action,
-    joints), in
-    training order: the shipped defaults (seq2seq SL20 per task and the next-action models:
+    variant), variant one of VARIANT_SUFFIX ("": the image-only Table 1 model), in training
+    order: the shipped defaults (seq2seq SL20 per task and the next-action models:
     what the graph runs) first, then the other headline seeds, then the rest longest first
     (multi-task, long windows, long tasks), so a run cut short leaves usable models and parallel
     workers finish together."""
@@ -473,20 +510,25 @@ def plan_jobs(cfg: TrainConfig) -> list[tuple]:
             for kind in cfg.kinds:
                 seeds = cfg.headline_seeds if (task, w) == HEADLINE and kind == "seq2seq" \
                     else cfg.headline_seeds[:1]
-                todo += [(task, kind, w, s, (task,), nxt, False) for s in seeds]
-                if not nxt and (task, kind, w) in cfg.next_action_models:
-                    todo.append((task, kind, w, cfg.headline_seeds[0], (task,), True, False))
-                if not nxt and (task, kind, w) in cfg.joint_models:
-                    todo.append((task, kind, w, cfg.headline_seeds[0], (task,), False, True))
+                todo += [(task, kind, w, s, (task,), nxt, "") for s in seeds]
+                if nxt:
+                    continue
+                one = (task, kind, w, cfg.headline_seeds[0], (task,))
+                if (task, kind, w) in cfg.next_action_models:
+                    todo.append(one + (True, ""))
+                if (task, kind, w) in cfg.joint_models:
+                    todo.append(one + (False, "joints"))
+                if any(m[:3] == (task, kind, w) for m in cfg.defer_models):
+                    todo.append(one + (False, "defer"))
     manip = tuple(t for t in cfg.tasks if t in MANIP_TASKS)
     if cfg.multitask and len(manip) > 1:
-        todo += [(MULTI, "seq2seq", w, cfg.headline_seeds[0], MANIP_TASKS, nxt, False)
+        todo += [(MULTI, "seq2seq", w, cfg.headline_seeds[0], MANIP_TASKS, nxt, "")
                  for w in cfg.windows]
 
     def priority(j):
-        group, kind, w, seed, tasks, next_action, joints = j
+        group, kind, w, seed, tasks, next_action, variant = j
         shipped = (kind == "seq2seq" and w == HEADLINE[1] and seed == cfg.headline_seeds[0]
-                   and not joints) or next_action
+                   and not variant) or next_action
         headline = kind == "seq2seq" and w == HEADLINE[1]
         return (not shipped, not headline, -(len(tasks) * 4 + w / 10 + len(group)))
     return sorted(todo, key=priority)
@@ -664,7 +706,7 @@ def estimate_cost(dataset, out: Path, cfg: TrainConfig = TrainConfig(), cache: P
     probes: dict = {}
     ref_task, ref_eps = next(iter(_SPLIT_EPS.items()))
     for job in plan_jobs(cfg):
-        group, kind, w, seed, tasks, next_action, joints = job
+        group, kind, w, seed, tasks, next_action, _ = job
         fcfg = cfg.fit_for(kind, w, next_action)
         eps = {sp: [e for t in tasks for e in _SPLIT_EPS.get(t, {}).get(sp, [])]
                for sp in ("train", "val", "test")}
