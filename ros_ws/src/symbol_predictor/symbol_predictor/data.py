@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import zlib
 from collections import Counter
 from dataclasses import dataclass
@@ -136,7 +137,9 @@ def embed_episodes(cnn, refs, table: SymbolTable, cache: Path | None, desc: str 
             emb = cnn.embed_frames(r.load_rgb()).astype(np.float32)
             if f is not None:
                 f.parent.mkdir(parents=True, exist_ok=True)
-                tmp = f.with_suffix(".tmp.npz")
+                # One temporary name per process: forked training workers that both miss an
+                # entry (`train --resume` on a partial cache) must not rename each other's file.
+                tmp = f.with_suffix(f".{os.getpid()}.tmp.npz")
                 np.savez(tmp, emb=emb, key=np.array(key))
                 tmp.replace(f)
         labels = np.array(table.encode(r.labels), dtype=np.int64)
