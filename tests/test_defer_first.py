@@ -90,3 +90,32 @@ def test_only_the_model_trained_to_defer_waits_and_only_in_choice_scenes():
     # Scenes with one first action keep their labels: nothing to defer there.
     forced = [replace(e, first_choices=1) for e in tr]
     assert _onset_delay(fit(replace(cfg, defer_first=3), forced), va) <= 1.0
+
+
+def test_defer_model_trained_named_and_scored_raw_only(tmp_path):
+    from symbol_predictor import eval_offline
+    from symbol_predictor.checkpoint import load_checkpoint
+    from symbol_predictor.postprocess import FlickerConfig
+    from symbol_predictor.synthetic import SyntheticDataset
+    ds = SyntheticDataset(tasks=("ABC",), per_task=4, run=(2, 4))
+    cfg = train.TrainConfig(
+        tasks=("ABC",), windows=(4,), kinds=("seq2seq",), headline_seeds=(0,), multitask=False,
+        defer_models=(("ABC", "seq2seq", 4, 2),),
+        cnn=train.FitConfig(epochs=2, batch=32, frame_stride=2),
+        seq=train.FitConfig(epochs=2, batch=32, window_stride=2),
+        embedding=dict(channels=(8, 16), input_size=32), seq_model=dict(hidden=16))
+    models = tmp_path / "models"
+    train.train_all(ds, models, cfg, tmp_path / "cache")
+    _, meta = load_checkpoint(models / "ABC/seq2seq_defer_sl4.pt", "seq2seq")
+    assert meta["fit"]["defer_first"] == 2
+    assert meta["targets"] == "labels, first action deferred 2 frames"
+    assert load_checkpoint(models / "ABC/seq2seq_sl4.pt")[1]["fit"]["defer_first"] == 0
+    assert sorted((f, seed) for _, f, _, seed, _ in eval_offline._model_files(models)) == [
+        ("seq2seq", None), ("seq2seq_defer", None)]
+    res = eval_offline.evaluate_all(ds, models, FlickerConfig(), tmp_path / "cache")
+    cells = res["cells"]["ABC"]
+    # Its wait replaces the filter's first-action gate: no `+filter` cells of its own.
+    assert set(cells["seq2seq"]) == {"raw", "filtered"} and set(cells["seq2seq_defer"]) == {"raw"}
+    md = eval_offline.render_markdown(res, "synthetic")
+    assert "| Seq2seq, deferred first action (ours) | Manipulation - ABC |" in md
+    assert "deferred first action (ours) +filter" not in md

@@ -76,6 +76,9 @@ MODEL_LABEL = {"seq2seq": "Seq2seq (paper's model)",
 #: the multi-task model.
 FAMILIES = tuple(MODEL_LABEL)
 #: The paper's row each of our families is counted against in ``compare``.
+#: Families without `+filter` rows: the deferring model's wait is the learned form of the filter's
+#: first-action gate, and the filter's settings were tuned on models that commit at once.
+UNFILTERED = ("seq2seq" + DEFER_SUFFIX,)
 PAPER_ROW = {"seq2seq": "seq2seq", "seq2seq" + JOINTS_SUFFIX: "seq2seq",
              "seq2seq" + DEFER_SUFFIX: "seq2seq",
              "attn_lstm": "attn_lstm"}
@@ -169,7 +172,9 @@ def evaluate_all(dataset, models: Path, flicker: FlickerConfig | Mapping[str, Fl
             if not eps:
                 continue
             table = symbol_table_for(task)
-            for filt, fc in (("raw", None), ("filtered", filter_for(task, family))):
+            runs = (("raw", None),) if family in UNFILTERED else (
+                ("raw", None), ("filtered", filter_for(task, family)))
+            for filt, fc in runs:
                 m = stream_metrics(model, eps, table, task_index, fc)
                 if seed is None:
                     res["cells"].setdefault(task, {}).setdefault(family, {}).setdefault(
@@ -537,17 +542,19 @@ def render_markdown(res: dict, title: str) -> str:
           "(extra, split or wrong segments). Percent of sequences.", "",
           "| Task | raw structure | raw first | raw later | +filter structure | "
           "+filter first | +filter later |", "|" + "---|" * 7]
-    for task in TABLE_TASKS:
-        per = res["cells"].get(task, {}).get("seq2seq", {})
-        if 20 not in per.get("raw", {}):
-            continue
-        vals = []
-        for filt in ("raw", "filtered"):
-            m = per.get(filt, {}).get(20, {})
-            first = m.get("first_action_error")
-            vals += [_fmt(m.get("structure_error")), _fmt(first), _fmt(
-                None if first is None else m["structure_error"] - first)]
-        L.append(f"| {ROW_NAME[task]} | " + " | ".join(vals) + " |")
+    for family in ("seq2seq", "seq2seq" + DEFER_SUFFIX):
+        for task in TABLE_TASKS:
+            per = res["cells"].get(task, {}).get(family, {})
+            if 20 not in per.get("raw", {}):
+                continue
+            vals = []
+            for filt in ("raw", "filtered"):
+                m = per.get(filt, {}).get(20, {})
+                first = m.get("first_action_error")
+                vals += [_fmt(m.get("structure_error")), _fmt(first), _fmt(
+                    None if first is None else m["structure_error"] - first)]
+            name = ROW_NAME[task] + ("" if family == "seq2seq" else ", deferred first action")
+            L.append(f"| {name} | " + " | ".join(vals) + " |")
     if res["seeds"]:
         L += ["", "## Headline model over training seeds (seq2seq, ABCDEF, SL20)", "",
               "| metric | " + " | ".join(f"seed {s}" for s in sorted(res["seeds"])) +
