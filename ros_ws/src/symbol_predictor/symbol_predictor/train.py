@@ -818,6 +818,10 @@ def main(argv=None) -> int:
     ap.add_argument("--embedding", nargs="+", action="extend", default=[], metavar="KEY=VALUE",
                     help="EmbeddingConfig overrides, e.g. input_size=96 "
                          "channels=[16,32,64,128] (values are JSON)")
+    ap.add_argument("--defer", nargs="+", action="extend", default=None, metavar="TASK=FRAMES",
+                    help="the deferring models (TrainConfig.defer_models) instead of the "
+                         "default: a seq2seq SL20 model per TASK whose first action waits "
+                         "FRAMES frames, e.g. ABC=25 (FRAMES 0: none for that task)")
     ap.add_argument("--cnn-only", action="store_true",
                     help="train only the embedding CNN(s) of --tasks' domains into --out, "
                          "without embedding the data set (CNN experiments; score them with "
@@ -844,7 +848,10 @@ def main(argv=None) -> int:
                           seq=replace(TrainConfig.seq, **{k: v for k, v in (
                               ("epochs", a.epochs), ("max_steps_per_epoch", a.steps))
                               if v is not None}, **_overrides(a.seq, "--seq")),
-                          seq_budget={} if (a.epochs, a.steps) != (None, None) else SEQ_BUDGET)
+                          seq_budget={} if (a.epochs, a.steps) != (None, None) else SEQ_BUDGET,
+                          **({} if a.defer is None else {"defer_models": tuple(
+                              (t, "seq2seq", HEADLINE[1], n) for t, n in
+                              _overrides(a.defer, "--defer").items() if n)}))
         EmbeddingConfig(**cfg.embedding)       # a bad override fails here, before any work
         if a.estimate:
             est = estimate_cost(ds, Path(a.out), cfg, Path(a.cache) if a.cache else None)
