@@ -76,12 +76,12 @@ MODEL_LABEL = {"seq2seq": "Seq2seq (paper's model)",
 #: the multi-task model.
 FAMILIES = tuple(MODEL_LABEL)
 #: The paper's row each of our families is counted against in ``compare``.
-#: Families without `+filter` rows: the deferring model's wait is the learned form of the filter's
-#: first-action gate, and the filter's settings were tuned on models that commit at once.
-UNFILTERED = ("seq2seq" + DEFER_SUFFIX,)
 PAPER_ROW = {"seq2seq": "seq2seq", "seq2seq" + JOINTS_SUFFIX: "seq2seq",
              "seq2seq" + DEFER_SUFFIX: "seq2seq",
              "attn_lstm": "attn_lstm"}
+#: Families without `+filter` rows: the deferring model's wait is the learned form of the filter's
+#: first-action gate, and the filter's settings were tuned on models that commit at once.
+UNFILTERED = ("seq2seq" + DEFER_SUFFIX,)
 
 
 def _model_files(models: Path) -> list[tuple[str, str, int, int, Path]]:
