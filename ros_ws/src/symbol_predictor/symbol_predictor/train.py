@@ -143,11 +143,8 @@ class TrainConfig:
     seq_budget: dict = field(default_factory=lambda: dict(SEQ_BUDGET))
 
     def defer_frames(self, task: str, kind: str, window: int) -> int:
-        """The deferral (frames) of that defer model in ``defer_models``."""
-        for m in self.defer_models:
-            if m[:3] == (task, kind, window):
-                return m[3]
-        raise KeyError(f"no defer model ({task}, {kind}, {window}) in TrainConfig.defer_models")
+        """The deferral (frames) of that model in ``defer_models``; 0: no deferring model."""
+        return next((m[3] for m in self.defer_models if m[:3] == (task, kind, window)), 0)
 
     def fit_for(self, kind: str, window: int, next_action: bool = False) -> FitConfig:
         """The FitConfig a sequence model of this kind and SL is trained with."""
@@ -518,7 +515,7 @@ def plan_jobs(cfg: TrainConfig) -> list[tuple]:
                     todo.append(one + (True, ""))
                 if (task, kind, w) in cfg.joint_models:
                     todo.append(one + (False, "joints"))
-                if any(m[:3] == (task, kind, w) for m in cfg.defer_models):
+                if cfg.defer_frames(task, kind, w):
                     todo.append(one + (False, "defer"))
     manip = tuple(t for t in cfg.tasks if t in MANIP_TASKS)
     if cfg.multitask and len(manip) > 1:
