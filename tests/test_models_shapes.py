@@ -223,3 +223,26 @@ def test_flicker_filter_start_threshold_gates_only_the_first_switch():
     assert [int(o[0]) for o in out] == gated and [int(o[1]) for o in out] == [1] * 7
     with pytest.raises(ValueError, match="start_threshold"):
         FlickerConfig(start_threshold=1.5)
+
+
+@pytest.mark.parametrize("kind", SEQ_KINDS)
+def test_batched_streaming_of_unequal_episodes_equals_one_at_a_time(kind):
+    # predict_episodes retires each episode after its last frame (StreamingPredictor.keep);
+    # every episode must still get exactly what streaming it alone gives.
+    torch.manual_seed(4)
+    m = build(kind, n_symbols=6, n_tasks=3, **SMALL).eval()
+    rng = np.random.default_rng(4)
+    lengths, tasks = [9, 31, 2, 17, 31, 5], [0, 2, 1, 1, 0, 2]
+    embs = [rng.normal(size=(n, 16)).astype(np.float32) for n in lengths]
+    fed = FlickerConfig(0.3, 2, feed_decoder=True)
+    for flicker in (None, fed):
+        batched = predict_episodes(m, embs, tasks, flicker, batch=4)
+        for e, t, got in zip(embs, tasks, batched):
+            sp = StreamingPredictor(m, 1, t, flicker)
+            alone = [int(sp.step(x[None])[0]) for x in e[:-1]]
+            assert got.tolist() == alone
+    sp = StreamingPredictor(m, 2, 0)
+    with pytest.raises(ValueError, match="keep"):
+        sp.keep(3)
+    with pytest.raises(ValueError, match="keep"):
+        sp.keep(0)

@@ -55,6 +55,14 @@ class FlickerFilter:
         self.count = np.zeros(self.batch, dtype=int)
         self.started = np.zeros(self.batch, dtype=bool)   # switched since the first emission
 
+    def keep(self, n: int) -> None:
+        """Go on with the first ``n`` streams only (their state as it is)."""
+        if not 0 < n <= self.batch:
+            raise ValueError(f"keep: need 0 < n <= {self.batch} streams, got {n}")
+        self.batch = n
+        for k in ("current", "pending", "count", "started"):
+            setattr(self, k, getattr(self, k)[:n])
+
     def step(self, probs: np.ndarray) -> np.ndarray:
         probs = np.atleast_2d(np.asarray(probs, dtype=np.float64))
         if probs.shape[0] != self.batch:

@@ -48,6 +48,22 @@ class StreamingPredictor:
         if self.flicker:
             self.flicker.reset()
 
+    def keep(self, n: int) -> None:
+        """Go on with the first ``n`` streams only, their windows and histories as they are.
+        Why: episodes of one batch end at different frames; the finished ones need no more
+        model evaluations."""
+        if not 0 < n <= self.batch:
+            raise ValueError(f"keep: need 0 < n <= {self.batch} streams, got {n}")
+        self.batch = n
+        self.x, self.sym = self.x[:n], self.sym[:n]
+        if self.task is not None:
+            self.task = self.task[:n]
+        if self.next_raw is not None:
+            self.next_raw = self.next_raw[:n]
+            self.probs = self.probs[:n]
+        if self.flicker:
+            self.flicker.keep(n)
+
     @torch.no_grad()
     def step(self, emb: np.ndarray | torch.Tensor, exclude: np.ndarray | None = None
              ) -> np.ndarray:
@@ -96,17 +112,26 @@ def predict_episodes(model: nn.Module, embeddings: list[np.ndarray],
                      tasks: list[int] | None = None, flicker: FlickerConfig | None = None,
                      batch: int = 128) -> list[np.ndarray]:
     """Stream every frame of each episode; -> per episode (T-1,) predictions for frames 1..T-1
-    (frame 0 has no past frame to predict it from). Episodes run side by side, shorter ones
-    padded at the end; causality makes that padding harmless."""
-    out: list[np.ndarray] = []
-    for s in range(0, len(embeddings), batch):
-        chunk = embeddings[s:s + batch]
-        T = max(len(e) for e in chunk)
-        pad = np.stack([np.concatenate([e, np.repeat(e[-1:], T - len(e), 0)]) for e in chunk])
-        sp = StreamingPredictor(model, len(chunk), None if tasks is None else
-                                np.asarray(tasks[s:s + batch]), flicker)
-        preds = np.stack([sp.step(pad[:, t]) for t in range(T - 1)], axis=1)   # (B, T-1)
-        out += [p[:len(e) - 1] for p, e in zip(preds, chunk)]
+    (frame 0 has no past frame to predict it from). Episodes run side by side, longest first;
+    each one leaves the batch after its last frame (``StreamingPredictor.keep``), so a batch
+    costs the sum of its lengths, not its size times the longest."""
+    order = sorted(range(len(embeddings)), key=lambda i: -len(embeddings[i]))
+    out: list[np.ndarray | None] = [None] * len(embeddings)
+    for s in range(0, len(order), batch):
+        idx = order[s:s + batch]
+        steps = [len(embeddings[i]) - 1 for i in idx]          # non-increasing
+        sp = StreamingPredictor(model, len(idx), None if tasks is None else
+                                np.asarray([tasks[i] for i in idx]), flicker)
+        preds = np.zeros((len(idx), max(steps, default=0)), dtype=np.int64)
+        n = len(idx)
+        for t in range(preds.shape[1]):
+            while steps[n - 1] <= t:
+                n -= 1
+            if n < sp.batch:
+                sp.keep(n)
+            preds[:n, t] = sp.step(np.stack([embeddings[i][t] for i in idx[:n]]))
+        for row, (i, k) in enumerate(zip(idx, steps)):
+            out[i] = preds[row, :k]
     return out
 
 
