@@ -246,3 +246,14 @@ def test_batched_streaming_of_unequal_episodes_equals_one_at_a_time(kind):
         sp.keep(3)
     with pytest.raises(ValueError, match="keep"):
         sp.keep(0)
+
+
+def test_attention_last_output_alone_equals_the_whole_windows_last():
+    torch.manual_seed(5)
+    m = build("attn_lstm", n_symbols=7, n_tasks=2, **SMALL).eval()
+    x, task = torch.randn(5, SMALL["window"], 16), torch.tensor([0, 1, 1, 0, 1])
+    with torch.no_grad():
+        full, last = m(x, None, task), m.forward_last(x, None, task)
+    assert last.shape == (5, 7)
+    assert torch.allclose(last, full[:, -1], atol=1e-5)
+    assert not torch.allclose(last, full[:, -2], atol=1e-3)    # it is the last position's

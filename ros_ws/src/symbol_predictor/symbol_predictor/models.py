@@ -387,12 +387,22 @@ class AttentionLSTM(nn.Module):
 
     def forward(self, x, sym_in=None, task=None):
         h, _ = self.lstm(self.task_in(x, task))                            # (B, L, H)
-        # score[b, i, j] = v . tanh(W k_j + U q_i), only j <= i
-        s = self.v(torch.tanh(self.w_key(h)[:, None] + self.w_query(h)[:, :, None])).squeeze(-1)
-        L = h.shape[1]
-        s = s.masked_fill(~torch.ones(L, L, dtype=torch.bool, device=h.device).tril(), -1e9)
-        ctx = torch.softmax(s, dim=-1) @ h                                 # (B, L, H)
-        return self.out(self.drop(torch.cat([h, ctx], dim=-1)))
+        return self._attend(h, h.shape[1])                                 # (B, L, K)
+
+    def forward_last(self, x, sym_in=None, task=None):
+        """The output at the window's last position only, (B, K): what streaming needs,
+        without the other L - 1 queries (O(L^2) of the attention)."""
+        h, _ = self.lstm(self.task_in(x, task))
+        return self._attend(h, 1)[:, 0]
+
+    def _attend(self, h, n_query: int):
+        # h (B, L, H); the last n_query positions query -> (B, Q, K).
+        # score[b, i, j] = v . tanh(W k_j + U q_i), only j <= i (i counted from the window start)
+        L, q = h.shape[1], h[:, h.shape[1] - n_query:]
+        s = self.v(torch.tanh(self.w_key(h)[:, None] + self.w_query(q)[:, :, None])).squeeze(-1)
+        causal = torch.ones(n_query, L, dtype=torch.bool, device=h.device).tril(L - n_query)
+        ctx = torch.softmax(s.masked_fill(~causal, -1e9), dim=-1) @ h     # (B, Q, H)
+        return self.out(self.drop(torch.cat([q, ctx], dim=-1)))
 
 
 class CausalTCN(nn.Module):

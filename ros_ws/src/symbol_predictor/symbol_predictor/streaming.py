@@ -35,6 +35,8 @@ class StreamingPredictor:
             if task.min() < 0 or task.max() >= self.cfg.n_tasks:
                 raise ValueError(f"task index out of range 0..{self.cfg.n_tasks - 1}: {task}")
         self.task = task if self.cfg.n_tasks else None
+        # a model may compute its last output alone (AttentionLSTM.forward_last)
+        self._last = getattr(model, "forward_last", None) or (lambda *a: model(*a)[:, -1])
         self.flicker = FlickerFilter(flicker, batch) if flicker else None
         self.reset()
 
@@ -87,7 +89,7 @@ class StreamingPredictor:
             self.sym = torch.roll(self.sym, -1, dims=1)
             self.sym[:, -1] = self.next_raw
         self.t += 1
-        logits = self.model(self.x, self.sym, self.task)[:, -1]
+        logits = self._last(self.x, self.sym, self.task)
         self.probs = torch.softmax(logits, dim=-1).numpy()
         probs = self.probs
         if exclude is not None:

@@ -716,16 +716,17 @@ def estimate_cost(dataset, out: Path, cfg: TrainConfig = TrainConfig(), cache: P
         p = probes[(kind, w, n_tasks)]
         steps = min(-(-n_win // fcfg.batch), fcfg.max_steps_per_epoch or n_win)
         val = val_subset(eps["val"])
-        stream = lambda es: p["stream_a"] + p["stream_b"] * len(es)  # noqa: E731
+        # predict_episodes: each frame step costs a + b * (episodes not yet ended)
+        stream = lambda es: (p["stream_a"] * max(len(e.labels) for e in es)  # noqa: E731
+                             + p["stream_b"] * sum(len(e.labels) for e in es))
         passes = fcfg.epochs - min(fcfg.epochs // 2 + 1, fcfg.epochs) + 1
-        cost = {"fit": fcfg.epochs * steps * p["step"],
-                "val": passes * max(len(e.labels) for e in val) * stream(val),
-                "test": sum(max(len(e.labels) for e in es) * stream(es) for t in tasks
+        cost = {"fit": fcfg.epochs * steps * p["step"], "val": passes * stream(val),
+                "test": sum(stream(es) for t in tasks
                             if (es := [e for e in eps["test"] if e.task == t]))}
         if fcfg.own_history > 0 and p["uses_symbols"]:     # fit_sequence's own-history refreshes
-            own = eps["train"][:fcfg.own_episodes or len(eps["train"])]
-            cost["own"] = (max(0, fcfg.epochs - fcfg.own_from + 1)
-                           * max(len(e.labels) for e in own) * stream(own))
+            n_own = min(fcfg.own_episodes or len(eps["train"]), len(eps["train"]))
+            own = eps["train"][::max(1, len(eps["train"]) // n_own)][:n_own]   # a spread subset
+            cost["own"] = max(0, fcfg.epochs - fcfg.own_from + 1) * stream(own)
         res["models"][f"{group}/{_job_name(job, cfg)}"] = cost
     res["stages"]["sequence_models"] = sum(sum(c.values()) for c in res["models"].values())
     res["total_cpu_s"] = sum(res["stages"].values())
