@@ -387,20 +387,23 @@ class AttentionLSTM(nn.Module):
 
     def forward(self, x, sym_in=None, task=None):
         h, _ = self.lstm(self.task_in(x, task))                            # (B, L, H)
-        return self._attend(h, h.shape[1])                                 # (B, L, K)
+        return self._attend(h, h)                                          # (B, L, K)
 
     def forward_last(self, x, sym_in=None, task=None):
         """The output at the window's last position only, (B, K): what streaming needs,
         without the other L - 1 queries (O(L^2) of the attention)."""
         h, _ = self.lstm(self.task_in(x, task))
-        return self._attend(h, 1)[:, 0]
+        return self._attend(h, h[:, -1:])[:, 0]
 
-    def _attend(self, h, n_query: int):
-        # h (B, L, H); the last n_query positions query -> (B, Q, K).
+    def _attend(self, h, q):
+        # h (B, L, H) keys; q (B, Q, H) the states of the last Q positions, the queries
+        # -> (B, Q, K). Training passes h itself as q, not a slice of it: a slice changes the
+        # order in which the backward pass sums h's gradient, and with it the trained weights'
+        # last bits.
         # score[b, i, j] = v . tanh(W k_j + U q_i), only j <= i (i counted from the window start)
-        L, q = h.shape[1], h[:, h.shape[1] - n_query:]
+        L, Q = h.shape[1], q.shape[1]
         s = self.v(torch.tanh(self.w_key(h)[:, None] + self.w_query(q)[:, :, None])).squeeze(-1)
-        causal = torch.ones(n_query, L, dtype=torch.bool, device=h.device).tril(L - n_query)
+        causal = torch.ones(Q, L, dtype=torch.bool, device=h.device).tril(L - Q)
         ctx = torch.softmax(s.masked_fill(~causal, -1e9), dim=-1) @ h     # (B, Q, H)
         return self.out(self.drop(torch.cat([q, ctx], dim=-1)))
 
