@@ -125,13 +125,16 @@ def predict_episodes(model: nn.Module, embeddings: list[np.ndarray],
         sp = StreamingPredictor(model, len(idx), None if tasks is None else
                                 np.asarray([tasks[i] for i in idx]), flicker)
         preds = np.zeros((len(idx), max(steps, default=0)), dtype=np.int64)
+        x = np.zeros((len(idx), preds.shape[1]) + embeddings[idx[0]].shape[1:], np.float32)
+        for row, (i, k) in enumerate(zip(idx, steps)):      # gathered once, not per frame
+            x[row, :k] = embeddings[i][:k]
         n = len(idx)
         for t in range(preds.shape[1]):
             while steps[n - 1] <= t:
                 n -= 1
             if n < sp.batch:
                 sp.keep(n)
-            preds[:n, t] = sp.step(np.stack([embeddings[i][t] for i in idx[:n]]))
+            preds[:n, t] = sp.step(x[:n, t])
         for row, (i, k) in enumerate(zip(idx, steps)):
             out[i] = preds[row, :k]
     return out

@@ -724,8 +724,7 @@ def estimate_cost(dataset, out: Path, cfg: TrainConfig = TrainConfig(), cache: P
                 "test": sum(stream(es) for t in tasks
                             if (es := [e for e in eps["test"] if e.task == t]))}
         if fcfg.own_history > 0 and p["uses_symbols"]:     # fit_sequence's own-history refreshes
-            n_own = min(fcfg.own_episodes or len(eps["train"]), len(eps["train"]))
-            own = eps["train"][::max(1, len(eps["train"]) // n_own)][:n_own]   # a spread subset
+            own = val_subset(eps["train"], fcfg.own_episodes or len(eps["train"]))
             cost["own"] = max(0, fcfg.epochs - fcfg.own_from + 1) * stream(own)
         res["models"][f"{group}/{_job_name(job, cfg)}"] = cost
     res["stages"]["sequence_models"] = sum(sum(c.values()) for c in res["models"].values())
