@@ -6,6 +6,7 @@ symbol_predictor:
     flicker_threshold: 0.5
     flicker_feed_decoder: false
     flicker_start_threshold: -1.0     # < 0: the same as flicker_threshold
+    flicker_return_window: 0          # frames a switch back to the symbol just left is refused
     threads: 1
     # Models that read the joint state too (<kind>_joints_sl<SL>.pt): the largest gap between
     # a camera frame's stamp and the /joint_states sample paired with it.

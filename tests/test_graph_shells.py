@@ -34,6 +34,10 @@ def test_node_configs_validate_with_clear_errors():
     assert PredictorNodeConfig(flicker_min_len=1, flicker_feed_decoder=True,
                                flicker_start_threshold=0.98).flicker() == \
         FlickerConfig(0.5, 1, True, start_threshold=0.98)
+    assert PredictorNodeConfig(flicker_min_len=1, flicker_return_window=30).flicker() == \
+        FlickerConfig(0.5, 1, return_window=30)
+    with pytest.raises(ValueError, match="FlickerConfig.return_window"):
+        PredictorNodeConfig(flicker_min_len=1, flicker_return_window=-2)
     with pytest.raises(ValueError, match="FlickerConfig.threshold"):
         PredictorNodeConfig(flicker_min_len=1, flicker_threshold=1.5)
 

@@ -225,6 +225,38 @@ def test_flicker_filter_start_threshold_gates_only_the_first_switch():
         FlickerConfig(start_threshold=1.5)
 
 
+def test_flicker_filter_return_window_refuses_only_a_quick_return():
+    K = 4
+    # 0 -> 1 at frame 2; back to 0 one and two frames later (refused within 3 frames, the 1
+    # held); a switch to a third symbol goes through at once; returning to 1 four frames after
+    # leaving it is allowed again.
+    seq = [0, 0, 1, 0, 0, 1, 2, 2, 2, 2, 1, 1]
+    probs = np.eye(K)[seq] * 0.9 + 0.1 / K
+    f = FlickerFilter(FlickerConfig(0.0, 1, return_window=3))
+    out = f.apply(probs).tolist()
+    assert out == [0, 0, 1, 1, 1, 1, 2, 2, 2, 2, 1, 1]
+    # Window 0 is the raw arg-max; and the filter stays causal.
+    assert FlickerFilter(FlickerConfig(0.0, 1)).apply(probs).tolist() == seq
+    assert f.apply(probs[:5]).tolist() == out[:5]
+    # Window 2: the return on the second frame after the switch is already allowed.
+    assert FlickerFilter(FlickerConfig(0.0, 1, return_window=2)).apply(probs).tolist()[:5] == \
+        [0, 0, 1, 1, 0]
+    # A refused return does not build up a pending run either: with min_len 2, two frames of
+    # 0 inside the window and one after it are not a run of two after the window.
+    slow = FlickerFilter(FlickerConfig(0.0, 2, return_window=3))
+    assert slow.apply(np.eye(K)[[0, 1, 1, 0, 0, 0, 0]]).tolist() == [0, 0, 1, 1, 1, 1, 0]
+    # Streams keep their own window; keep() truncates it with the rest of the state.
+    both = FlickerFilter(FlickerConfig(0.0, 1, return_window=3), batch=2)
+    got = [both.step(np.stack([p, np.eye(K)[0]])) for p in probs[:4]]
+    both.keep(1)
+    got += [both.step(p[None]) for p in probs[4:]]
+    assert [int(o[0]) for o in got] == out
+    with pytest.raises(ValueError, match="return_window"):
+        FlickerConfig(return_window=-1)
+    with pytest.raises(ValueError, match="return_window"):
+        FlickerConfig(return_window=2.5)
+
+
 @pytest.mark.parametrize("kind", SEQ_KINDS)
 def test_batched_streaming_of_unequal_episodes_equals_one_at_a_time(kind):
     # predict_episodes retires each episode after its last frame (StreamingPredictor.keep);

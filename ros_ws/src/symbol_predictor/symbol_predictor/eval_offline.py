@@ -202,7 +202,10 @@ def evaluate_all(dataset, models: Path, flicker: FlickerConfig | Mapping[str, Fl
 #: last ones gate only the first action strictly (FlickerConfig.start_threshold).
 TUNE_GRID = (FlickerConfig(0.5, 3),) + tuple(FlickerConfig(t, n, True) for n in (1, 3)
                                              for t in (0.5, 0.8, 0.9, 0.95, 0.98)) + tuple(
-    FlickerConfig(t, 1, True, s) for s in (0.95, 0.98) for t in (0.5, 0.8, 0.9))
+    FlickerConfig(t, 1, True, s) for s in (0.95, 0.98) for t in (0.5, 0.8, 0.9)) + tuple(
+    # Refused returns (session 15): alone (thr 0: every arg-max is sure) and with the gates.
+    FlickerConfig(t, 1, True, s, w) for w in (15, 30)
+    for t, s in ((0.0, None), (0.5, None), (0.8, None), (0.9, None), (0.5, 0.95), (0.8, 0.95)))
 
 
 #: One setting for every task (`--no-flicker-per-task`): the best of TUNE_GRID on the validation
@@ -242,7 +245,7 @@ def filter_name(f: dict | None) -> str:
         return "raw"
     return (f"thr {f['threshold']}, min {f['min_len']}" + (", feed" if f["feed_decoder"] else "")
             + (f", start {f['start_threshold']}" if f.get("start_threshold") is not None
-               else ""))
+               else "") + (f", return {f['return_window']}" if f.get("return_window") else ""))
 
 
 def tune_filter(dataset, models: Path, cache: Path | None, grid=TUNE_GRID,
@@ -671,6 +674,9 @@ def main(argv=None) -> int:
                     help="threshold of the first switch (FlickerConfig.start_threshold)")
     ap.add_argument("--flicker-feed", action=argparse.BooleanOptionalAction, default=None,
                     help="the seq2seq decoder reads the filtered symbols (FlickerConfig)")
+    ap.add_argument("--flicker-return", type=int, default=None,
+                    help="frames a switch back to the symbol just left is refused "
+                         "(FlickerConfig.return_window)")
     ap.add_argument("--tune-filter", action="store_true",
                     help="score the flicker-filter grid on the val split of --data (the "
                          "models' training data set) and print the best setting")
@@ -685,7 +691,8 @@ def main(argv=None) -> int:
     keep_freed_memory()      # before the first big tensor: see malloc.py
     given = {k: v for k, v in (("threshold", a.flicker_threshold), ("min_len", a.flicker_min_len),
                                ("feed_decoder", a.flicker_feed),
-                               ("start_threshold", a.flicker_start)) if v is not None}
+                               ("start_threshold", a.flicker_start),
+                               ("return_window", a.flicker_return)) if v is not None}
     per_task = a.flicker_per_task if a.flicker_per_task is not None else not given
     if per_task and given:
         ap.error("--flicker-per-task uses TUNED_FILTERS; drop the --flicker-* settings or pass "

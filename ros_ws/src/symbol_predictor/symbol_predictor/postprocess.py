@@ -3,7 +3,8 @@
 A new symbol replaces the emitted one only after it has been the arg-max with probability
 >= ``threshold`` for ``min_len`` consecutive frames. This costs min_len - 1 frames of delay at
 every true switch and removes isolated wrong frames, which the structure error punishes hardest
-(one stray frame changes the compact form).
+(one stray frame changes the compact form). Optionally a switch back to the symbol just left is
+refused for ``return_window`` frames after leaving it, which costs no delay at forward switches.
 """
 from __future__ import annotations
 
@@ -28,6 +29,12 @@ class FlickerConfig:
     # strict gate there and a lenient one elsewhere keeps the guess out without delaying
     # every later switch.
     start_threshold: float | None = None
+    # Frames after a switch X -> Y during which a switch back to X is refused (0: off). Why: the
+    # model's flicker at a boundary is mostly X Y X Y (A H A H A H around one true A -> H), and
+    # a manipulation action is never resumed a moment after it ended: in full-seed0's training
+    # labels the shortest Y of an X Y X is 104 frames (ABCDEF) and 72 (BLOCKS). Unlike min_len
+    # it delays no switch to a new symbol.
+    return_window: int = 0
 
     def __post_init__(self) -> None:
         if not isinstance(self.feed_decoder, bool):
@@ -40,6 +47,9 @@ class FlickerConfig:
                              f"{self.start_threshold!r}")
         if not isinstance(self.min_len, int) or self.min_len < 1:
             raise ValueError(f"FlickerConfig.min_len must be an int >= 1, got {self.min_len!r}")
+        if not isinstance(self.return_window, int) or self.return_window < 0:
+            raise ValueError(f"FlickerConfig.return_window must be an int >= 0 (frames), got "
+                             f"{self.return_window!r}")
 
 
 class FlickerFilter:
@@ -54,13 +64,15 @@ class FlickerFilter:
         self.pending = np.full(self.batch, -1)
         self.count = np.zeros(self.batch, dtype=int)
         self.started = np.zeros(self.batch, dtype=bool)   # switched since the first emission
+        self.left = np.full(self.batch, -1)         # the symbol emitted before ``current``
+        self.since = np.zeros(self.batch, dtype=int)      # frames since ``current`` began
 
     def keep(self, n: int) -> None:
         """Go on with the first ``n`` streams only (their state as it is)."""
         if not 0 < n <= self.batch:
             raise ValueError(f"keep: need 0 < n <= {self.batch} streams, got {n}")
         self.batch = n
-        for k in ("current", "pending", "count", "started"):
+        for k in ("current", "pending", "count", "started", "left", "since"):
             setattr(self, k, getattr(self, k)[:n])
 
     def step(self, probs: np.ndarray) -> np.ndarray:
@@ -73,12 +85,16 @@ class FlickerFilter:
         if self.cfg.start_threshold is not None:
             thr = np.where(self.started, thr, self.cfg.start_threshold)
         sure = probs[np.arange(self.batch), cand] >= thr
-        same = cand == self.current
+        # A refused return counts as staying: it neither switches nor builds up a pending run.
+        same = (cand == self.current) | ((cand == self.left)
+                                         & (self.since < self.cfg.return_window))
         self.count = np.where(sure & ~same & (cand == self.pending), self.count + 1,
                               np.where(sure & ~same, 1, 0))
         self.pending = np.where(sure & ~same, cand, -1)
         switch = first | (self.count >= self.cfg.min_len)
         self.started |= switch & ~first
+        self.left = np.where(switch, self.current, self.left)
+        self.since = np.where(switch, 0, self.since) + 1
         self.current = np.where(switch, cand, self.current)
         self.count[switch] = 0
         self.pending[switch] = -1

@@ -49,6 +49,7 @@ class PredictorNodeConfig:
     # same as flicker_threshold); FlickerConfig, eval_offline.TUNED_FILTERS for tuned values.
     flicker_feed_decoder: bool = False
     flicker_start_threshold: float = -1.0
+    flicker_return_window: int = 0  # FlickerConfig.return_window (frames; 0: off)
     threads: int = 1
     # Joint-state models only: how far the /joint_states sample paired with a camera frame may
     # lie from the frame's stamp (the sim publishes at 60 Hz: the nearest is <= 8 ms away).
@@ -87,7 +88,7 @@ class PredictorNodeConfig:
     def flicker(self) -> FlickerConfig | None:
         start = self.flicker_start_threshold if self.flicker_start_threshold >= 0 else None
         return (FlickerConfig(self.flicker_threshold, self.flicker_min_len,
-                              self.flicker_feed_decoder, start)
+                              self.flicker_feed_decoder, start, self.flicker_return_window)
                 if self.flicker_min_len else None)
 
 
