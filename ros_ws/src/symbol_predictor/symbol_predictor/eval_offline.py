@@ -253,53 +253,91 @@ def filter_name(f: dict | None) -> str:
 
 
 def tune_filter(dataset, models: Path, cache: Path | None, grid=TUNE_GRID,
-                window: int = HEADLINE[1]) -> dict:
-    """Score each flicker-filter setting on the VALIDATION split with the shipped model of every
-    task (seq2seq, SL ``window``), and with the multi-task model (MULTI, same SL) on each of its
-    tasks when it exists; the best is the one with the lowest mean over tasks of symbol error +
-    structure error + edit distance (``best``, ``best_per_task``: the seq2seq models;
-    ``best_per_task_multitask``: the multi-task model's own per-task choice, since its
-    confidence differs from the one-task models'). The test split is never read."""
+                windows: tuple[int, ...] = (HEADLINE[1],), jobs: int = 1) -> dict:
+    """Score each flicker-filter setting on the VALIDATION split with every task's seq2seq model
+    of each SL in ``windows`` found in ``models`` (and the multi-task model MULTI's, on each
+    of its tasks); a task's score for a setting is the mean over its models of symbol error +
+    structure error + edit distance. The best is the one with the lowest mean over tasks
+    (``best``; ``best_per_task``: the seq2seq models; ``best_per_task_multitask``: the
+    multi-task model's own per-task choice, since its confidence differs from the one-task
+    models'). Why several windows: the `+filter` rows apply a task's setting to its SL 10 and
+    30 models too, and a threshold tuned on one model can sit right at another's confidence
+    on its first guess (session 15: ABC thr 0.8 kept a fresh SL20 model's guesses, structure
+    70 %). The test split is never read."""
     models = Path(models)
-    rows, cnns, val = [], {}, {}
+    jobs_in, cnns, val = [], {}, {}
     for task in TABLE_TASKS:
-        path = models / task / f"seq2seq_sl{window}.pt"
-        if not path.is_file():
+        paths = [(w, models / task / f"seq2seq_sl{w}.pt") for w in windows]
+        paths = [(w, p) for w, p in paths if p.is_file()]
+        if not paths:
             continue
         dom = domain_of(task)
         if dom not in cnns:
             cnns[dom] = load_checkpoint(models / f"embedding_{dom}.pt", "embedding")[0]
         val[task] = embed_episodes(cnns[dom], episodes_of(dataset, "val", [task]), DOMAINS[dom],
                                    cache, f"embed {task}/val")
-        rows += _tune_rows(load_checkpoint(path, "seq2seq")[0], "seq2seq", {task: val[task]},
-                           None, grid)
-    if not rows:
-        raise FileNotFoundError(f"no {models}/<TASK>/seq2seq_sl{window}.pt to tune on")
-    multi = models / MULTI / f"seq2seq_sl{window}.pt"
-    if multi.is_file():
-        model, meta = load_checkpoint(multi, "seq2seq")
-        rows += _tune_rows(model, "multitask", {t: val[t] for t in meta.get("tasks", [])
-                                                if t in val}, meta.get("task_index"), grid)
+        jobs_in += [(p, "seq2seq", w, (task,)) for w, p in paths]
+    if not jobs_in:
+        raise FileNotFoundError(f"no {models}/<TASK>/seq2seq_sl{{{','.join(map(str, windows))}}}"
+                                ".pt to tune on")
+    for w in windows:
+        multi = models / MULTI / f"seq2seq_sl{w}.pt"
+        if multi.is_file():
+            tasks = load_checkpoint(multi, "seq2seq")[1].get("tasks", [])
+            jobs_in.append((multi, "multitask", w, tuple(t for t in tasks if t in val)))
+    _TUNE_STATE.update(val=val, grid=tuple(grid))
+    try:
+        if jobs > 1:
+            from .train import _pool
+            with _pool(jobs) as pool:
+                rows = [r for rs in pool.imap(_tune_job, jobs_in) for r in rs]
+        else:
+            rows = [r for j in tqdm(jobs_in, desc="tune", unit="model") for r in _tune_job(j)]
+    finally:
+        _TUNE_STATE.clear()
     keys = [None] + [asdict(fc) for fc in grid]
-    own = [r for r in rows if r["model"] == "seq2seq"]
-    mean = [float(np.mean([r["score"] for r in own if r["filter"] == k])) for k in keys]
+    score = _task_scores(rows)                      # (family, task, filter json) -> mean
+    own = sorted({t for f, t, _ in score if f == "seq2seq"}, key=TABLE_TASKS.index)
+    mean = [float(np.mean([score["seq2seq", t, json.dumps(k)] for t in own])) for k in keys]
     best = int(np.argmin(mean[1:])) + 1
-    out = {"rows": rows, "mean_score": dict(zip(map(json.dumps, keys), mean)),
+    out = {"rows": rows, "windows": list(windows), "task_scores": {
+               f"{f}/{t}/{k}": v for (f, t, k), v in score.items()},
+           "mean_score": dict(zip(map(json.dumps, keys), mean)),
            "best": keys[best], "best_mean_score": mean[best], "raw_mean_score": mean[0],
            "split": "val"}
     for family, suffix in (("seq2seq", ""), ("multitask", "_multitask")):
-        per_task = {}
-        for task in dict.fromkeys(r["task"] for r in rows if r["model"] == family):
-            mine = [r for r in rows if r["model"] == family and r["task"] == task and
-                    r["filter"] is not None]
-            per_task[task] = min(mine, key=lambda r: r["score"])     # first of equal scores
-        if per_task:
-            out[f"best_per_task{suffix}"] = {t: r["filter"] for t, r in per_task.items()}
-            out[f"best_per_task{suffix}_mean_score"] = float(np.mean(
-                [r["score"] for r in per_task.values()]))
-            out[f"raw_per_task{suffix}_mean_score"] = float(np.mean(
-                [r["score"] for r in rows if r["model"] == family and r["filter"] is None]))
+        tasks = sorted({t for f, t, _ in score if f == family}, key=TABLE_TASKS.index)
+        if not tasks:
+            continue
+        # The first of equal scores, in grid order.
+        per_task = {t: min(keys[1:], key=lambda k: score[family, t, json.dumps(k)])
+                    for t in tasks}
+        out[f"best_per_task{suffix}"] = per_task
+        out[f"best_per_task{suffix}_mean_score"] = float(np.mean(
+            [score[family, t, json.dumps(k)] for t, k in per_task.items()]))
+        out[f"raw_per_task{suffix}_mean_score"] = float(np.mean(
+            [score[family, t, json.dumps(None)] for t in tasks]))
     return out
+
+
+_TUNE_STATE: dict = {}      # the embedded episodes and grid, inherited by forked workers
+
+
+def _tune_job(job) -> list[dict]:
+    path, family, window, tasks = job
+    model, meta = load_checkpoint(path, "seq2seq")
+    val = _TUNE_STATE["val"]
+    return [dict(r, window=window) for r in _tune_rows(
+        model, family, {t: val[t] for t in tasks}, meta.get("task_index"),
+        _TUNE_STATE["grid"])]
+
+
+def _task_scores(rows: list[dict]) -> dict:
+    """Tuning rows -> {(family, task, json filter): mean score over that task's models}."""
+    acc: dict = {}
+    for r in rows:
+        acc.setdefault((r["model"], r["task"], json.dumps(r["filter"])), []).append(r["score"])
+    return {k: float(np.mean(v)) for k, v in acc.items()}
 
 
 def _tune_rows(model, family: str, eps_by_task: dict, task_index, grid) -> list[dict]:
@@ -608,9 +646,12 @@ def headline(res: dict) -> dict:
 
 
 def _print_tuning(tune: dict, out: Path) -> int:
-    L = ["# Flicker-filter tuning on the validation split (SL20, shipped models)", "",
-         "Score = symbol error + structure error + edit distance (fractions); per task, then "
-         "the mean. `feed`: the decoder reads the emitted symbol.", ""]
+    win = "/".join(map(str, tune["windows"]))
+    L = [f"# Flicker-filter tuning on the validation split (SL{win})", "",
+         "Score = symbol error + structure error + edit distance (fractions); per task the mean "
+         f"over its models (SL {win}), then the mean over tasks. `feed`: the decoder reads the "
+         "emitted symbol.", ""]
+    score = _task_scores(tune["rows"])
     for family, title in (("seq2seq", "Seq2seq, one model per task"),
                           ("multitask", "Multi-task seq2seq (MULTI)")):
         rows = [r for r in tune["rows"] if r["model"] == family]
@@ -620,7 +661,7 @@ def _print_tuning(tune: dict, out: Path) -> int:
         L += [f"## {title}", "", "| filter | " + " | ".join(tasks) + " | mean |",
               "|" + "---|" * (len(tasks) + 2)]
         for key in tune["mean_score"]:
-            per = {r["task"]: r["score"] for r in rows if json.dumps(r["filter"]) == key}
+            per = {t: score[family, t, key] for t in tasks if (family, t, key) in score}
             L.append(f"| {filter_name(json.loads(key))} | " + " | ".join(
                 f"{per[t]:.3f}" if t in per else "-" for t in tasks) +
                 f" | {np.mean(list(per.values())):.3f} |")
@@ -684,6 +725,11 @@ def main(argv=None) -> int:
     ap.add_argument("--tune-filter", action="store_true",
                     help="score the flicker-filter grid on the val split of --data (the "
                          "models' training data set) and print the best setting")
+    ap.add_argument("--tune-windows", default="10,20,30",
+                    help="--tune-filter: the SLs whose seq2seq models are scored (those of "
+                         "them found in --models; the shipped folder has SL20 only)")
+    ap.add_argument("--jobs", type=int, default=1,
+                    help="--tune-filter: models scored in parallel processes")
     ap.add_argument("--embedding-errors", action="store_true",
                     help="only the per-frame errors of the embedding CNN(s) in --models: "
                          "OUT/<data set>/embedding_errors[_<models folder>].{md,json,png}")
@@ -708,8 +754,10 @@ def main(argv=None) -> int:
         if a.embedding_errors:
             return _print_embedding_errors(ds, a)
         if a.tune_filter:
-            return _print_tuning(tune_filter(ds, Path(a.models), Path(a.cache) if a.cache
-                                             else None), Path(a.out) / Path(a.data).resolve().name)
+            return _print_tuning(tune_filter(
+                ds, Path(a.models), Path(a.cache) if a.cache else None,
+                windows=tuple(int(w) for w in a.tune_windows.split(",")), jobs=a.jobs),
+                Path(a.out) / Path(a.data).resolve().name)
         res = evaluate_all(ds, Path(a.models), TUNED_FILTERS if per_task else
                            replace(TUNED_FILTER, **given),
                            Path(a.cache) if a.cache else None,
