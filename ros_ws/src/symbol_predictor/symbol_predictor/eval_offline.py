@@ -287,12 +287,13 @@ def tune_filter(dataset, models: Path, cache: Path | None, grid=TUNE_GRID,
             jobs_in.append((multi, "multitask", w, tuple(t for t in tasks if t in val)))
     _TUNE_STATE.update(val=val, grid=tuple(grid))
     try:
+        bar = dict(desc="tune", unit="model", total=len(jobs_in))
         if jobs > 1:
             from .train import _pool
             with _pool(jobs) as pool:
-                rows = [r for rs in pool.imap(_tune_job, jobs_in) for r in rs]
+                rows = [r for rs in tqdm(pool.imap(_tune_job, jobs_in), **bar) for r in rs]
         else:
-            rows = [r for j in tqdm(jobs_in, desc="tune", unit="model") for r in _tune_job(j)]
+            rows = [r for j in tqdm(jobs_in, **bar) for r in _tune_job(j)]
     finally:
         _TUNE_STATE.clear()
     keys = [None] + [asdict(fc) for fc in grid]
