@@ -209,36 +209,36 @@ TUNE_GRID = (FlickerConfig(0.5, 3),) + tuple(FlickerConfig(t, n, True) for n in 
 
 
 #: One setting for every task (`--no-flicker-per-task`): the best of TUNE_GRID on the validation
-#: split of full-seed0 (`eval_offline --data data/full-seed0 --tune-filter`;
-#: results/offline/full-seed0/filter_tuning.md), tuned on the shipped own-history models
-#: (session 15, returns refused for 30 frames): mean score 0.097 against 0.353 raw (0.109
-#: without the refused returns, session 8's choice).
-TUNED_FILTER = FlickerConfig(threshold=0.9, min_len=1, feed_decoder=True, return_window=30)
+#: split of full-seed0 (`eval_offline --data data/full-seed0 --models <make train output>
+#: --tune-filter`, results/offline/full-seed0/filter_tuning.md), each task scored by the mean
+#: over its seq2seq SL 10/20/30 models (session 15, a fresh clone's `make train`): mean score
+#: 0.123 against 0.393 raw.
+TUNED_FILTER = FlickerConfig(threshold=0.8, min_len=1, feed_decoder=True, start_threshold=0.95,
+                             return_window=30)
 
 #: The `+filter` rows' settings per task (the default): each task's best of TUNE_GRID on the
-#: same validation runs (filter_tuning.md, "best per task"; mean 0.084, session 8's grid
-#: 0.099). The robot runs one task at a time, so a per-task setting is a fair choice; a task's
-#: first action is a coin flip in some tasks (ABCD: the start gate) and not in others (C: no
-#: gate needed); ABC and BLOCKS flicker back and forth at boundaries (refused returns).
+#: same validation runs (filter_tuning.md, "best per task"; mean 0.098 against 0.393 raw).
+#: The robot runs one task at a time, so a per-task setting is a fair choice; a task's first
+#: action is a coin flip in some tasks (ABC, ABCD: a strict first switch) and not in others
+#: (C: no gate needed); ABCD and BLOCKS flicker back and forth at boundaries (refused returns).
 TUNED_FILTERS: Mapping[str, FlickerConfig] = MappingProxyType({
-    "ABCDEF": FlickerConfig(0.9, 1, True),
-    "ABCD": FlickerConfig(0.8, 1, True, start_threshold=0.95),
-    "ABC": FlickerConfig(0.8, 1, True, return_window=30),
+    "ABCDEF": FlickerConfig(0.95, 1, True),
+    "ABCD": FlickerConfig(0.8, 1, True, start_threshold=0.95, return_window=30),
+    "ABC": FlickerConfig(0.98, 1, True),
     "C": FlickerConfig(0.5, 1, True),
-    "BLOCKS": FlickerConfig(0.8, 1, True, return_window=30),
+    "BLOCKS": FlickerConfig(0.8, 1, True, return_window=15),
 })
 
 
 #: The multi-task model's `+filter` rows (the default): its own best of TUNE_GRID per task on
-#: the validation runs (filter_tuning.md, "best per task, multi-task model"; mean 0.086
-#: against 0.400 raw; 0.091 before the refused returns). The one-task models' settings do not
-#: suit it: on ABCDEF thr 0.9 scores 0.715 on validation (0.8: 0.134), and gave +filter
-#: structure 50 % on full-seed0 test. C's pick (thr 0, returns refused for 15 frames) scores
-#: 0.021 against 0.022 for thr 0.5: about raw.
+#: the validation runs (filter_tuning.md, "best per task, multi-task model"; mean 0.125
+#: against 0.398 raw, over its SL 10/20/30 files). Its confidence is not the one-task models':
+#: on ABCDEF thr 0.9 scores 0.601 (thr 0.5: 0.289). C's pick (thr 0, returns refused for 15
+#: frames) is about raw (0.024 against 0.024).
 TUNED_FILTERS_MULTITASK: Mapping[str, FlickerConfig] = MappingProxyType({
-    "ABCDEF": FlickerConfig(0.8, 1, True),
+    "ABCDEF": FlickerConfig(0.5, 1, True),
     "ABCD": FlickerConfig(0.5, 1, True, start_threshold=0.95),
-    "ABC": FlickerConfig(0.8, 1, True, return_window=30),
+    "ABC": FlickerConfig(0.5, 1, True, start_threshold=0.95, return_window=30),
     "C": FlickerConfig(0.0, 1, True, return_window=15),
 })
 
