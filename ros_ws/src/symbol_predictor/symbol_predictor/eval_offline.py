@@ -537,7 +537,8 @@ def render_markdown(res: dict, title: str) -> str:
         tuned = all(FlickerConfig(**v) == TUNED_FILTERS.get(t) for t, v in f.items())
         L += ["- `+filter`: causal flicker filter per task (`thr`: switch threshold, `min`: "
               "frames, `feed`: the seq2seq decoder reads the filtered symbols, `start`: "
-              "threshold of the first switch)" + (", each chosen on the validation split "
+              "threshold of the first switch, `return`: frames a switch back to the symbol "
+              "just left is refused)" + (", each chosen on the validation split "
                                                    "(filter_tuning.md)" if tuned else "") + ": "
               + _filters_text(f), ""]
     fm = res.get("flicker_multitask")
