@@ -280,11 +280,8 @@ def tune_filter(dataset, models: Path, cache: Path | None, grid=TUNE_GRID,
     if not jobs_in:
         raise FileNotFoundError(f"no {models}/<TASK>/seq2seq_sl{{{','.join(map(str, windows))}}}"
                                 ".pt to tune on")
-    for w in windows:
-        multi = models / MULTI / f"seq2seq_sl{w}.pt"
-        if multi.is_file():
-            tasks = load_checkpoint(multi, "seq2seq")[1].get("tasks", [])
-            jobs_in.append((multi, "multitask", w, tuple(t for t in tasks if t in val)))
+    jobs_in += [(models / MULTI / f"seq2seq_sl{w}.pt", "multitask", w, None) for w in windows
+                if (models / MULTI / f"seq2seq_sl{w}.pt").is_file()]
     _TUNE_STATE.update(val=val, grid=tuple(grid))
     try:
         bar = dict(desc="tune", unit="model", total=len(jobs_in))
@@ -325,9 +322,11 @@ _TUNE_STATE: dict = {}      # the embedded episodes and grid, inherited by forke
 
 
 def _tune_job(job) -> list[dict]:
-    path, family, window, tasks = job
+    path, family, window, tasks = job       # tasks None: the multi-task model's own tasks
     model, meta = load_checkpoint(path, "seq2seq")
     val = _TUNE_STATE["val"]
+    if tasks is None:
+        tasks = [t for t in meta.get("tasks", []) if t in val]
     return [dict(r, window=window) for r in _tune_rows(
         model, family, {t: val[t] for t in tasks}, meta.get("task_index"),
         _TUNE_STATE["grid"])]
@@ -653,7 +652,7 @@ def _print_tuning(tune: dict, out: Path) -> int:
          "Score = symbol error + structure error + edit distance (fractions); per task the mean "
          f"over its models (SL {win}), then the mean over tasks. `feed`: the decoder reads the "
          "emitted symbol.", ""]
-    score = _task_scores(tune["rows"])
+    score = {tuple(k.split("/", 2)): v for k, v in tune["task_scores"].items()}
     for family, title in (("seq2seq", "Seq2seq, one model per task"),
                           ("multitask", "Multi-task seq2seq (MULTI)")):
         rows = [r for r in tune["rows"] if r["model"] == family]
