@@ -159,6 +159,29 @@ def test_fit_config_validation():
         train.TrainConfig(tasks=("XYZ",))
     with pytest.raises(ValueError, match="kinds"):
         train.TrainConfig(kinds=("gru",))
+    for bad in (0, -1.0, True, float("inf"), float("nan"), "2"):
+        with pytest.raises(ValueError, match="last_weight"):
+            train.FitConfig(last_weight=bad)
+
+
+def test_sequence_loss_weighs_the_last_position_against_hand_worked_values():
+    # Two windows of 3 positions, 2 symbols; logits (0, log 3) give p(1) = 3/4.
+    lg = torch.tensor([0.0, float(np.log(3.0))]).expand(2, 3, 2).clone()
+    tgt = torch.tensor([[Windows.IGNORE, 0, 1], [1, 1, 0]])
+    ce0, ce1 = -np.log(0.25), -np.log(0.75)        # targets 0 and 1
+    # weight 1: the plain mean over the 5 scored positions, bit for bit F.cross_entropy's
+    plain = train.sequence_loss(lg, tgt)
+    assert plain.item() == pytest.approx((2 * ce0 + 3 * ce1) / 5, rel=1e-6)
+    assert torch.equal(plain, torch.nn.functional.cross_entropy(
+        lg.reshape(-1, 2), tgt.reshape(-1), ignore_index=Windows.IGNORE))
+    # weight 4 on the last column (targets 1 and 0): (ce0 + 2 ce1 + 4 ce1 + 4 ce0) / (3 + 8)
+    w4 = train.sequence_loss(lg, tgt, 4.0)
+    assert w4.item() == pytest.approx((5 * ce0 + 6 * ce1) / 11, rel=1e-6)
+    # the ignored position contributes neither loss nor weight
+    tgt2 = tgt.clone()
+    tgt2[0, 1] = Windows.IGNORE
+    assert train.sequence_loss(lg, tgt2, 4.0).item() == pytest.approx(
+        (4 * ce0 + 6 * ce1) / 10, rel=1e-6)
 
 
 def test_train_all_then_offline_eval_end_to_end(tmp_path):
