@@ -159,12 +159,12 @@ def test_fit_config_validation():
         train.TrainConfig(tasks=("XYZ",))
     with pytest.raises(ValueError, match="kinds"):
         train.TrainConfig(kinds=("gru",))
-    for bad in (0, -1.0, True, float("inf"), float("nan"), "2"):
-        with pytest.raises(ValueError, match="last_weight"):
-            train.FitConfig(last_weight=bad)
+    for bad in (1, -0.1, True, float("nan"), "0.5"):
+        with pytest.raises(ValueError, match="last_share"):
+            train.FitConfig(last_share=bad)
 
 
-def test_sequence_loss_weighs_the_last_position_against_hand_worked_values():
+def test_sequence_loss_gives_the_last_position_its_share_against_hand_worked_values():
     # Two windows of 3 positions, 2 symbols; logits (0, log 3) give p(1) = 3/4.
     lg = torch.tensor([0.0, float(np.log(3.0))]).expand(2, 3, 2).clone()
     tgt = torch.tensor([[Windows.IGNORE, 0, 1], [1, 1, 0]])
@@ -174,13 +174,14 @@ def test_sequence_loss_weighs_the_last_position_against_hand_worked_values():
     assert plain.item() == pytest.approx((2 * ce0 + 3 * ce1) / 5, rel=1e-6)
     assert torch.equal(plain, torch.nn.functional.cross_entropy(
         lg.reshape(-1, 2), tgt.reshape(-1), ignore_index=Windows.IGNORE))
-    # weight 4 on the last column (targets 1 and 0): (ce0 + 2 ce1 + 4 ce1 + 4 ce0) / (3 + 8)
-    w4 = train.sequence_loss(lg, tgt, 4.0)
+    # share 2/3 of a window of 3: the last column (targets 1 and 0) weighs (2/3) 2 / (1/3) = 4,
+    # (ce0 + 2 ce1 + 4 ce1 + 4 ce0) / (3 + 8)
+    w4 = train.sequence_loss(lg, tgt, 2 / 3)
     assert w4.item() == pytest.approx((5 * ce0 + 6 * ce1) / 11, rel=1e-6)
     # the ignored position contributes neither loss nor weight
     tgt2 = tgt.clone()
     tgt2[0, 1] = Windows.IGNORE
-    assert train.sequence_loss(lg, tgt2, 4.0).item() == pytest.approx(
+    assert train.sequence_loss(lg, tgt2, 2 / 3).item() == pytest.approx(
         (4 * ce0 + 6 * ce1) / 10, rel=1e-6)
 
 

@@ -79,11 +79,11 @@ class FitConfig:
     # Frames at the start of the first action that train as `_` in episodes whose scene allows
     # several first actions (data.defer_first_action; 0: the labels as they are).
     defer_first: int = 0
-    # Weight of each window's last position in the sequence loss, the others weighing 1. Why:
-    # only the last position's output is used at run time (the symbol of the frame after the
-    # window). In the seq2seq every earlier position's target is a frame the encoder has already
-    # read, so with weight 1 the one-step-ahead prediction carries 1/SL of the loss.
-    last_weight: float = 1.0
+    # Share of each window's loss carried by its last position (0: every position weighs the
+    # same, so the last carries 1/SL). Why: only the last position's output is used at run time
+    # (the symbol of the frame after the window); in the seq2seq every earlier position's
+    # target is a frame the encoder has already read.
+    last_share: float = 0.0
     # CNN: every n-th frame, random shift (pixels) augmentation, label smoothing.
     frame_stride: int = 3
     shift: int = 3
@@ -106,10 +106,10 @@ class FitConfig:
         for n in ("sym_noise", "sym_span", "label_smoothing", "own_history"):
             if not 0 <= getattr(self, n) < 1:
                 raise ValueError(f"FitConfig.{n} must be in [0, 1), got {getattr(self, n)}")
-        if (isinstance(self.last_weight, bool) or not isinstance(self.last_weight, (int, float))
-                or not 0 < self.last_weight < float("inf")):
-            raise ValueError(f"FitConfig.last_weight must be a number > 0, got "
-                             f"{self.last_weight!r}")
+        if (isinstance(self.last_share, bool) or not isinstance(self.last_share, (int, float))
+                or not 0 <= self.last_share < 1):
+            raise ValueError(f"FitConfig.last_share must be a number in [0, 1), got "
+                             f"{self.last_share!r}")
 
 
 @dataclass(frozen=True)
@@ -316,17 +316,19 @@ VAL_EPISODES = 64      # streaming validation is serial in time: a bounded subse
 JOINT_STD_FLOOR = 1e-3
 
 
-def sequence_loss(logits: torch.Tensor, target: torch.Tensor, last_weight: float = 1.0
+def sequence_loss(logits: torch.Tensor, target: torch.Tensor, last_share: float = 0.0
                   ) -> torch.Tensor:
     """Cross-entropy over every window position, logits (B, L, K), target (B, L) with
-    Windows.IGNORE on padding; the last position weighs ``last_weight``, the others 1
-    (FitConfig.last_weight), normalised by the weights of the positions scored."""
+    Windows.IGNORE on padding. ``last_share`` > 0 (FitConfig.last_share): the last position
+    weighs ``last_share (L - 1) / (1 - last_share)``, the others 1, so that it carries that share
+    of a whole window's loss; normalised by the weights of the positions scored."""
     flat, tgt = logits.reshape(-1, logits.shape[-1]), target.reshape(-1)
-    if last_weight == 1.0:      # the plain mean, as every model before last_weight was trained
+    L = target.shape[1]
+    if last_share == 0 or L == 1:   # the plain mean, as every model before last_share
         return F.cross_entropy(flat, tgt, ignore_index=Windows.IGNORE)
     ce = F.cross_entropy(flat, tgt, ignore_index=Windows.IGNORE, reduction="none")
     w = torch.ones(target.shape, dtype=ce.dtype)
-    w[:, -1] = last_weight
+    w[:, -1] = last_share * (L - 1) / (1 - last_share)
     w = w.reshape(-1) * (tgt != Windows.IGNORE)
     return (ce * w).sum() / w.sum()
 
@@ -358,7 +360,7 @@ def fit_sequence(model, train_eps: list[Episode], val_eps: list[Episode], cfg: F
         x, sym, tgt, task = win.batch(rows, mc.bos, cfg.sym_noise, cfg.sym_lag, mc.n_symbols, gen,
                                       cfg.sym_span, cfg.own_history if win.own is not None else 0)
         logits = model(x, sym, task if mc.n_tasks else None)
-        return sequence_loss(logits, tgt, cfg.last_weight)
+        return sequence_loss(logits, tgt, cfg.last_share)
 
     def val_fn():
         m = stream_metrics(model, val_sub, table, task_index)
