@@ -125,11 +125,24 @@ def test_budgets_and_job_plan():
         train.TrainConfig(joint_models=(("ABCDEF", "seq2seq"),))
     assert cfg.fit_for("attn_lstm", 30).max_steps_per_epoch == train.SEQ_BUDGET[
         "attn_lstm_sl30"][1]
-    assert cfg.fit_for("seq2seq", 20) == cfg.seq          # the shipped models' budget
+    # the shipped models' budget; the seq2seq's last position carries half the loss
+    assert cfg.fit_for("seq2seq", 20) == replace(cfg.seq, last_share=0.5)
+    assert cfg.fit_for("attn_lstm", 20) == cfg.fit_for("tcn", 20) == cfg.seq
     assert train.TrainConfig(seq_budget={}).fit_for("tcn", 30) == cfg.seq
+    assert train.TrainConfig(kind_fit={}).fit_for("seq2seq", 20) == cfg.seq
+    with pytest.raises(ValueError, match="kind_fit"):
+        train.TrainConfig(kind_fit={"gru": {"last_share": 0.5}})
+    with pytest.raises(ValueError, match="kind_fit"):
+        train.TrainConfig(kind_fit={"seq2seq": {"last_shar": 0.5}})
+    with pytest.raises(ValueError, match="last_share"):
+        train.TrainConfig(kind_fit={"seq2seq": {"last_share": 1.0}})
+    # `train --seq last_share=0` reaches the seq2seq too
+    assert train.kind_fit_under({"last_share": 0}) == {"seq2seq": {}}
+    assert train.kind_fit_under({"own_history": 0}) == train.KIND_FIT
     # The decoder models train on their own history, the next-action model does not.
     assert cfg.seq.own_history == 0.5
-    assert cfg.fit_for("seq2seq", 20, next_action=True) == replace(cfg.seq, own_history=0.0)
+    assert cfg.fit_for("seq2seq", 20, next_action=True) == replace(cfg.seq, own_history=0.0,
+                                                                  last_share=0.5)
     with pytest.raises(ValueError, match="next_action_fit"):
         train.TrainConfig(next_action_fit={"own_hist": 0.0})
     with pytest.raises(ValueError, match="own_history"):

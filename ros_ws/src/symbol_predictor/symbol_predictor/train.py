@@ -41,6 +41,13 @@ HEADLINE = ("ABCDEF", 20)
 #: (`train --estimate`; docs/models.md). Seq2seq SL30 at 27 batches/epoch was measured and
 #: rejected: still converging at epoch 8, ABCDEF test 5.87 / 35.0 / 6.82 % (sym/struct/edit).
 SEQ_BUDGET: dict[str, tuple[int, int]] = {"attn_lstm_sl30": (8, 27)}
+#: FitConfig overrides per kind of TrainConfig.kind_fit, on top of `seq` and its budget. The
+#: seq2seq's last position carries half of each window's loss (FitConfig.last_share): its encoder
+#: reads the whole window, so every earlier position's target is a frame it has already seen,
+#: and with equal weights the one prediction used at run time carried 1/SL of the loss. Chosen on
+#: validation (docs/models.md, "The last position's share"). The attention LSTM and the TCN are
+#: causal at every position: each position is already a run-time prediction.
+KIND_FIT: dict[str, dict] = {"seq2seq": {"last_share": 0.5}}
 MULTI = "MULTI"
 NEXT_SUFFIX = "_next"
 #: After the kind in the file name of a model that also reads the joint state (joints.py):
@@ -150,6 +157,9 @@ class TrainConfig:
     # Optimisation budget per sequence model: "<kind>_sl<SL>" -> (epochs, max_steps_per_epoch)
     # replacing those of `seq`; models without an entry use `seq`. See SEQ_BUDGET.
     seq_budget: dict = field(default_factory=lambda: dict(SEQ_BUDGET))
+    # FitConfig overrides per kind ("seq2seq" -> {"last_share": 0.5}), after the budget and
+    # before next_action_fit. See KIND_FIT.
+    kind_fit: dict = field(default_factory=lambda: {k: dict(v) for k, v in KIND_FIT.items()})
 
     def defer_frames(self, task: str, kind: str, window: int) -> int:
         """The deferral (frames) of that model in ``defer_models``; 0: no deferring model."""
@@ -160,6 +170,7 @@ class TrainConfig:
         budget = self.seq_budget.get(f"{kind}_sl{window}")
         fit = replace(self.seq, epochs=budget[0], max_steps_per_epoch=budget[1]) if budget \
             else self.seq
+        fit = replace(fit, **self.kind_fit.get(kind, {}))
         return replace(fit, **self.next_action_fit) if next_action else fit
 
     def __post_init__(self) -> None:
@@ -191,6 +202,13 @@ class TrainConfig:
             replace(self.seq, **self.next_action_fit)
         except TypeError as e:
             raise ValueError(f"TrainConfig.next_action_fit: {e}") from None
+        for kind, over in self.kind_fit.items():
+            if kind not in SEQ_KINDS:
+                raise ValueError(f"TrainConfig.kind_fit: {kind!r} is not one of {SEQ_KINDS}")
+            try:
+                replace(self.seq, **over)
+            except TypeError as e:
+                raise ValueError(f"TrainConfig.kind_fit[{kind!r}]: {e}") from None
         object.__setattr__(self, "kinds", tuple(self.kinds))
         bad = [t for t in self.tasks if t not in ALL_TASKS]
         if bad or not self.tasks:
@@ -806,6 +824,13 @@ def _overrides(items: list[str], flag: str) -> dict:
     return out
 
 
+def kind_fit_under(seq_over: dict) -> dict:
+    """KIND_FIT without the keys given for every sequence model (``--seq KEY=VALUE``): an
+    explicit override applies to every kind, the seq2seq included."""
+    return {k: {n: v for n, v in over.items() if n not in seq_over}
+            for k, over in KIND_FIT.items()}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--data", required=True, help="data set root (sil_common.dataset format)")
@@ -835,8 +860,8 @@ def main(argv=None) -> int:
                          "label_smoothing=0.1 (values are JSON)")
     ap.add_argument("--seq", nargs="+", action="extend", default=[], metavar="KEY=VALUE",
                     help="FitConfig overrides of every sequence model, e.g. own_history=0 "
-                         "(values are JSON; next-action models then apply "
-                         "TrainConfig.next_action_fit)")
+                         "last_share=0 (values are JSON; they replace KIND_FIT's of the same "
+                         "key; next-action models then apply TrainConfig.next_action_fit)")
     ap.add_argument("--embedding", nargs="+", action="extend", default=[], metavar="KEY=VALUE",
                     help="EmbeddingConfig overrides, e.g. input_size=96 "
                          "channels=[16,32,64,128] (values are JSON)")
@@ -860,6 +885,7 @@ def main(argv=None) -> int:
     from sil_common.dataset import Dataset       # lazily: tests use the synthetic stand-in
     try:
         ds = Dataset(a.data)
+        seq_over = _overrides(a.seq, "--seq")
         cfg = TrainConfig(tasks=tuple(a.tasks), windows=tuple(a.windows), kinds=tuple(a.kinds),
                           multitask=not a.no_multitask, headline_seeds=tuple(a.seeds),
                           next_action_targets=a.next_action_targets,
@@ -869,7 +895,8 @@ def main(argv=None) -> int:
                           # An explicit --epochs/--steps applies to every model.
                           seq=replace(TrainConfig.seq, **{k: v for k, v in (
                               ("epochs", a.epochs), ("max_steps_per_epoch", a.steps))
-                              if v is not None}, **_overrides(a.seq, "--seq")),
+                              if v is not None}, **seq_over),
+                          kind_fit=kind_fit_under(seq_over),
                           seq_budget={} if (a.epochs, a.steps) != (None, None) else SEQ_BUDGET,
                           **({} if a.defer is None else {"defer_models": tuple(
                               (t, "seq2seq", HEADLINE[1], n) for t, n in
