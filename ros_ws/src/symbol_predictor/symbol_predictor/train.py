@@ -788,8 +788,7 @@ def _probe_sequence(kind: str, w: int, n_tasks: int, ref_eps: dict, table_n: int
         x, sym, tgt, _ = win.batch(torch.randint(0, len(win), (fcfg.batch,), generator=gen),
                                    model.cfg.bos, fcfg.sym_noise, fcfg.sym_lag, table_n, gen,
                                    fcfg.sym_span)
-        loss = F.cross_entropy(model(x, sym, task).reshape(-1, table_n), tgt.reshape(-1),
-                               ignore_index=Windows.IGNORE)
+        loss = sequence_loss(model(x, sym, task), tgt)
         opt.zero_grad()
         loss.backward()
         opt.step()
