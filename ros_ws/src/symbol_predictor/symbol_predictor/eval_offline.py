@@ -209,37 +209,39 @@ TUNE_GRID = (FlickerConfig(0.5, 3),) + tuple(FlickerConfig(t, n, True) for n in 
 
 
 #: One setting for every task (`--no-flicker-per-task`): the best of TUNE_GRID on the validation
-#: split of full-seed0 (`eval_offline --data data/full-seed0 --models <make train output>
-#: --tune-filter`, results/offline/full-seed0/filter_tuning.md), each task scored by the mean
-#: over its seq2seq SL 10/20/30 models (session 15, a fresh clone's `make train`): mean score
-#: 0.123 against 0.393 raw.
-TUNED_FILTER = FlickerConfig(threshold=0.8, min_len=1, feed_decoder=True, start_threshold=0.95,
-                             return_window=30)
+#: split of full-seed0 (`eval_offline --data data/full-seed0 --models <folder> --tune-filter`,
+#: results/offline/full-seed0/filter_tuning.md), each task scored by the mean over its seq2seq
+#: SL 10/20/30 models. Session 18: the models trained with the last position's share (the
+#: shipped SL20 files and their SL10/30 siblings, same CNNs): mean score 0.115 against 0.357 raw.
+TUNED_FILTER = FlickerConfig(threshold=0.8, min_len=1, feed_decoder=True, return_window=30)
 
 #: The `+filter` rows' settings per task (the default): each task's best of TUNE_GRID on the
-#: same validation runs (filter_tuning.md, "best per task"; mean 0.098 against 0.393 raw).
+#: same validation runs (filter_tuning.md, "best per task"; mean 0.098 against 0.357 raw;
+#: session 15's settings, tuned on equal-weight models, score 0.240 on these: their ABCDEF
+#: thr 0.95 lets the share models' confident wrong first guesses through, 0.731).
 #: The robot runs one task at a time, so a per-task setting is a fair choice; a task's first
 #: action is a coin flip in some tasks (ABC, ABCD: a strict first switch) and not in others
-#: (C: no gate needed); ABCD and BLOCKS flicker back and forth at boundaries (refused returns).
+#: (C: no gate needed); ABC and BLOCKS flicker back and forth at boundaries (refused returns;
+#: BLOCKS wants nothing else, thr 0).
 TUNED_FILTERS: Mapping[str, FlickerConfig] = MappingProxyType({
-    "ABCDEF": FlickerConfig(0.95, 1, True),
-    "ABCD": FlickerConfig(0.8, 1, True, start_threshold=0.95, return_window=30),
-    "ABC": FlickerConfig(0.98, 1, True),
+    "ABCDEF": FlickerConfig(0.8, 1, True),
+    "ABCD": FlickerConfig(0.5, 1, True, start_threshold=0.95),
+    "ABC": FlickerConfig(0.5, 1, True, start_threshold=0.95, return_window=30),
     "C": FlickerConfig(0.5, 1, True),
-    "BLOCKS": FlickerConfig(0.8, 1, True, return_window=15),
+    "BLOCKS": FlickerConfig(0.0, 1, True, return_window=30),
 })
 
 
 #: The multi-task model's `+filter` rows (the default): its own best of TUNE_GRID per task on
-#: the validation runs (filter_tuning.md, "best per task, multi-task model"; mean 0.125
-#: against 0.398 raw, over its SL 10/20/30 files). Its confidence is not the one-task models':
-#: on ABCDEF thr 0.9 scores 0.601 (thr 0.5: 0.289). C's pick (thr 0, returns refused for 15
-#: frames) is about raw (0.024 against 0.024).
+#: the validation runs (filter_tuning.md, "best per task, multi-task model"; session 18, its
+#: SL 10/20/30 files trained with the share: mean 0.160 against 0.457 raw, session 9's
+#: settings 0.171). Its confidence is not the one-task models': on ABCDEF thr 0.8 scores
+#: 0.607 against 0.419 for the pick (raw 0.498; its SL30 file fails half the episodes).
 TUNED_FILTERS_MULTITASK: Mapping[str, FlickerConfig] = MappingProxyType({
-    "ABCDEF": FlickerConfig(0.5, 1, True),
-    "ABCD": FlickerConfig(0.5, 1, True, start_threshold=0.95),
+    "ABCDEF": FlickerConfig(0.5, 1, True, return_window=30),
+    "ABCD": FlickerConfig(0.5, 1, True, start_threshold=0.95, return_window=30),
     "ABC": FlickerConfig(0.5, 1, True, start_threshold=0.95, return_window=30),
-    "C": FlickerConfig(0.0, 1, True, return_window=15),
+    "C": FlickerConfig(0.5, 1, True),
 })
 
 
