@@ -218,7 +218,7 @@ TUNED_FILTER = FlickerConfig(threshold=0.8, min_len=1, feed_decoder=True, return
 #: The `+filter` rows' settings per task (the default): each task's best of TUNE_GRID on the
 #: same validation runs (filter_tuning.md, "best per task"; mean 0.098 against 0.357 raw;
 #: session 15's settings, tuned on equal-weight models, score 0.240 on these: their ABCDEF
-#: thr 0.95 lets the share models' confident wrong first guesses through, 0.731).
+#: thr 0.95 scores 0.731, its first action wrong in 8 of 20 test episodes against 4 raw).
 #: The robot runs one task at a time, so a per-task setting is a fair choice; a task's first
 #: action is a coin flip in some tasks (ABC, ABCD: a strict first switch) and not in others
 #: (C: no gate needed); ABC and BLOCKS flicker back and forth at boundaries (refused returns;
