@@ -68,6 +68,9 @@ bench-lasa: setup
 # Learning core (docs/models.md): every model from $(DATA) into models/, then Table 1.
 MODELS  ?= models
 THREADS ?= 1
+# Where eval-offline writes <data set>/table1.{md,json}: results/offline holds the whole grid
+# of a `make train`; OFFLINE_OUT=results/offline/shipped reproduces the shipped files' tables.
+OFFLINE_OUT ?= results/offline
 train: setup
 	nice -n 10 $(PY) -m symbol_predictor.train --data $(DATA) --out $(MODELS) --threads $(THREADS) \
 		--jobs $(JOBS)
@@ -79,7 +82,7 @@ train-primitives: setup
 
 eval-offline: setup
 	nice -n 10 $(PY) -m symbol_predictor.eval_offline --data $(DATA) --models $(MODELS) \
-		--threads $(THREADS)
+		--out $(OFFLINE_OUT) --threads $(THREADS)
 
 # The node graph's timing with both cores loaded (docs/interfaces.md); ~2.5 min.
 bench-graph: setup
