@@ -183,3 +183,39 @@ def test_the_standing_prediction_rule_spares_home_and_given_up_symbols():
     with pytest.raises(ValueError, match="requeue_standing"):
         QueueConfig(requeue_standing=-1)
 
+
+
+def run_trace(q, trace):
+    """Replays ``(controller status, prediction)`` pairs, one per 2 Hz prediction, as the node
+    does: the status first (it arrives between predictions), then the offer. Returns the
+    indices of the predictions that queued again under ``requeue_standing``."""
+    again = []
+    for i, (status, symbol) in enumerate(trace):
+        q.controller_status(status)
+        before = q.requeued
+        q.offer(symbol)
+        if q.requeued > before:
+            again.append(i)
+    return again
+
+
+@pytest.mark.parametrize("hold", ["hold_stale_input", "hold"])
+def test_a_holding_controller_is_not_idle(hold):
+    # the outside trace: H ran, the joint states stopped for 3 s (the node held the arm), the
+    # model went on predicting H; the queue took the hold for idle and queued H again
+    q = ActionQueue(QueueConfig(max_length=1, requeue_standing=6))
+    assert q.offer("H") and q.pop() == "H"
+    trace = ([("running", "H")] * 2 + [(hold, "H")] * 14 + [("running", "H")] * 3
+             + [("done", "H")] * 5)
+    assert run_trace(q, trace) == [] and q.pending == ()
+    # idle for real: the sixth standing prediction in a row queues H again, once
+    assert run_trace(q, [("done", "H")]) == [0] and q.pending == ("H",) and q.requeued == 1
+
+
+def test_a_hold_while_idle_restarts_the_standing_count():
+    q = ActionQueue(QueueConfig(max_length=1, requeue_standing=4))
+    assert q.offer("H") and q.pop() == "H"
+    trace = ([("idle", "H")] * 3 + [("hold_stale_input", "H")] * 6 + [("idle", "H")] * 4)
+    # 3 idle offers, then the hold (not counted, count reset), then 4 idle offers: the 4th
+    assert run_trace(q, trace) == [12]
+    assert q.pending == ("H",)

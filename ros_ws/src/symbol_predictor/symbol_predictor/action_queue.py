@@ -59,7 +59,10 @@ again: the scene still asks for it and nothing runs. After a forced wrong ``J`` 
 model kept predicting ``H``, pushed (and run) before ``J``, and the robot idled for the rest of
 the episode (forced-``J`` suite, session 8: 7 of 20 episodes). ``#`` and ``_`` are not
 queued again this way (an arm that is home stays there), nor a symbol the queue gave up on
-(``max_retries``).
+(``max_retries``). A holding controller (status ``hold`` or ``hold_stale_input``,
+``BUSY_STATUSES``) is not idle: its primitive resumes when the hold ends, so a copy queued
+meanwhile would run the same action a second time (``H`` queued again while the joint states
+had stopped for 3 s). A hold resets the count as a running primitive does.
 
 ``_`` (no action) is never queued: it resets nothing and asks the controller for nothing, but it
 does count as a change, so ``H _ H`` pushes ``H`` twice (the scene asked for it again).
@@ -72,6 +75,9 @@ from dataclasses import dataclass, field
 from sil_common.contract import APPROACHES, MANIP_TABLE, NO_ACTION, TERMINAL, SymbolTable
 
 RULES = ("paper", "debounce")
+#: Controller statuses (/dsp_controller/state) under which a primitive is under way or only
+#: paused: the controller is busy, not idle. ``hold_stale_input`` is the node's own hold.
+BUSY_STATUSES = ("running", "hold", "hold_stale_input")
 
 
 @dataclass(frozen=True)
@@ -170,6 +176,11 @@ class ActionQueue:
         if not idle:
             self._standing = 0
         self._idle = idle
+
+    def controller_status(self, status: str) -> None:
+        """The controller's reported status: busy (``BUSY_STATUSES``) or idle (anything else:
+        idle, done, failed_*)."""
+        self.controller_idle(status not in BUSY_STATUSES)
 
     def force(self, symbol: str) -> None:
         """Queue a symbol regardless of the rule (used to inject a wrong action in evaluation).

@@ -90,7 +90,7 @@ class ActionQueueNode(Node):
         except MessageError as e:
             self.log.warn("controller_state", f"dropped {e}")
             return
-        self.queue.controller_idle(st.status != "running")
+        self.queue.controller_status(st.status)
         key = (st.symbol, st.executed)
         # The state repeats at 20 Hz: act once per action that ended.
         if st.status == "done" and key != self._done_key:
