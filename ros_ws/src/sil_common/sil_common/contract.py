@@ -254,6 +254,13 @@ TOPICS = MappingProxyType({
     "sim_goal_status": Topic("/sim/goal_status", "std_msgs/msg/String", QOS_LATCHED, 1.0),
 })
 
+#: Limits on the JSON carried by std_msgs/String topics (``controller_state``, ``queue_state``,
+#: ``sim_goal_status``), checked before decoding (``msg_convert.decode_json``). The largest
+#: payload the graph writes is ~2 KB, 3 levels deep; Python's decoder recurses once per level
+#: and dies with RecursionError near 1000, which one message must not be able to reach.
+JSON_MAX_CHARS = 65536
+JSON_MAX_DEPTH = 16
+
 #: Objects in the order of the poses in ``object_poses`` (a PoseArray); a not-visible object's
 #: pose is all NaN. The order never changes, so no names travel with the poses.
 PERCEIVED_OBJECTS: tuple[str, ...] = MANIP_OBJECTS + BLOCK_OBJECTS

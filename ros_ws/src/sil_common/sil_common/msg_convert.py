@@ -10,12 +10,15 @@ from __future__ import annotations
 import importlib
 import json
 import math
+import re
 from dataclasses import dataclass
 
 import numpy as np
 from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PoseStamped
 from sensor_msgs.msg import CameraInfo, Image, JointState
+
+from sil_common import contract
 
 
 class MessageError(ValueError):
@@ -265,6 +268,40 @@ def pos_quat_to_pose(pos, quat, frame_id: str, stamp=None) -> PoseStamped:
 
 
 # ---------------------------------------------------------------------------------------------
+# JSON on std_msgs/String
+# ---------------------------------------------------------------------------------------------
+
+#: A whole JSON string (escapes included) or one bracket outside strings.
+_JSON_TOKEN = re.compile(r'"(?:[^"\\]|\\[\s\S])*"|[\[\]{}]')
+
+
+def decode_json(text: str, what: str = "JSON") -> object:
+    """``json.loads`` for text that arrived on a topic, within ``contract.JSON_MAX_CHARS`` and
+    ``contract.JSON_MAX_DEPTH``. The depth is counted before decoding (brackets outside
+    strings, one linear scan), since the decoder's own recursion on ``[[[[...`` ends in a
+    RecursionError that no caller expects. Raises MessageError naming ``what``."""
+    if not isinstance(text, str):
+        raise MessageError(f"{what}: expected a JSON string, got {type(text).__name__}")
+    if len(text) > contract.JSON_MAX_CHARS:
+        raise MessageError(f"{what}: {len(text)} characters, more than the "
+                           f"{contract.JSON_MAX_CHARS} allowed")
+    depth = 0
+    for m in _JSON_TOKEN.finditer(text):
+        c = m.group()
+        if c in "[{":
+            depth += 1
+            if depth > contract.JSON_MAX_DEPTH:
+                raise MessageError(f"{what}: nested deeper than {contract.JSON_MAX_DEPTH} "
+                                   f"levels at character {m.start()}")
+        elif c in "]}":
+            depth -= 1
+    try:
+        return json.loads(text)
+    except (ValueError, RecursionError) as e:
+        raise MessageError(f"{what} {text[:80]!r}: {e}") from None
+
+
+# ---------------------------------------------------------------------------------------------
 # Readable form (topic echo): fields as nested dicts, large arrays and images summarised
 # ---------------------------------------------------------------------------------------------
 
@@ -283,8 +320,8 @@ class ControllerState:
 
 
 def controller_state_from_msg(msg) -> ControllerState:
+    st = decode_json(msg.data, "controller state")
     try:
-        st = json.loads(msg.data)
         symbol = st.get("symbol")
         if symbol is not None and not isinstance(symbol, str):
             raise TypeError(f"symbol must be a string or null, got {symbol!r}")

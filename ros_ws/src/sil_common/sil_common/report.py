@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from sil_common import contract
-from sil_common.msg_convert import MessageError, image_to_array, stamp_to_ns
+from sil_common.msg_convert import MessageError, decode_json, image_to_array, stamp_to_ns
 
 T = contract.TOPICS
 
@@ -74,8 +74,10 @@ def read_run(mcap_path: str | Path, images: bool = True) -> RunLog:
                     log.predictions.append((stamp_to_ns(msg.stamp) * 1e-9, msg.frame_id))
                 else:
                     try:
-                        state = json.loads(msg.data)
-                    except json.JSONDecodeError:
+                        state = decode_json(msg.data, topic)
+                    except MessageError:
+                        continue
+                    if not isinstance(state, dict):
                         continue
                     if topic == T["controller_state"].name and state.get("stamp_ns"):
                         t = state["stamp_ns"] * 1e-9
