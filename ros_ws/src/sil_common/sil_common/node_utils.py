@@ -25,6 +25,7 @@ import typing
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.callback_groups import CallbackGroup
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.exceptions import ParameterException, ParameterUninitializedException
@@ -69,6 +70,9 @@ def _fail(node, msg: str):
     raise NodeConfigError(msg)
 
 
+READ_AT_START = "read at start; restart the node with the new value"
+
+
 def declare_params_from_dataclass(node, config_cls, prefix: str = ""):
     """Declare one ROS parameter per field of ``config_cls`` (defaults from the dataclass;
     nested dataclasses become ``outer.inner`` names) and return the built frozen config.
@@ -76,7 +80,37 @@ def declare_params_from_dataclass(node, config_cls, prefix: str = ""):
     Parameter values of the wrong type (rclpy is strict: ``-p rate:=2`` for a float fails) and
     the config's own ``__post_init__`` validation errors are logged and raise NodeConfigError,
     which ``run_node`` turns into exit code 2.
+
+    The config is built once and frozen, so a later ``set_parameters`` to another value would
+    be reported as a success that changes nothing: it is refused with the reason (setting the
+    value it already has is accepted). So is an empty parameter name, which rclpy's
+    undeclared-name check lets through (it tests the names' truth, and "" is false) and would
+    then declare.
     """
+    declared: dict[str, Parameter] = {}
+    cfg = _declare(node, config_cls, prefix, declared)
+    node.add_on_set_parameters_callback(lambda params: _refuse_changes(params, declared))
+    return cfg
+
+
+def _refuse_changes(params, declared: dict) -> SetParametersResult:
+    for p in params:
+        if not p.name:
+            return SetParametersResult(successful=False,
+                                       reason="a parameter name must not be empty")
+        was = declared.get(p.name)
+        if was is not None and not (p.type_ == was.type_ and _same_value(p.value, was.value)):
+            return SetParametersResult(successful=False, reason=f"{p.name} is {READ_AT_START}")
+    return SetParametersResult(successful=True)
+
+
+def _same_value(a, b) -> bool:
+    if isinstance(a, (list, tuple)) or hasattr(a, "tolist"):
+        return list(a) == list(b)     # arrays come back as array.array or list
+    return a == b                     # NaN is never the same: refused
+
+
+def _declare(node, config_cls, prefix: str, declared: dict):
     if not dataclasses.is_dataclass(config_cls):
         raise TypeError(f"{config_cls!r} is not a dataclass")
     hints = typing.get_type_hints(config_cls)
@@ -86,7 +120,7 @@ def declare_params_from_dataclass(node, config_cls, prefix: str = ""):
             continue
         name, hint = prefix + f.name, hints[f.name]
         if dataclasses.is_dataclass(hint):
-            values[f.name] = declare_params_from_dataclass(node, hint, name + ".")
+            values[f.name] = _declare(node, hint, name + ".", declared)
             continue
         if f.default is not dataclasses.MISSING:
             default = f.default
@@ -111,10 +145,13 @@ def declare_params_from_dataclass(node, config_cls, prefix: str = ""):
             # An empty list cannot carry its element type (nor None any), so declare it
             # typed-but-unset.
             unset = default is None or (is_array and not default)
-            node.declare_parameter(name, ptype if unset else default)
+            node.declare_parameter(name, ptype if unset else default, ParameterDescriptor(
+                description=READ_AT_START))
             try:
-                value = node.get_parameter(name).value
+                declared[name] = node.get_parameter(name)
+                value = declared[name].value
             except ParameterUninitializedException:
+                declared[name] = Parameter(name)    # unset: any value given later is a change
                 value = default
         except ParameterException as e:
             hint_txt = " (a float parameter needs a decimal point: 2.0, not 2)" \
@@ -237,13 +274,23 @@ class ThrottledLog:
         self._last: dict[str, float] = {}
         self._count: dict[str, int] = {}
 
-    def warn(self, key: str, text: str) -> None:
+    def warn(self, key: str, text: str) -> bool:
+        """Log ``text`` as a warning unless ``key`` was reported within the period; True when
+        it was logged."""
+        return self._emit(key, text, self._node.get_logger().warning)
+
+    def error(self, key: str, text: str) -> bool:
+        return self._emit(key, text, self._node.get_logger().error)
+
+    def _emit(self, key: str, text: str, log) -> bool:
         now = self._time()
         self._count[key] = self._count.get(key, 0) + 1
-        if now - self._last.get(key, -1e9) >= self._period:
-            n = self._count.pop(key)
-            self._last[key] = now
-            self._node.get_logger().warning(text + (f" (x{n} since last report)" if n > 1 else ""))
+        if now - self._last.get(key, -1e9) < self._period:
+            return False
+        n = self._count.pop(key)
+        self._last[key] = now
+        log(text + (f" (x{n} since last report)" if n > 1 else ""))
+        return True
 
 
 # ---------------------------------------------------------------------------------------------
@@ -367,6 +414,58 @@ def make_executor(kind: str | None = None):
     raise ValueError(f"executor must be 'events' or 'single', got {kind!r}")
 
 
+class CallbackErrors:
+    """Reports the exceptions that escape a node's callbacks (its own or rclpy's, e.g. the
+    /clock callback of its time source on a stamp it cannot represent), so that the node logs
+    them and goes on instead of dying: a node that is respawned loses its history, and a bad
+    message on a latched topic would crash it again on every start. The first exception from a
+    place is logged with its traceback, repeats at most once per ``period_s`` with their count;
+    the total is the ``callback_errors`` value of the node's /diagnostics."""
+
+    def __init__(self, node, period_s: float = 5.0):
+        self._node = node
+        self._log = ThrottledLog(node, period_s)
+        self._seen: set[str] = set()
+        self.count = 0
+
+    def report(self, exc: BaseException) -> None:
+        import traceback
+        self.count += 1
+        tb = traceback.extract_tb(exc.__traceback__)
+        where = f"{tb[-1].filename}:{tb[-1].lineno}" if tb else "?"
+        key = f"{type(exc).__name__} at {where}"
+        head = f"a callback raised {type(exc).__name__}: {exc} ({where}); the node goes on"
+        if key not in self._seen:
+            self._seen.add(key)
+            head += "\n" + "".join(traceback.format_exception(exc)).rstrip()
+        self._log.error(key, head)
+        diag = getattr(self._node, "diag", None)
+        if isinstance(diag, Diagnostics):
+            diag.set_value("callback_errors", self.count)
+
+
+def spin(exe, node, errors: CallbackErrors | None = None) -> None:
+    """Run ``exe``'s callbacks until the context shuts down; an exception from a callback is
+    reported (``CallbackErrors``) and the executor goes on. Shutdown (SIGINT, SIGTERM,
+    ExternalShutdownException), KeyboardInterrupt and SystemExit still end it."""
+    errors = errors or CallbackErrors(node)
+    # The single-threaded executor's spin_once() without a timeout blocks in its own wait until
+    # there is work, exactly like its spin(); a timeout would wake an idle node 10 times per
+    # wall second, which at a low real-time factor is most of its CPU. EventsExecutor.spin()
+    # of these wheels never returns, not even on SIGINT (measured), so it gets a timeout.
+    timeout = None if isinstance(exe, SingleThreadedExecutor) else 0.1
+    ctx = node.context
+    while ctx.ok():
+        try:
+            exe.spin_once(timeout_sec=timeout)
+        except ExternalShutdownException:
+            raise
+        except Exception as e:  # noqa: BLE001 -- no callback may take the node down
+            if not ctx.ok():
+                raise    # a signal interrupted a take: run_node's clean stop
+            errors.report(e)
+
+
 def run_node(node_cls, args=None, executor: str | None = None, **node_kwargs) -> int:
     """Init rclpy, build ``node_cls(**node_kwargs)``, spin until SIGINT / SIGTERM / shutdown,
     clean up, and return the process exit code: 0 on a signal or a clean stop, 2 for a bad
@@ -386,15 +485,7 @@ def run_node(node_cls, args=None, executor: str | None = None, **node_kwargs) ->
         node = node_cls(**node_kwargs)
         exe = make_executor(executor)
         exe.add_node(node)
-        if isinstance(exe, SingleThreadedExecutor):
-            # spin(), not a spin_once(timeout) loop: the timeout would wake an idle node 10
-            # times per wall second, which at a low real-time factor is most of its CPU.
-            exe.spin()
-        else:
-            # EventsExecutor.spin() of these wheels never returns, not even on SIGINT
-            # (measured); spin_once in a loop behaves.
-            while rclpy.ok():
-                exe.spin_once(timeout_sec=0.1)
+        spin(exe, node)
     except NodeConfigError:
         code = 2
     except (KeyboardInterrupt, ExternalShutdownException):
