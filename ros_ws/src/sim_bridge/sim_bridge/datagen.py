@@ -7,16 +7,21 @@ set seed, so a killed run resumed with the same arguments skips what is on disk 
 same data as an uninterrupted run. A demonstration that fails its goal is discarded, counted,
 and retried with the next derived seed. Workers (multiprocessing spawn, one simulator each)
 write their episodes themselves (atomically, sil_common.dataset); the parent only collects
-small summaries. At the end the stats table and figures are written (sim_bridge.dataset_stats)
+small summaries. Workers end with the parent, however it ends: a killed run leaves no worker
+behind and no half-written episode (a temp dir at most, removed by the next run). At the end the stats table and figures are written (sim_bridge.dataset_stats)
 and ONE JSON line of headline figures is printed.
 """
 from __future__ import annotations
 
 import argparse
+import ctypes
 import json
 import multiprocessing as mp
+import os
+import signal
 import subprocess
 import sys
+import threading
 import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -129,7 +134,43 @@ def plan_jobs(cfg: GenConfig) -> list[dict]:
 _W: dict[str, Any] = {}
 
 
-def _init_worker(backend: Backend, root: str, cfg: GenConfig) -> None:
+PR_SET_PDEATHSIG = 1     # linux/prctl.h
+
+
+def _exit_on_term(signum, frame) -> None:
+    # SystemExit unwinds the episode being made: Dataset.write removes its temp dir on the way.
+    raise SystemExit(128 + signum)
+
+
+def _end_with_parent(parent_pid: int, poll_s: float = 0.5) -> None:
+    """SIGTERM this worker when ``parent_pid`` (the datagen process) is gone. Without it a
+    SIGKILLed parent leaves its workers making and writing episodes until they next report back.
+    Linux delivers the signal at the parent's death (prctl PR_SET_PDEATHSIG); elsewhere a thread
+    watches the parent pid."""
+    signal.signal(signal.SIGTERM, _exit_on_term)
+    armed = False
+    if sys.platform.startswith("linux"):
+        try:
+            armed = ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM) == 0
+        except (OSError, AttributeError):
+            armed = False
+    if os.getppid() != parent_pid:          # it died before the signal was armed
+        os._exit(1)
+    if armed:
+        return
+
+    def watch() -> None:
+        while os.getppid() == parent_pid:
+            time.sleep(poll_s)
+        os.kill(os.getpid(), signal.SIGTERM)
+
+    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
+
+
+def _init_worker(backend: Backend, root: str, cfg: GenConfig,
+                 parent_pid: int | None = None) -> None:
+    if parent_pid is not None:
+        _end_with_parent(parent_pid)
     _W.update(backend=backend, ds=Dataset(root), cfg=cfg, demo_config=backend.make_config())
 
 
@@ -243,7 +284,7 @@ def generate(out: str | Path, cfg: GenConfig, backend: Backend | None = None,
             collect(_work(j))
     else:
         ctx = mp.get_context("spawn")
-        with ctx.Pool(cfg.jobs, _init_worker, (backend, str(ds.root), cfg)) as pool:
+        with ctx.Pool(cfg.jobs, _init_worker, (backend, str(ds.root), cfg, os.getpid())) as pool:
             for r in pool.imap_unordered(_work, todo):
                 collect(r)
     bar.close()
