@@ -57,12 +57,14 @@ def test_predictor_pairs_embeddings_with_joint_states(tmp_path, monkeypatch):
             assert time.monotonic() < end and proc.poll() is None, "predictor never came up"
             spin(0.1)
         rng = np.random.default_rng(0)
-        frame = [0]
+        last = [0]
 
         def publish(n: int, with_joints: bool) -> None:
             for _ in range(n):
-                ns = 1_000_000_000 + frame[0] * 100_000_000          # 10 Hz camera stamps
-                frame[0] += 1
+                # 10 Hz camera stamps on the wall clock the node judges them by (a frame far
+                # from its clock is dropped): the next tenth of a second, never behind it
+                ns = max(last[0] + 100_000_000, time.time_ns() // 100_000_000 * 100_000_000)
+                last[0] = ns
                 if with_joints:
                     q = rng.normal(scale=0.1, size=len(JOINT_NAMES))
                     js_pub.publish(arrays_to_joint_state(JOINT_NAMES, q, stamp=ns_to_stamp(ns)))

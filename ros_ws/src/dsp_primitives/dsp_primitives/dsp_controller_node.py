@@ -24,8 +24,8 @@ from std_msgs.msg import Float64, Header, String
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from sil_common import contract
-from sil_common.msg_convert import (MessageError, joint_state_to_arrays, ns_to_stamp,
-                                    stamp_to_ns)
+from sil_common.msg_convert import (MessageError, check_stamp, joint_state_to_arrays,
+                                    ns_to_stamp, stamp_to_ns)
 from sil_common.node_utils import (ERROR, OK, Diagnostics, NodeConfigError, ThrottledLog,
                                    PolledSubscription, contract_client, contract_publisher,
                                    declare_params_from_dataclass, run_node)
@@ -113,21 +113,25 @@ class DspControllerNode(Node):
                                f"{self.ncfg.primitives} ({self.ncfg.primitives_dir})")
 
     # -- inputs -----------------------------------------------------------------------------
-    def on_joints(self, msg) -> None:
+    # A stamp from the future or older than max_input_age_s is dropped, not held: taken as the
+    # newest input it would make this tick hold and the next resume, once per bad message.
+    def on_joints(self, msg, now_ns: int) -> None:
         try:
             pos, _, _ = joint_state_to_arrays(msg, contract.ARM_JOINTS + contract.FINGER_JOINTS)
+            ns = check_stamp(msg.header.stamp, now_ns, self.ncfg.max_input_age_s)
         except MessageError as e:
             self.log.warn("joints", f"dropped joint state: {e}")
             return
-        self.q9, self.js_ns = pos, stamp_to_ns(msg.header.stamp)
+        self.q9, self.js_ns = pos, ns
 
-    def on_poses(self, msg) -> None:
+    def on_poses(self, msg, now_ns: int) -> None:
         try:
-            self.objects = pose_array_to_obs(msg)
+            objects = pose_array_to_obs(msg)
+            ns = check_stamp(msg.header.stamp, now_ns, self.ncfg.max_input_age_s)
         except MessageError as e:
             self.log.warn("poses", f"dropped object poses: {e}")
             return
-        self.poses_ns = stamp_to_ns(msg.header.stamp)
+        self.objects, self.poses_ns = objects, ns
         self.diag.input(msg.header.stamp)
 
     # -- the tick ---------------------------------------------------------------------------
@@ -136,7 +140,7 @@ class DspControllerNode(Node):
         for what, ns in (("joint state", self.js_ns), ("object poses", self.poses_ns)):
             if ns is None:
                 return f"no {what} yet"
-            if ns > now_ns + 1e8:
+            if (ns - now_ns) * 1e-9 > contract.STAMP_FUTURE_TOLERANCE_S:
                 return f"{what} stamped in the future (clock reset?)"
             if (now_ns - ns) * 1e-9 > lim:
                 return f"{what} is {(now_ns - ns) * 1e-9:.2f} s old > {lim} s"
@@ -145,9 +149,9 @@ class DspControllerNode(Node):
     def tick(self) -> None:
         now_ns = self.get_clock().now().nanoseconds
         for msg in self.in_joints.take():
-            self.on_joints(msg)
+            self.on_joints(msg, now_ns)
         for msg in self.in_poses.take():
-            self.on_poses(msg)
+            self.on_poses(msg, now_ns)
         try:
             self._tick(now_ns)
         finally:        # also after a hold: the simulator's lockstep waits for every tick

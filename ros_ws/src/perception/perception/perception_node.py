@@ -21,7 +21,8 @@ from geometry_msgs.msg import Pose, PoseArray
 from rclpy.node import Node
 
 from sil_common import contract
-from sil_common.msg_convert import MessageError, camera_info_to_K, image_to_array, stamp_to_ns
+from sil_common.msg_convert import (MessageError, camera_info_to_K, check_camera_message,
+                                    check_stamp, image_to_array)
 from sil_common.node_utils import (Diagnostics, NodeConfigError, ThrottledLog,
                                    contract_publisher, contract_subscription,
                                    declare_params_from_dataclass, run_node)
@@ -61,6 +62,10 @@ class PerceptionNodeConfig:
                      [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]]
         T[:3, 3] = self.camera_position
         return T
+
+
+#: The three parts of a camera frame, as the drop warnings name them.
+PARTS = {"rgb": "colour image", "depth": "depth image", "info": "camera_info"}
 
 
 def estimates_to_pose_array(estimates, stamp) -> PoseArray:
@@ -103,6 +108,8 @@ class PerceptionNode(Node):
 
     def on_part(self, kind: str, msg) -> None:
         try:
+            check_camera_message(msg, PARTS[kind])
+            ns = check_stamp(msg.header.stamp, self.get_clock().now().nanoseconds)
             if kind == "rgb":
                 data = image_to_array(msg, "rgb8")
             elif kind == "depth":
@@ -115,7 +122,6 @@ class PerceptionNode(Node):
         except MessageError as e:
             self.log.warn(kind, f"dropped {kind} message: {e}")
             return
-        ns = stamp_to_ns(msg.header.stamp)
         self._parts[kind] = (ns, data)
         if len(self._parts) == 3 and all(p[0] == ns for p in self._parts.values()):
             self.process(ns, msg.header.stamp)

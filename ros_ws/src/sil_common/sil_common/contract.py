@@ -174,6 +174,15 @@ BASE_FRAME = "panda_link0"          # robot base frame; every object pose is exp
 EE_FRAME = "panda_grasptarget"      # the tool point between the fingertips
 CAMERA_FRAME = "camera_color_optical_frame"  # x right, y down, z forward (REP 103 optical)
 
+#: The camera images' size (colour, depth and camera_info alike), checked on arrival
+#: (``msg_convert.check_camera_message``). The embedding CNNs learnt from 128 x 128 frames of
+#: the head camera (resized to their ``input_size`` the way they were in training) and
+#: perception's pixel thresholds were tuned at it; another size would be resized silently
+#: into a picture the CNN never saw (a 640 x 480 frame squashed square, a 1 x 1 frame blown
+#: up). A camera of another resolution is resized (and its ``k`` scaled) before it publishes.
+CAMERA_WIDTH = 128
+CAMERA_HEIGHT = 128
+
 ARM_JOINTS: tuple[str, ...] = tuple(f"panda_joint{i}" for i in range(1, 8))
 FINGER_JOINTS: tuple[str, ...] = ("panda_finger_joint1", "panda_finger_joint2")
 GRIPPER_MAX_WIDTH = 0.08            # metres between the fingers when fully open
@@ -182,6 +191,20 @@ PHYSICS_HZ = 240.0
 CAMERA_HZ = 10.0
 SYMBOL_HZ = 2.0
 CONTROL_HZ = 20.0
+
+#: How far a message's stamp may lie ahead of the receiving node's clock and still be used
+#: (``msg_convert.check_stamp``). In simulation a joint state goes out just before the /clock
+#: message of its tick and so leads a node's clock by up to one clock period (50 ms); another
+#: period covers a /clock message lost (best effort), and two more the offset of a real driver
+#: whose clock is synchronised by NTP / PTP. Beyond this a stamp is from the future: dropped.
+STAMP_FUTURE_TOLERANCE_S = 0.2
+#: The oldest a camera-derived message (a frame, its embedding, object poses, a stamped symbol)
+#: or the predictor's joint state may be when it arrives. The deepest queue of the graph,
+#: /embedding's 20 frames, holds 2 s of camera time, and the controller holds on poses older than
+#: its ``max_input_age_s`` (1 s) anyway; a stamp older still is a bad stamp, not a slow graph,
+#: and taken as the newest input it would reset the consumers' history (stamps going back mean a
+#: world reset to them). The controller judges its own inputs against ``max_input_age_s``.
+STAMP_MAX_AGE_S = 5.0
 
 #: Objects perception reports and the controller targets.
 MANIP_OBJECTS: tuple[str, ...] = ("cup", "ball", "handle")

@@ -65,6 +65,26 @@ def ns_to_stamp(ns: int) -> Time:
     return Time(sec=int(ns // 1_000_000_000), nanosec=int(ns % 1_000_000_000))
 
 
+def check_stamp(stamp, now_ns: int, max_age_s: float = contract.STAMP_MAX_AGE_S,
+                future_s: float = contract.STAMP_FUTURE_TOLERANCE_S) -> int:
+    """A received message's ``stamp`` (a Time or ns) judged against the receiving node's clock
+    ``now_ns``: returns the stamp in ns when the message may be used, raises MessageError when
+    it is from the future (more than ``future_s`` ahead) or stale (more than ``max_age_s``
+    old). Why: a consumer takes the newest stamp for the newest input, so one bad stamp would
+    replace good data (and a stamp far back reads as a world reset)."""
+    ns = stamp if isinstance(stamp, int) else stamp_to_ns(stamp)
+    age_s = (now_ns - ns) * 1e-9
+    if age_s < -future_s:
+        clock = " (this node's clock reads 0: no /clock yet?)" if now_ns == 0 else ""
+        raise MessageError(f"stamp {ns * 1e-9:.3f} s is {-age_s:.3f} s ahead of this node's "
+                           f"clock {now_ns * 1e-9:.3f} s{clock}: from the future (tolerance "
+                           f"{future_s} s)")
+    if age_s > max_age_s:
+        raise MessageError(f"stamp {ns * 1e-9:.3f} s is {age_s:.3f} s older than this node's "
+                           f"clock {now_ns * 1e-9:.3f} s: stale (limit {max_age_s} s)")
+    return ns
+
+
 def _stamp(stamp) -> Time:
     if stamp is None:
         return Time()
@@ -138,6 +158,19 @@ def array_to_image(arr: np.ndarray, encoding: str, stamp=None, frame_id: str = "
     msg.step = int(arr.shape[1] * channels * arr.itemsize)
     msg.data = arr.tobytes()
     return msg
+
+
+def check_camera_message(msg, what: str) -> None:
+    """A camera Image or CameraInfo as the contract has them: ``header.frame_id`` =
+    ``contract.CAMERA_FRAME`` and ``contract.CAMERA_WIDTH`` x ``CAMERA_HEIGHT``. Raises
+    MessageError naming ``what``."""
+    frame = msg.header.frame_id
+    if frame != contract.CAMERA_FRAME:
+        raise MessageError(f"{what} frame_id is {frame!r}, expected {contract.CAMERA_FRAME!r}")
+    w, h = int(msg.width), int(msg.height)
+    if (w, h) != (contract.CAMERA_WIDTH, contract.CAMERA_HEIGHT):
+        raise MessageError(f"{what} is {w} x {h} (width x height), expected "
+                           f"{contract.CAMERA_WIDTH} x {contract.CAMERA_HEIGHT}")
 
 
 # ---------------------------------------------------------------------------------------------

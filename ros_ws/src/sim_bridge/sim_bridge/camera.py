@@ -13,11 +13,13 @@ from dataclasses import dataclass
 import numpy as np
 import pybullet as p
 
+from sil_common import contract
+
 
 @dataclass(frozen=True)
 class CameraConfig:
-    width: int = 128
-    height: int = 128
+    width: int = contract.CAMERA_WIDTH      # another size is dropped by the graph's nodes
+    height: int = contract.CAMERA_HEIGHT
     fov_deg: float = 52.0                      # vertical field of view
     eye: tuple[float, float, float] = (0.10, -0.55, 0.85)
     target: tuple[float, float, float] = (0.62, 0.05, 0.05)

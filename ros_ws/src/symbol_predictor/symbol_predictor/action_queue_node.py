@@ -17,7 +17,7 @@ from rclpy.node import Node
 from std_msgs.msg import String
 
 from sil_common import contract
-from sil_common.msg_convert import MessageError, controller_state_from_msg, stamp_to_ns
+from sil_common.msg_convert import MessageError, check_stamp, controller_state_from_msg
 from sil_common.node_utils import (Diagnostics, ThrottledLog, contract_publisher,
                                    contract_service, contract_subscription,
                                    declare_params_from_dataclass, run_node)
@@ -65,8 +65,13 @@ class ActionQueueNode(Node):
         symbol = msg.frame_id
         if not self._check(symbol, "prediction"):
             return
+        try:
+            ns = check_stamp(msg.stamp, self.get_clock().now().nanoseconds)
+        except MessageError as e:
+            self.log.warn("prediction", f"dropped prediction {symbol}: {e}")
+            return
         self.diag.input(msg.stamp)
-        self.last_prediction, self.last_stamp_ns = symbol, stamp_to_ns(msg.stamp)
+        self.last_prediction, self.last_stamp_ns = symbol, ns
         again = self.queue.requeued
         if self.queue.offer(symbol):
             again = " again (standing prediction, controller idle)" \

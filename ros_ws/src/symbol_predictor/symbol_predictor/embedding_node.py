@@ -14,7 +14,8 @@ import torch
 from rclpy.node import Node
 
 from sil_common import contract
-from sil_common.msg_convert import MessageError, array_to_image, image_to_array, stamp_to_ns
+from sil_common.msg_convert import (MessageError, array_to_image, check_camera_message,
+                                    check_stamp, image_to_array)
 from sil_common.node_utils import (Diagnostics, NodeConfigError, ThrottledLog,
                                    contract_publisher, contract_subscription,
                                    declare_params_from_dataclass, run_node)
@@ -62,11 +63,12 @@ class EmbeddingNode(Node):
 
     def on_image(self, msg) -> None:
         try:
+            check_camera_message(msg, "image")
+            ns = check_stamp(msg.header.stamp, self.get_clock().now().nanoseconds)
             rgb = image_to_array(msg, "rgb8")
         except MessageError as e:
             self.log.warn("image", f"dropped image: {e}")
             return
-        ns = stamp_to_ns(msg.header.stamp)
         if ns < self._last_ns:
             # The clock went back (world reset): a motion CNN must not pair this frame with
             # one of the episode before (the predictor resets on the same sign).

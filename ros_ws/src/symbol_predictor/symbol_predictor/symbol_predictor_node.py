@@ -25,8 +25,8 @@ from rclpy.node import Node
 from std_msgs.msg import Header, String
 
 from sil_common import contract
-from sil_common.msg_convert import (MessageError, controller_state_from_msg, image_to_array,
-                                    joint_state_to_arrays, stamp_to_ns)
+from sil_common.msg_convert import (MessageError, check_stamp, controller_state_from_msg,
+                                    image_to_array, joint_state_to_arrays)
 from sil_common.node_utils import (Diagnostics, NodeConfigError, ThrottledLog,
                                    contract_publisher, contract_subscription,
                                    declare_params_from_dataclass, run_node)
@@ -134,7 +134,8 @@ class SymbolPredictorNode(Node):
     def on_joint_states(self, msg) -> None:
         try:
             pos, _, _ = joint_state_to_arrays(msg, JOINT_NAMES)
-            self.joint_buffer.add(stamp_to_ns(msg.header.stamp) * 1e-9, pos)
+            ns = check_stamp(msg.header.stamp, self.get_clock().now().nanoseconds)
+            self.joint_buffer.add(ns * 1e-9, pos)
         except (MessageError, ValueError) as e:
             self.log.warn("joint_states", f"dropped joint state: {e}")
 
@@ -151,10 +152,10 @@ class SymbolPredictorNode(Node):
             if emb.shape != (self.dim,) or not np.all(np.isfinite(emb)):
                 raise MessageError(f"embedding must be {self.dim} finite floats, got "
                                    f"{emb.shape[0]} values (finite: {bool(np.all(np.isfinite(emb)))})")
+            ns = check_stamp(msg.header.stamp, self.get_clock().now().nanoseconds)
         except MessageError as e:
             self.log.warn("embedding", f"dropped embedding: {e}")
             return
-        ns = stamp_to_ns(msg.header.stamp)
         if ns <= self._last_ns:
             if ns < self._last_ns:          # the clock went back (world reset): a new episode
                 self.get_logger().info("stamps went back in time: predictor reset")
