@@ -180,3 +180,35 @@ def test_node_drops_malformed_images_and_stops_cleanly_on_sigterm(request, execu
         out = proc.communicate(timeout=30)[0]
     assert proc.returncode == 0 and "Traceback" not in out, out
     assert "dropped image: Image.step=7 is smaller than width*channels*bytes=5*3*1=15" in out
+
+
+def test_set_parameters_refuses_changes_the_frozen_config_would_ignore(make_node):
+    from rclpy.parameter import Parameter
+
+    from symbol_predictor.symbol_predictor_node import PredictorNodeConfig
+    node = make_node("rate:=4.5")
+    cfg = declare_params_from_dataclass(node, Cfg)
+    pred = make_node()
+    declare_params_from_dataclass(pred, PredictorNodeConfig)
+    refused = {"model_path": pred.set_parameters([Parameter("model_path", value="/etc/passwd")]),
+               "task": pred.set_parameters([Parameter("task", value="NOPE")]),
+               "rate": node.set_parameters([Parameter("rate", value=float("nan"))]),
+               "inner.gain": node.set_parameters([Parameter("inner.gain", value=0.5)]),
+               "weights": node.set_parameters([Parameter("weights", value=[1.0])])}
+    for name, (r,) in refused.items():
+        assert not r.successful and r.reason == \
+            f"{name} is read at start; restart the node with the new value", (name, r)
+    (r,) = node.set_parameters([Parameter("", value=1.0)])
+    assert not r.successful and r.reason == "a parameter name must not be empty"
+    assert not node.has_parameter("")
+    # Its current value changes nothing, so it is accepted (a reloaded parameter file).
+    results = node.set_parameters([Parameter("rate", value=4.5),
+                                   Parameter("weights", value=[1.0, 2.0])])
+    assert all(r.successful for r in results), results
+    assert node.get_parameter("rate").value == 4.5 == cfg.rate
+    assert pred.get_parameter("task").value == "C"
+    # A parameter declared later (a second config on the same node) is not refused.
+    @dataclass(frozen=True)
+    class Later:
+        extra: int = 3
+    assert declare_params_from_dataclass(node, Later) == Later(3)
