@@ -22,8 +22,7 @@ from sil_common import contract
 
 URDF_PATH = pybullet_data.getDataPath() + "/franka_panda/panda.urdf"
 N_ARM = len(contract.ARM_JOINTS)
-#: Franka Emika Panda datasheet joint velocity limits (rad/s).
-PANDA_VELOCITY_LIMITS = (2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61)
+PANDA_VELOCITY_LIMITS = contract.ARM_VELOCITY_LIMITS
 #: The Panda "ready" posture: elbow up, tool pointing down, well inside every joint range.
 HOME_Q = (0.0, -np.pi / 4, 0.0, -3 * np.pi / 4, 0.0, np.pi / 2, np.pi / 4)
 

@@ -186,6 +186,9 @@ CAMERA_HEIGHT = 128
 ARM_JOINTS: tuple[str, ...] = tuple(f"panda_joint{i}" for i in range(1, 8))
 FINGER_JOINTS: tuple[str, ...] = ("panda_finger_joint1", "panda_finger_joint2")
 GRIPPER_MAX_WIDTH = 0.08            # metres between the fingers when fully open
+#: Franka Emika Panda datasheet joint velocity limits (rad/s), panda_joint1..7: what the
+#: controller's IK stays within and what an arm driver caps the joints at.
+ARM_VELOCITY_LIMITS: tuple[float, ...] = (2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61)
 
 PHYSICS_HZ = 240.0
 CAMERA_HZ = 10.0

@@ -36,6 +36,7 @@ from sil_common.node_utils import (OK, WARN, Diagnostics, NodeConfigError, Polle
                                    contract_subscription, declare_params_from_dataclass, run_node)
 
 from . import goals, scenario as scen
+from .driver import ArmDriver, ArmDriverConfig, mark_no_return, scene_for
 from .world import World, WorldConfig
 
 
@@ -59,6 +60,9 @@ class SimBridgeConfig:
     #: world. Off: the world runs free and a late controller tick is late in sim time too.
     lockstep: bool = False
     lockstep_timeout_s: float = 0.25
+    #: the arm driver's limits: velocity cap (parameter ``arm.max_joint_velocity``) and how far
+    #: outside the joint range a target may lie before it is refused
+    arm: ArmDriverConfig = ArmDriverConfig()
 
     def __post_init__(self) -> None:
         contract.task_spec(self.task)
@@ -80,13 +84,7 @@ class SimBridgeConfig:
 
 
 def load_scenario(cfg: SimBridgeConfig) -> scen.Scenario:
-    if cfg.scenario:
-        s = scen.load(cfg.scenario)
-        if s.task != cfg.task:
-            raise ValueError(f"scenario file {cfg.scenario} is for task {s.task}, the bridge runs "
-                             f"task {cfg.task}")
-        return s
-    return scen.sample_scenario(cfg.task, np.random.default_rng(cfg.seed))
+    return scene_for(cfg.task, cfg.seed, cfg.scenario)
 
 
 class SimBridgeNode(Node):
@@ -100,6 +98,7 @@ class SimBridgeNode(Node):
             raise NodeConfigError(str(e)) from None
         self.world = World(WorldConfig())
         self.world.reset(self.scenario)
+        self.driver = ArmDriver(self.world, self.cfg.arm)
         control_steps = self.world.config.physics_hz / contract.CONTROL_HZ
         if self.world.config.steps_per_frame % self.cfg.clock_steps or \
                 control_steps % self.cfg.clock_steps:
@@ -259,7 +258,8 @@ class SimBridgeNode(Node):
         stamp, frame = self._stamp(), contract.CAMERA_FRAME
         h, w = f.depth.shape
         self.pub_rgb.publish(array_to_image(f.rgb, "rgb8", stamp, frame))
-        self.pub_depth.publish(array_to_image(f.depth.astype(np.float32), "32FC1", stamp, frame))
+        self.pub_depth.publish(array_to_image(
+            mark_no_return(f.depth, self.world.config.camera.far), "32FC1", stamp, frame))
         self.pub_info.publish(K_to_camera_info(f.K, w, h, stamp, frame))
 
     def publish_goal(self) -> None:
@@ -287,33 +287,25 @@ class SimBridgeNode(Node):
 
     # -- commands ---------------------------------------------------------------------------
     def on_trajectory(self, msg) -> None:
+        # The first point is the target (the controller sends one); header.stamp,
+        # time_from_start and any later points do not change what the servos do.
         try:
-            names = list(msg.joint_names)
-            unknown = [n for n in names if n not in contract.ARM_JOINTS]
-            missing = [n for n in contract.ARM_JOINTS if n not in names]
-            if unknown or missing:
-                raise MessageError(f"JointTrajectory joint_names {names}: unknown {unknown}, "
-                                   f"missing {missing}")
             if not msg.points:
                 raise MessageError("JointTrajectory has no points")
-            pos = np.asarray(msg.points[0].positions, dtype=float)
-            if pos.shape != (len(names),) or not np.all(np.isfinite(pos)):
-                raise MessageError(f"JointTrajectory point 0 positions {pos.tolist()} are not "
-                                   f"{len(names)} finite values")
-            q7 = pos[[names.index(n) for n in contract.ARM_JOINTS]]
-            self.world.set_arm_joint_targets(q7)
-        except (MessageError, ValueError) as e:
-            self.log.warn("trajectory", f"dropped arm command: {e}")
+            self.driver.command_arm(msg.joint_names, msg.points[0].positions)
+        except ValueError as e:
+            self.log.warn("trajectory", f"dropped arm command (holding the last target): {e}")
             return
         self.diag.input()
 
     def on_gripper(self, msg) -> None:
-        width = float(msg.data)
-        if not (math.isfinite(width) and 0.0 <= width <= contract.GRIPPER_MAX_WIDTH + 1e-9):
-            self.log.warn("gripper", f"dropped gripper command {width!r}: width must be in "
-                                     f"0..{contract.GRIPPER_MAX_WIDTH} m")
+        try:
+            warning = self.driver.command_gripper(msg.data)
+        except ValueError as e:
+            self.log.warn("gripper", f"dropped {e}")
             return
-        self.world.set_gripper(width)
+        if warning:
+            self.log.warn("gripper_clamped", warning)
 
     def on_controller_state(self, msg) -> None:
         try:

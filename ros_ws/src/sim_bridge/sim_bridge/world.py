@@ -15,6 +15,7 @@ from sil_common import contract
 
 from . import assets, goals
 from .camera import Camera, CameraConfig, CameraFrame
+from .driver import JointLimits
 from .scenario import Event, Placement, Scenario, scene_family
 
 _FINGER_LINKS = ("panda_leftfinger", "panda_rightfinger")
@@ -188,7 +189,9 @@ class World:
 
     # -- robot -----------------------------------------------------------------------------------
 
-    def set_arm_joint_targets(self, q7, max_velocity: float | None = None) -> None:
+    def set_arm_joint_targets(self, q7, max_velocity=None) -> None:
+        """Position servo setpoints for the 7 arm joints; ``max_velocity`` (rad/s, one value or
+        one per joint) caps how fast the servos move them, None: only the motor forces do."""
         q7 = np.asarray(q7, float)
         if q7.shape != (7,) or not np.all(np.isfinite(q7)):
             raise ValueError(f"set_arm_joint_targets needs 7 finite values, got {q7!r}")
@@ -197,11 +200,18 @@ class World:
                                         targetPositions=q7, forces=self.config.arm_forces,
                                         physicsClientId=self.cid)
             return
-        if max_velocity <= 0:
-            raise ValueError(f"max_velocity must be > 0, got {max_velocity!r}")
-        for j, q, f in zip(self._arm, q7, self.config.arm_forces):
+        vmax = np.asarray(max_velocity, float)
+        if vmax.shape not in ((), (7,)) or not np.all(np.isfinite(vmax)) or np.any(vmax <= 0):
+            raise ValueError(f"max_velocity must be > 0 (one value or 7), got {max_velocity!r}")
+        for j, q, f, v in zip(self._arm, q7, self.config.arm_forces, np.broadcast_to(vmax, (7,))):
             p.setJointMotorControl2(self.robot, j, p.POSITION_CONTROL, targetPosition=q, force=f,
-                                    maxVelocity=max_velocity, physicsClientId=self.cid)
+                                    maxVelocity=float(v), physicsClientId=self.cid)
+
+    def arm_joint_limits(self) -> JointLimits:
+        """The loaded arm model's (URDF) joint ranges and velocity limits, panda_joint1..7."""
+        info = [p.getJointInfo(self.robot, j, physicsClientId=self.cid) for j in self._arm]
+        return JointLimits(tuple(i[8] for i in info), tuple(i[9] for i in info),
+                           tuple(i[11] for i in info))
 
     def set_gripper(self, width: float) -> None:
         """Command the finger opening in metres (0 .. GRIPPER_MAX_WIDTH). Opening releases."""
