@@ -6,3 +6,6 @@ sim_bridge:
     # Sim time waits for the slowest starters (torch / pinocchio imports take seconds).
     start_after: [/dsp_controller/state, /symbol_predictor/symbol_stamped, /perception/object_poses]
     lockstep: true          # sim time waits for each 20 Hz controller tick (see SimBridgeConfig)
+    # The arm driver's velocity cap (rad/s, panda_joint1..7): the Panda datasheet's limits
+    # (contract.ARM_VELOCITY_LIMITS). Targets outside the URDF's joint range are refused.
+    arm.max_joint_velocity: [2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61]
