@@ -14,6 +14,8 @@ PKG_DIRS := $(sort $(dir $(wildcard ros_ws/src/*/setup.py)))
 SCALE ?= full
 SEED  ?= 0
 DATA  ?= data/$(SCALE)-seed$(SEED)
+# The motion-primitive demonstrations `make data` records beside its data set.
+DEMOS ?= $(DATA)/primitive_demos
 TASK  ?= ABCDEF
 RTF   ?= 4.0
 JOBS  ?= 2
@@ -51,7 +53,7 @@ run: setup
 
 data: setup
 	$(PY) -m sim_bridge.datagen --scale $(SCALE) --seed $(SEED) --out $(DATA) --jobs $(JOBS)
-	nice -n 10 $(PY) -m dsp_primitives.demos --out data/primitive_demos --seed $(SEED)
+	nice -n 10 $(PY) -m dsp_primitives.demos --out $(DEMOS) --seed $(SEED)
 
 bench-data: setup
 	$(PY) -m sim_bridge.bench_data --seed $(SEED)
@@ -74,11 +76,11 @@ OFFLINE_OUT ?= results/offline
 train: setup
 	nice -n 10 $(PY) -m symbol_predictor.train --data $(DATA) --out $(MODELS) --threads $(THREADS) \
 		--jobs $(JOBS)
-	nice -n 10 $(PY) -m dsp_primitives.fit_primitives --demos data/primitive_demos --out $(MODELS)/primitives
+	nice -n 10 $(PY) -m dsp_primitives.fit_primitives --demos $(DEMOS) --out $(MODELS)/primitives
 
-# Only the motion primitives (seconds): demos from `make data` -> models/primitives.
+# Only the motion primitives (seconds): $(DEMOS) from `make data` -> models/primitives.
 train-primitives: setup
-	nice -n 10 $(PY) -m dsp_primitives.fit_primitives --demos data/primitive_demos --out $(MODELS)/primitives
+	nice -n 10 $(PY) -m dsp_primitives.fit_primitives --demos $(DEMOS) --out $(MODELS)/primitives
 
 eval-offline: setup
 	nice -n 10 $(PY) -m symbol_predictor.eval_offline --data $(DATA) --models $(MODELS) \

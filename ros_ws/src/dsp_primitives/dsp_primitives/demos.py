@@ -11,7 +11,14 @@ measured joints, i.e. the tool trajectory in the target frame, plus the tool ori
 frame and the time stamps. Start poses vary with the random scene, a random start posture and
 wherever the previous primitive ended.
 
-    python -m dsp_primitives.demos --out data/primitive_demos [--seed 0]
+Which task (and, where the task's scenes draw it, which door state) each episode shows follows
+what is still missing: ``next_teaching`` takes the tasks in turn but skips those that cannot
+teach any DS still short of demonstrations, and closes the door when that teaches more of them
+(a closed door puts E and its approach before everything else, where a failed phase cannot cut
+them off). ``teaching_episode`` draws the scene, start posture and plan of an episode from
+``[seed, episode]``, so the whole run is deterministic in the seed.
+
+    python -m dsp_primitives.demos --out data/<data set>/primitive_demos [--seed 0]
 
 Files: ``<out>/<ds name>.npz`` (per demo i: ``t{i}`` (T,), ``x{i}`` (T, 3), ``v{i}`` (T, 3),
 ``quat{i}`` (T, 4) xyzw) and ``<out>/index.json`` (seed, config, per demo its episode, task,
@@ -21,10 +28,16 @@ from __future__ import annotations
 
 import argparse
 import json
-from dataclasses import asdict, dataclass, field
+import os
+import sys
+import tempfile
+import time
+from collections import Counter
+from dataclasses import asdict, dataclass, field, replace
+from functools import lru_cache
 from pathlib import Path
 from types import MappingProxyType
-from typing import NamedTuple
+from typing import Any, Mapping, NamedTuple
 
 import numpy as np
 
@@ -56,8 +69,8 @@ def teach_style(name: str):
 @dataclass(frozen=True)
 class TeachConfig:
     n_demos: int = 5                      # demonstrations kept per DS
-    tasks: tuple[str, ...] = ("ABCDEF", "BLOCKS", "ABC", "C")   # episodes cycle through these
-    max_episodes: int = 18
+    tasks: tuple[str, ...] = ("ABCDEF", "BLOCKS", "ABC", "C")   # taken in turn (next_teaching)
+    max_episodes: int = 60                # budget; a run stops as soon as every DS has its demos
     candidates: int = 2                   # record this many times n_demos, keep the most diverse
     start_jitter: float = 0.25            # rad of random offset on each start-posture joint
     seed: int = 0
@@ -79,6 +92,15 @@ class TeachConfig:
         if not self.names or unknown:
             raise ValueError(f"TeachConfig.names: unknown DS names {sorted(unknown)} (have "
                              f"{all_ds_names()})")
+        untaught = set(self.names) - {n for t in self.tasks for n, k in sure_yield(t).items() if k}
+        if untaught:
+            raise ValueError(f"TeachConfig.tasks {self.tasks!r} cannot teach {sorted(untaught)} "
+                             f"(no scene of them surely runs it); add a task that does")
+
+    @property
+    def want(self) -> int:
+        """Candidate demonstrations recorded per DS before the most diverse are kept."""
+        return self.n_demos * self.candidates
 
 
 class Demo(NamedTuple):
@@ -142,31 +164,166 @@ class Teacher:
         return self._path.sample(self._k * dt)[0]
 
 
-def _start_posture(world, rng, jitter: float, steps: int = 240) -> None:
-    """Move the arm from the rest pose to a random nearby posture (a different start each
-    episode) with the same position control the controller uses."""
-    from sim_bridge import assets
-    q = np.asarray(assets.HOME_Q) + rng.uniform(-jitter, jitter, 7)
+def _start_posture(world, q, steps: int = 240) -> None:
+    """Move the arm from the rest pose to the episode's start posture with the same position
+    control the controller uses."""
     world.set_arm_joint_targets(q)
     world.step(steps)
 
 
-def record_demos(config: TeachConfig = TeachConfig(), progress: bool = True) -> dict:
-    """Run teaching episodes until every DS has ``n_demos`` complete demonstrations.
+# ----------------------------------------------------------------------------------------------
+# Which episodes to teach (no physics: the fast tests run these alone)
+# ----------------------------------------------------------------------------------------------
 
-    Returns {ds name: [Demo, ...]}; raises RuntimeError naming the DS that still lacks demos
-    after ``max_episodes``.
-    """
-    from tqdm import tqdm
+
+def taught_by(task: str, plan, state) -> list[tuple[str, str]]:
+    """(symbol, DS) of every phase a complete run of ``plan`` from the symbolic ``state`` runs,
+    in order: what a teaching episode can record when nothing fails. Cabinet-only phases
+    (``only_inside``) count only for an object that is in the cabinet when its symbol starts."""
+    return list(_taught_by(task, tuple(plan), state))
+
+
+@lru_cache(maxsize=4096)
+def _taught_by(task: str, plan: tuple, state) -> tuple[tuple[str, str], ...]:
+    from sil_common import task_model
+    from .bench_controller import symbols_for
+    table = contract.symbol_table_for(task).name
+    actions = set(contract.task_spec(task).actions)
+    out = []
+    for sym in symbols_for(task, plan):
+        for ph in primitive_spec(sym, table).phases:
+            if ph.only_inside and getattr(state, ph.target, None) != "inside":
+                continue
+            out.append((sym, ph.ds))
+        if sym in actions:
+            state = task_model.apply(sym, state)
+    return tuple(out)
+
+
+@lru_cache(maxsize=None)
+def _start_states(task: str, door: str | None) -> tuple:
+    """Every symbolic start state a scene of ``task`` may have (object regions as the scenario
+    allows them), with the door given or any."""
+    import itertools
+    from sil_common import task_model
+    from sim_bridge.scenario import DOOR_STATES, TASK_REGIONS, objects_of
+    names = objects_of(task)
+    states = set()
+    for d in (DOOR_STATES if door is None else (door,)):
+        for regions in itertools.product(TASK_REGIONS[task], repeat=len(names)):
+            states.add(task_model.state_from_scenario(
+                {"task": task, "door": d,
+                 "objects": {n: {"region": r} for n, r in zip(names, regions)}}))
+    return tuple(sorted(states, key=repr))
+
+
+@lru_cache(maxsize=None)
+def sure_yield(task: str, door: str | None = None) -> Mapping[str, int]:
+    """{DS: runs} that a complete episode of ``task`` teaches whatever its scene and plan: the
+    minimum over every start state (door fixed to ``door``, or any the task can start with) and
+    every valid order. Raises ValueError when ``task`` cannot start with that door."""
+    from sil_common import task_model
+    counts = []
+    for s in _start_states(task, door):
+        try:
+            orders = task_model.valid_orders(task, s)
+        except ValueError:
+            if door is None:        # a door state this task's scenes never start with
+                continue
+            raise
+        counts += [Counter(ds for _, ds in taught_by(task, o, s)) for o in orders]
+    return MappingProxyType({n: min(c[n] for c in counts) for n in all_ds_names()})
+
+
+def _door_choices(task: str) -> tuple[str | None, ...]:
+    """None (the scene's own draw) and each door state the task can start with."""
+    from sim_bridge.scenario import DOOR_STATES, scene_family
+    out = [None]
+    if scene_family(task) == "blocks":
+        return tuple(out)
+    for d in DOOR_STATES:
+        try:
+            sure_yield(task, d)
+        except ValueError:
+            continue
+        out.append(d)
+    return tuple(out)
+
+
+def next_teaching(config: TeachConfig, have: Mapping[str, int],
+                  previous: str | None = None) -> tuple[str, str | None] | None:
+    """The (task, door) of the next teaching episode, or None when every DS of ``config.names``
+    has ``config.want`` demonstrations in ``have``.
+
+    Tasks are taken in turn after ``previous``, skipping any that surely teaches none of the DS
+    still short; door None keeps the scene's own draw, a door state is forced only where it
+    surely teaches more of what is short (a closed door in ABCDEF: E and its approach come
+    first, and both door primitives run twice)."""
+    short = {n: config.want - have.get(n, 0) for n in config.names
+             if have.get(n, 0) < config.want}
+    if not short:
+        return None
+    tasks = config.tasks
+    first = (tasks.index(previous) + 1) % len(tasks) if previous in tasks else 0
+
+    def value(task, door):
+        y = sure_yield(task, door)
+        return sum(min(k, y[n]) for n, k in short.items())
+
+    for i in range(len(tasks)):
+        task = tasks[(first + i) % len(tasks)]
+        best = max(_door_choices(task), key=lambda d: value(task, d))   # first (None) on ties
+        if value(task, best) > 0:
+            return task, best
+    # TeachConfig checks that its tasks teach every DS, so this means a library change
+    raise RuntimeError(f"no task of {tasks!r} teaches {sorted(short)}")
+
+
+class TeachEpisode(NamedTuple):
+    episode: int
+    task: str
+    scene_seed: list            # [config.seed, episode]
+    scenario: Any               # sim_bridge.scenario.Scenario
+    start_q: np.ndarray         # (7,) start posture of the arm
+    plan: list                  # action order (task_model.plan)
+    rng: np.random.Generator    # the episode's stream, after these draws (the teacher's motions)
+
+
+def teaching_episode(config: TeachConfig, episode: int, task: str,
+                     door: str | None = None) -> TeachEpisode:
+    """Scene, start posture and plan of one teaching episode, drawn from ``[seed, episode]``;
+    ``door`` (not None) replaces the scene's drawn door state."""
     from sil_common import task_model
     from sim_bridge import assets
     from sim_bridge.scenario import sample_scenario
+    scene_seed = [config.seed, episode]
+    rng = np.random.default_rng(scene_seed)
+    sc = sample_scenario(task, rng)
+    if door is not None and sc.door != door:
+        sc = replace(sc, door=door)
+    start_q = np.asarray(assets.HOME_Q) + rng.uniform(-config.start_jitter, config.start_jitter, 7)
+    plan = task_model.plan(task, task_model.state_from_scenario(sc.to_dict()), rng)
+    return TeachEpisode(episode, task, scene_seed, sc, start_q, plan, rng)
+
+
+def record_demos(config: TeachConfig | None = None, progress: bool = True,
+                 report: dict | None = None) -> dict:
+    """Run teaching episodes (``next_teaching``) until every DS has ``config.want`` complete
+    demonstrations, or ``max_episodes`` ran; keep the ``n_demos`` most diverse of each.
+
+    Returns {ds name: [Demo, ...]}; raises RuntimeError naming the DS that still lack
+    ``n_demos`` after ``max_episodes``. ``report``, if given, receives the episodes run (their
+    tasks and doors) and the candidates found per DS.
+    """
+    from tqdm import tqdm
+    from sim_bridge import assets
     from sim_bridge.world import World
 
     from .bench_controller import run_symbol, symbols_for
     from .controller import Controller, ControllerConfig, Status
     from .library import places_from_layout
 
+    config = config or TeachConfig()
     # The teacher leads each phase all the way to its attractor: with the controller's hybrid
     # switch (final_radius) the last 15 cm would go to the linear DS and no run would reach x = 0.
     cfg = ControllerConfig(home_q=assets.HOME_Q, cabinet_front_x=assets.CAB_FRONT, final_radius=0.0)
@@ -177,19 +334,23 @@ def record_demos(config: TeachConfig = TeachConfig(), progress: bool = True) -> 
              for t in (contract.MANIP_TABLE, contract.BLOCK_TABLE)}
     found = {n: [] for n in config.names}
     world = World()
+    run: list[dict] = []
     bar = tqdm(range(config.max_episodes), desc="teaching episodes", disable=not progress)
     try:
         for ep in bar:
-            task = config.tasks[ep % len(config.tasks)]
-            scene_seed = [config.seed, ep]
-            session.rng = np.random.default_rng(scene_seed)
-            sc = sample_scenario(task, session.rng)
-            world.reset(sc)
-            _start_posture(world, session.rng, config.start_jitter)
+            choice = next_teaching(config, {n: len(v) for n, v in found.items()},
+                                   run[-1]["task"] if run else None)
+            if choice is None:
+                break
+            e = teaching_episode(config, ep, *choice)
+            task = e.task
+            run.append({"task": task, "door": e.scenario.door, "plan": "".join(e.plan)})
+            session.rng = e.rng
+            world.reset(e.scenario)
+            _start_posture(world, e.start_q)
             table = contract.symbol_table_for(task).name
             ctrl = ctrls[table]
             ctrl.reset()
-            plan = task_model.plan(task, task_model.state_from_scenario(sc.to_dict()), session.rng)
             ticks = {}                       # tick -> (symbol, phase, tool rotation in frame)
             for t in teachers.values():
                 t.demos.clear()
@@ -205,26 +366,26 @@ def record_demos(config: TeachConfig = TeachConfig(), progress: bool = True) -> 
                     session.tool_pos = tool_pos
                 session.tick += 1
 
-            for sym in symbols_for(task, plan):
+            for sym in symbols_for(task, e.plan):
                 out, _ = run_symbol(world, ctrl, sym, on_tick=on_tick)
                 if out is None or out.status is not Status.DONE:
                     break
             for n in config.names:
                 for rec in teachers[n].demos:
                     demo = _as_demo(rec, ticks, cfg.dt, dict(episode=ep, task=task,
-                                                              scene_seed=scene_seed))
+                                                              scene_seed=e.scene_seed))
                     if demo is not None:
                         found[n].append(demo)
-            want = config.n_demos * config.candidates
-            bar.set_postfix(missing=sum(max(0, want - len(v)) for v in found.values()))
-            if all(len(v) >= want for v in found.values()):
-                break
+            bar.set_postfix(missing=sum(max(0, config.want - len(v)) for v in found.values()))
     finally:
         world.close()
+    if report is not None:
+        report.update(episodes=len(run), run=run, candidates={n: len(v) for n, v in found.items()})
     short = {n: len(v) for n, v in found.items() if len(v) < config.n_demos}
     if short:
-        raise RuntimeError(f"after {config.max_episodes} episodes these DS lack demonstrations "
-                           f"(have): {short}; raise max_episodes or add tasks")
+        raise RuntimeError(f"after {len(run)} episodes these DS lack demonstrations (have, of "
+                           f"{config.n_demos}): {short}; raise max_episodes (now "
+                           f"{config.max_episodes}) or add tasks")
     return {n: select_diverse(v, config.n_demos) for n, v in found.items()}
 
 
@@ -258,15 +419,26 @@ def _as_demo(rec, ticks: dict, dt: float, meta: dict) -> Demo | None:
     return Demo(t, x, np.gradient(x, t, axis=0), quat, {**meta, "symbol": sym, "phase": phase})
 
 
-def save_demos(demos: dict, out, config: TeachConfig) -> Path:
+def save_demos(demos: dict, out, config: TeachConfig, extra: Mapping | None = None) -> Path:
+    """Write ``demos`` to ``out`` (``extra``: more entries for index.json). Each file lands
+    whole (temp file + rename) and the index last, so a killed write never leaves an index
+    that names a half-written file."""
+    from sil_common.dataset import TEMP_PREFIX, atomic_write_json
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    index = {"format": 1, "config": asdict(config), "demos": {}}
+    index = {"format": 1, "config": asdict(config), **(extra or {}), "demos": {}}
     for name, ds in demos.items():
         arrays = {f"{k}{i}": getattr(d, k) for i, d in enumerate(ds) for k in ("t", "x", "v", "quat")}
-        np.savez(out / f"{name}.npz", **arrays)
+        fd, tmp = tempfile.mkstemp(prefix=TEMP_PREFIX, dir=out)
+        try:
+            with os.fdopen(fd, "wb") as f:
+                np.savez(f, **arrays)
+            os.replace(tmp, out / f"{name}.npz")
+        except BaseException:
+            Path(tmp).unlink(missing_ok=True)
+            raise
         index["demos"][name] = [d.meta for d in ds]
-    (out / "index.json").write_text(json.dumps(index, indent=1))
+    atomic_write_json(out / "index.json", index)
     return out
 
 
@@ -310,21 +482,31 @@ def load_demos(directory, names=None) -> dict:
     return out
 
 
-def main(argv=None) -> Path:
+def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--out", default="data/primitive_demos")
+    ap.add_argument("--out", required=True, help="directory (make data: <data set>/primitive_demos)")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--demos", type=int, default=5, help="demonstrations per DS")
+    ap.add_argument("--demos", type=int, default=TeachConfig.n_demos, help="demonstrations per DS")
+    ap.add_argument("--max-episodes", type=int, default=TeachConfig.max_episodes,
+                    help="teaching episodes at most (a run stops once every DS has its demos)")
     args = ap.parse_args(argv)
-    cfg = TeachConfig(n_demos=args.demos, seed=args.seed)
-    demos = record_demos(cfg)
-    out = save_demos(demos, args.out, cfg)
+    t0, report = time.perf_counter(), {}
+    try:
+        cfg = TeachConfig(n_demos=args.demos, seed=args.seed, max_episodes=args.max_episodes)
+        demos = record_demos(cfg, report=report)
+    except (ValueError, RuntimeError) as e:
+        print(f"demos: {e}", file=sys.stderr)
+        return 2
+    out = save_demos(demos, args.out, cfg, {"teaching": report})
     for name, ds in demos.items():
         print(f"{name:>16}: {len(ds)} demos, {' '.join(f'{len(d.t)}' for d in ds)} samples, "
               f"from {', '.join(d.meta['symbol'] + '/' + d.meta['phase'] for d in ds)}")
-    print(f"wrote {out}/")
-    return out
+    print(json.dumps({"primitive_demos": str(out), "ds": len(demos), "demos_per_ds": cfg.n_demos,
+                      "episodes": report["episodes"],
+                      "fewest_candidates": min(report["candidates"].values()),
+                      "wall_s": round(time.perf_counter() - t0, 1)}))
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())
