@@ -1,5 +1,5 @@
 # The full closed-loop graph (docs/interfaces.md). Start with
-#   .venv/bin/python scripts/launch.py launch/graph.yaml --task C --rtf 2.0 [--record]
+#   .venv/bin/sil-launch launch/graph.yaml --task C --rtf 2.0 [--record]
 # `--driver external` leaves out the simulator bridge: a real arm + camera driver provides its
 # topics. Models: embedding:=PATH predictor:=PATH; primitives:=linear_baseline runs without
 # learned DS models.

@@ -76,7 +76,7 @@ def _ms(v) -> str:
 def run_once(a, lockstep: bool, model_args, domain, rtf: float, load: int):
     from tqdm import tqdm
 
-    from sil_common.launcher import stop_launched
+    from sil_common.launcher import launch_errors, stop_launched
     launcher = subprocess.Popen(
         [sys.executable, str(REPO / "scripts/launch.py"), str(REPO / "launch/graph.yaml"),
          "--task", "C", "--seed", "0", "--rtf", str(rtf), "--domain-id", str(domain),
@@ -135,7 +135,8 @@ def run_once(a, lockstep: bool, model_args, domain, rtf: float, load: int):
             rclpy.spin_once(node, timeout_sec=0.2)
             if launcher.poll() is not None or time.monotonic() - t0 > 240:
                 print("\n".join(lines[-30:]))
-                raise SystemExit("the graph did not start")
+                raise SystemExit("\n".join(["the graph did not start", *launch_errors(
+                    "\n".join(lines))]))
         for _ in range(10):
             rclpy.spin_once(node, timeout_sec=0.1)
         for s in FORCE:

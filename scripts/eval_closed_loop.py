@@ -290,11 +290,14 @@ class Runner:
         (job.run_dir / "scenario.json").write_text(json.dumps(scene, indent=1) + "\n")
         domain = self.slots.get()
         try:
+            # --overwrite: only unfinished episodes get here, so whatever an interrupted attempt
+            # left in the run dir is stale.
             cmd = [sys.executable, str(REPO / "scripts" / "run_episode.py"), "--task", r.task,
                    "--seed", str(job.seed), "--scenario", str(job.run_dir / "scenario.json"),
                    "--rtf", str(self.cfg.rtf), "--time-limit", f"{r.limit:.1f}",
                    "--embedding", r.embedding, "--predictor", r.predictor,
-                   "--run-dir", str(job.run_dir), "--domain-id", str(domain), *r.args] + (
+                   "--run-dir", str(job.run_dir), "--overwrite", "--domain-id", str(domain),
+                   *r.args] + (
                        [] if self.video else ["--no-video"]) + (
                        ["--force-when", str(self.cfg.wrong_when or mid_plan(scene))]
                        if r.forced else [])

@@ -21,6 +21,8 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
+#: What an episode writes into its run dir; a dir holding any of them holds an earlier run.
+RUN_OUTPUTS = ("launch.log", "logs", "run.mcap", "camera.mp4", "timeline.png", "summary.json")
 
 
 def parse(argv=None):
@@ -49,7 +51,10 @@ def parse(argv=None):
                     help="node parameter override for the launcher, e.g. "
                     "symbol_predictor.flicker_min_len:=3 (repeatable)")
     ap.add_argument("--no-video", action="store_true", help="skip camera.mp4 (saves CPU)")
-    ap.add_argument("--run-dir", default="")
+    ap.add_argument("--run-dir", default="", help="default: runs/<UTC time>-<task>-s<seed>; "
+                    "refused when it already holds a run, unless --overwrite")
+    ap.add_argument("--overwrite", action="store_true",
+                    help="replace the earlier run's files in --run-dir (other files stay)")
     ap.add_argument("--domain-id", type=int, default=None)
     ap.add_argument("--startup-timeout", type=float, default=180.0, help="wall seconds")
     a = ap.parse_args(argv)
@@ -94,7 +99,29 @@ def parse(argv=None):
                  f"pass --embedding/--predictor/--primitives linear_baseline)")
     a.run_dir = Path(a.run_dir or REPO / "runs" / datetime.now(timezone.utc).strftime(
         f"%Y%m%d-%H%M%S-{a.task}-s{a.seed}"))
+    earlier = [n for n in RUN_OUTPUTS if (a.run_dir / n).exists()]
+    if earlier and not a.overwrite:
+        ap.error(f"run dir {a.run_dir} already holds a run ({', '.join(earlier)}); choose "
+                 f"another --run-dir or pass --overwrite to replace it")
     return a
+
+
+def clear_run(run_dir: Path) -> None:
+    """Remove an earlier run's files (--overwrite), so none of them is taken for this run's."""
+    import shutil
+    for name in RUN_OUTPUTS:
+        path = run_dir / name
+        if path.is_dir():
+            shutil.rmtree(path)
+        elif path.exists():
+            path.unlink()
+
+
+def failure(what: str, log: Path) -> str:
+    """``what``, then the causes the launcher named in ``log``, then where the log is."""
+    from sil_common.launcher import launch_errors
+    errors = launch_errors(log.read_text(errors="replace")) if log.is_file() else []
+    return "\n".join([what, *(f"  {e}" for e in errors), f"see {log}"])
 
 
 class Monitor:
@@ -145,6 +172,7 @@ def main(argv=None) -> int:
     from sil_common.report import make_report
 
     a.run_dir.mkdir(parents=True, exist_ok=True)
+    clear_run(a.run_dir)
     domain = a.domain_id if a.domain_id is not None else default_domain_id()
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain),
                ROS_AUTOMATIC_DISCOVERY_RANGE=os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE",
@@ -158,7 +186,8 @@ def main(argv=None) -> int:
                ["queue_rule:=debounce", "queue_min_repeats:=1000000"] if a.ignore_predictions
                else []) + a.arg + [x for p in a.param for x in ("-p", p)]
     print(f"run_episode: task {a.task}, seed {a.seed}, rtf {a.rtf}, run dir {a.run_dir}")
-    with open(a.run_dir / "launch.log", "w") as log:
+    log_path = a.run_dir / "launch.log"
+    with open(log_path, "w") as log:
         launcher = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env, cwd=REPO,
                                     start_new_session=True)
     mon = Monitor()
@@ -167,11 +196,11 @@ def main(argv=None) -> int:
         while mon.sim_time() <= 0.0:            # the graph is starting (model loading)
             mon.spin(0.5)
             if launcher.poll() is not None:
-                raise SystemExit(f"the launcher ended early (code {launcher.returncode}); see "
-                                 f"{a.run_dir / 'launch.log'}")
+                raise SystemExit(failure(f"run_episode: the graph did not start: the launcher "
+                                         f"ended (code {launcher.returncode})", log_path))
             if time.monotonic() - t0_wall > a.startup_timeout:
-                raise SystemExit(f"no /clock after {a.startup_timeout} s; see "
-                                 f"{a.run_dir / 'launch.log'}")
+                raise SystemExit(failure(f"run_episode: no /clock after {a.startup_timeout} s",
+                                         log_path))
         to_force, forced_at = a.force, None
         while mon.force.get_subscription_count() == 0 and to_force:
             mon.spin(0.2)
@@ -214,6 +243,8 @@ def main(argv=None) -> int:
                    **({"forced": a.force, "forced_at_s": forced_at} if a.force else {}))
     (a.run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     print(f"episode ended: {why}")
+    if launcher.returncode:
+        print(failure("the launcher reported:", log_path))
     print(f"  goal reached : {summary['goal_reached']} "
           f"(first at {summary['goal_first_reached_s']} s sim)")
     print(f"  duration     : {summary['duration_s']:.1f} s sim, {wall:.0f} s wall")

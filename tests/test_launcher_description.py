@@ -1,6 +1,7 @@
 """Launch descriptions: arguments, substitution, conditions, parameter files and overrides.
 Nothing is started here."""
 import json
+import re
 import textwrap
 
 import pytest
@@ -145,3 +146,41 @@ def test_main_reports_errors_and_dry_run(capsys):
     assert [ln.split()[0] for ln in out] == ["[recorder]", "[talker]", "[listener]"]
     assert all("ROS_DOMAIN_ID=12 ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST" in ln for ln in out)
     assert "output:=/tmp/r/run.mcap" in out[0] and "rate_hz:=5.0" in out[1]
+
+
+@pytest.mark.parametrize("content, match", [
+    (bytes(range(128, 256)) * 8, r"l\.yaml is not UTF-8 text \(byte 0"),
+    (b"nodes:\n  - {name: a, module: m\n", r"l\.yaml is not valid YAML: .* at line 3, column 1$"),
+    (b"arguments: [a, b]\nnodes: []\n", r"l\.yaml: 'arguments' must be a mapping"),
+    (b"global_parameters: 5\nnodes: []\n", r"l\.yaml: 'global_parameters' must be a mapping"),
+    (b"nodes:\n  - {name: a, module: m, env: [X]}\n", r"l\.yaml: node a: 'env' must be a mapping"),
+    (b"nodes:\n  - {name: a, module: m, args: 5}\n", r"node a: 'args' must be a list, got 5"),
+    (b"nodes:\n  - {name: a, module: m, parameters: p.yaml}\n", r"node a: 'parameters' must be"),
+    (b"nodes:\n  - {name: a, module: m, overrides: [x]}\n", r"node a: 'overrides' must be"),
+    (b"nodes:\n  - {name: a, executable: 5}\n", r"node a: 'executable' must be a command line"),
+])
+def test_bad_launch_files_give_one_line_naming_file_and_field(tmp_path, capsys, content, match):
+    path = tmp_path / "l.yaml"
+    path.write_bytes(content)
+    assert main([str(path), "--dry-run"]) == 2
+    err = capsys.readouterr().err
+    assert len(err.splitlines()) == 1 and err.startswith("[launcher] error: "), err
+    assert re.search(match, err.strip()), err
+
+
+def test_a_parameter_file_of_random_bytes_is_named(tmp_path):
+    (tmp_path / "p.yaml").write_bytes(bytes(range(255, 127, -1)))
+    desc = write(tmp_path, "l.yaml", "nodes:\n  - {name: a, module: m, parameters: [p.yaml]}\n")
+    with pytest.raises(LaunchError, match=r"parameter file for node a: .*p\.yaml is not UTF-8"):
+        load_description(desc)
+
+
+def test_recording_into_a_run_dir_that_holds_one_is_refused(tmp_path):
+    (tmp_path / "run.mcap").write_bytes(b"earlier run")
+    with pytest.raises(LaunchError, match="already holds a recording"):
+        load_description(DEMO, {"record": "true", "run_dir": str(tmp_path)})
+    # Without --record nothing there would be written; an empty run dir is fine either way.
+    assert load_description(DEMO, {"run_dir": str(tmp_path)}).arg("run_dir") == str(tmp_path)
+    (tmp_path / "new").mkdir()
+    assert load_description(DEMO, {"record": "true", "run_dir": str(tmp_path / "new")}).nodes
+    assert (tmp_path / "run.mcap").read_bytes() == b"earlier run"

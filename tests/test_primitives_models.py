@@ -71,12 +71,13 @@ def test_demos_round_trip_and_bad_files_are_named(tmp_path):
         load_demos(tmp_path / "nowhere")
 
 
-def test_shipped_demos_file_is_readable_when_present():
-    d = Path(__file__).resolve().parents[1] / "data" / "primitive_demos"
-    if not (d / "index.json").exists():
+def test_demos_of_make_data_are_readable_when_present():
+    found = sorted((Path(__file__).resolve().parents[1] / "data").glob("*/primitive_demos/index.json"))
+    if not found:
         pytest.skip("no demos generated here (make data)")
-    demos = load_demos(d)
-    assert set(demos) == set(all_ds_names()) and all(len(v) == 5 for v in demos.values())
+    for index in found:
+        demos = load_demos(index.parent)
+        assert set(demos) == set(all_ds_names()) and all(len(v) == 5 for v in demos.values())
 
 
 def test_one_teaching_episode_in_the_world_records_demos_that_reach_their_attractor():

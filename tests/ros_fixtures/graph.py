@@ -116,7 +116,11 @@ class LaunchedGraph:
                         pass
 
 
+#: The topic tool as a user runs it: the console entry point that setup installs in the venv.
+SIL_TOPIC = Path(PY).parent / "sil-topic"
+
+
 def topic_tool(domain_id: int, *args, timeout: float = 30.0) -> subprocess.CompletedProcess:
-    return subprocess.run([PY, str(REPO / "scripts" / "sil-topic"), "--domain-id",
+    return subprocess.run([str(SIL_TOPIC), "--domain-id",
                            str(domain_id), *map(str, args)], capture_output=True, text=True,
                           timeout=timeout, env=ros_env(domain_id), cwd=REPO)

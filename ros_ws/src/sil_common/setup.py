@@ -7,6 +7,8 @@ setup(
     name=PACKAGE,
     version="0.1.0",
     packages=find_packages(exclude=["test"]),
+    # The loopback-only Fast DDS profile the launcher and the topic tool hand to rmw_fastrtps.
+    package_data={PACKAGE: ["fastdds_localhost.xml"]},
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),
         ("share/" + PACKAGE, ["package.xml"]),
@@ -18,7 +20,10 @@ setup(
     description="The one contract module (symbols, tasks, topics, QoS, frames) and shared ROS-free utilities",
     license="Apache-2.0",
     entry_points={
-        # Node entry points are added by the graph issue, one per node, named after it.
-        "console_scripts": [],
+        # Command-line tools, on PATH the way `ros2` is in a sourced workspace: .venv/bin/...
+        "console_scripts": [
+            "sil-launch = sil_common.launcher:main",
+            "sil-topic = sil_common.topic_tool:main",
+        ],
     },
 )

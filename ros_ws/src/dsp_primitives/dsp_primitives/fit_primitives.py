@@ -1,7 +1,7 @@
 """Learn every motion primitive from its demonstrations (``dsp_primitives.demos``) with the main
 DS learner (CLF-DS, docs/ds.md) and ship the models.
 
-    python -m dsp_primitives.fit_primitives --demos data/primitive_demos --out models/primitives
+    python -m dsp_primitives.fit_primitives --demos data/full-seed0/primitive_demos --out models/primitives
         [--plots results/primitives]
 
 Writes ``<out>/<name>.npz`` (``ds.StableDS.save``: parameters + config, no pickle), ``<out>/<name>
@@ -116,7 +116,7 @@ controller with a human-like teacher, the arm really moving, demos expressed wit
 `Phase.ds_state`). Globally asymptotically stable by construction; `StableDS.step` makes the
 Lyapunov function decrease every 20 Hz tick, speed capped at 1.5x the fastest demo.
 
-Rebuild: `make data` (demos, `data/primitive_demos/`) then `make train-primitives`.
+Rebuild: `make data` (demos, `<data set>/primitive_demos/`) then `make train-primitives`.
 Load: `dsp_primitives.library.load_primitives("models/primitives")` (npz, no pickle; errors
 name the file). Each `<name>.json` holds the learner config, the demos' sources and the metrics.
 
@@ -193,7 +193,8 @@ def plot_fits(records: dict, demo_dir, model_dir, path, names=None) -> Path:
 
 def main(argv=None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--demos", default="data/primitive_demos")
+    ap.add_argument("--demos", default="data/full-seed0/primitive_demos",
+                    help="make data's demonstrations (make: $(DEMOS))")
     ap.add_argument("--out", default="models/primitives")
     ap.add_argument("--plots", default="results/primitives")
     ap.add_argument("--learner", choices=sorted(PRIMITIVE_LEARNERS), default="clf",

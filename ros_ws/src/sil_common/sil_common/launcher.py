@@ -37,6 +37,11 @@ DRIVERS = ("sim", "external")
 RECORDER_MODULE = "sil_common.recorder_node"
 _SUBST = re.compile(r"\$\((arg|env)\s+([A-Za-z_][A-Za-z0-9_]*)(?:\s+([^)]*))?\)")
 _TRUE, _FALSE = ("true", "1", "yes", "on"), ("false", "0", "no", "off", "")
+#: A node's exit code for a bad configuration or file (sil_common.node_utils.run_node): starting
+#: it again would load the same file and fail the same way, so it is never respawned.
+EXIT_CONFIG = 2
+#: The prefix of the launcher's lines that name why a run failed (launch_errors() finds them).
+ERROR_PREFIX = "[launcher] error: "   # the launcher's own tag, then "error: "
 
 
 class LaunchError(ValueError):
@@ -124,7 +129,7 @@ class NodeSpec:
     respawn: bool = False
     respawn_delay: float = 1.0
     respawn_max: int = 0                # 0: no limit
-    required: bool = False
+    required: bool = True               # gone for good: the whole graph shuts down
     env: tuple[tuple[str, str], ...] = ()
     file_params: tuple[tuple[str, object], ...] = ()   # what the YAML files set (for typing)
 
@@ -205,13 +210,33 @@ def _condition(text, where: str) -> bool:
 
 
 def _read_yaml(path: Path, what: str):
+    """A YAML file's data; every way a file can be unreadable is one LaunchError line."""
     try:
-        with open(path) as fh:
-            return yaml.safe_load(fh)
+        text = Path(path).read_bytes().decode("utf-8")
+        return yaml.safe_load(text)
     except FileNotFoundError:
         raise LaunchError(f"{what} {path} does not exist") from None
+    except OSError as e:
+        raise LaunchError(f"{what} {path} cannot be read: {e.strerror or e}") from None
+    except UnicodeDecodeError as e:
+        raise LaunchError(f"{what} {path} is not UTF-8 text (byte {e.start}: {e.reason}); "
+                          f"is it the right file?") from None
     except yaml.YAMLError as e:
-        raise LaunchError(f"{what} {path} is not valid YAML: {e}") from None
+        mark = getattr(e, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        problem = getattr(e, "problem", None) or str(e).splitlines()[0]
+        raise LaunchError(f"{what} {path} is not valid YAML: {problem}{where}") from None
+
+
+def _expect(value, kind, where: str, field_name: str, default):
+    """``value`` (``default`` when absent / null) if it is a ``kind``, else a LaunchError."""
+    if value is None:
+        return default
+    if not isinstance(value, kind):
+        names = {dict: "a mapping", list: "a list", str: "a string"}
+        raise LaunchError(f"{where}: '{field_name}' must be {names.get(kind, kind.__name__)}, "
+                          f"got {value!r}")
+    return value
 
 
 def _params_in_file(path: Path, node: str) -> dict:
@@ -259,7 +284,7 @@ def load_description(path, launch_args: dict | None = None,
         raise LaunchError(f"launch description {path}: unknown keys {sorted(unknown)}")
     defaults = dict(STANDARD_ARGS)
     defaults["run_dir"] = "runs/" + time.strftime("%Y%m%d-%H%M%S", time.gmtime())
-    defaults.update(data.get("arguments") or {})
+    defaults.update(_expect(data.get("arguments"), dict, path.name, "arguments", {}))
     args = dict(defaults)
     for k, v in (launch_args or {}).items():
         if k not in defaults:
@@ -278,9 +303,14 @@ def load_description(path, launch_args: dict | None = None,
         raise LaunchError(f"launch argument rtf must be > 0, got {args['rtf']}")
     if args["scenario"] and not Path(args["scenario"]).is_file():
         raise LaunchError(f"launch argument scenario: file {args['scenario']!r} does not exist")
+    if args["record"] and (Path(str(args["run_dir"])) / "run.mcap").exists():
+        # The recorder would overwrite it without a word.
+        raise LaunchError(f"launch argument run_dir: {args['run_dir']} already holds a recording "
+                          f"(run.mcap); choose another --run-dir or remove it")
 
     base, python = path.parent, python or sys.executable
-    global_params = _substitute(data.get("global_parameters") or {}, args, "global_parameters")
+    global_params = _substitute(_expect(data.get("global_parameters"), dict, path.name,
+                                        "global_parameters", {}), args, "global_parameters")
     raw_nodes = list(data["nodes"])
     if args["record"] and not any(isinstance(n, dict) and n.get("module") == RECORDER_MODULE
                                   for n in raw_nodes):
@@ -316,13 +346,17 @@ def load_description(path, launch_args: dict | None = None,
             cmd = [python, str(script)]
         else:
             exe = raw["executable"]
+            if not isinstance(exe, (str, list)) or not exe:
+                raise LaunchError(f"{where}: 'executable' must be a command line or a list, got "
+                                  f"{exe!r}")
             cmd = shlex.split(exe) if isinstance(exe, str) else [str(x) for x in exe]
-        cmd += [str(a) for a in raw.get("args") or []]
-        files = [str((base / str(f)).resolve()) for f in raw.get("parameters") or []]
+        cmd += [str(a) for a in _expect(raw.get("args"), list, where, "args", [])]
+        files = [str((base / str(f)).resolve())
+                 for f in _expect(raw.get("parameters"), list, where, "parameters", [])]
         file_params = {}
         for f in files:
             file_params.update(_params_in_file(Path(f), name))
-        ovr = {**global_params, **(raw.get("overrides") or {})}
+        ovr = {**global_params, **_expect(raw.get("overrides"), dict, where, "overrides", {})}
         known = {**file_params, **ovr}
         for k, text in overrides.pop(name, {}).items():
             ovr[k] = parse_cli_value(text, known.get(k))
@@ -332,8 +366,9 @@ def load_description(path, launch_args: dict | None = None,
                                                          f"{where}: respawn"),
             respawn_delay=coerce(raw.get("respawn_delay", 1.0), 1.0, f"{where}: respawn_delay"),
             respawn_max=coerce(raw.get("respawn_max", 0), 0, f"{where}: respawn_max"),
-            required=coerce(raw.get("required", False), True, f"{where}: required"),
-            env=tuple((str(k), str(v)) for k, v in (raw.get("env") or {}).items()),
+            required=coerce(raw.get("required", True), True, f"{where}: required"),
+            env=tuple((str(k), str(v))
+                      for k, v in _expect(raw.get("env"), dict, where, "env", {}).items()),
             file_params=tuple(file_params.items())))
     if overrides:
         raise LaunchError(f"parameter overrides for nodes not in the launch: {sorted(overrides)}; "
@@ -381,11 +416,53 @@ def _die_with_parent():
         pass
 
 
+_SEVERE = re.compile(r"^\[(ERROR|FATAL)\] (?:\[[^\]]*\] )?\[[^\]]*\]: (.*)$")
+_EXCEPTION = re.compile(r"^[A-Za-z_][\w.]*(Error|Exception|Exit|Interrupt)\b(: .*)?$")
+
+
+class ErrorWatch:
+    """Follows one process's output and names why it failed: its first ERROR / FATAL log line,
+    else the exception line of its last Python traceback (the one that ended it). A node that
+    loads a bad file logs the reason once and then shuts down with lines that say nothing, so
+    the first error line is the cause."""
+
+    def __init__(self):
+        self.first_error: str | None = None
+        self.exception: str | None = None
+        self._in_traceback = False
+
+    def feed(self, line: str) -> None:
+        m = _SEVERE.match(line)
+        if m and self.first_error is None:
+            self.first_error = m.group(2).strip()
+        if line.startswith("Traceback (most recent call last):"):
+            self._in_traceback = True
+        elif self._in_traceback and line[:1] not in (" ", "\t", ""):
+            if _EXCEPTION.match(line):
+                self.exception = line.strip()
+            self._in_traceback = False
+
+    def cause(self) -> str | None:
+        """One line, or None when the output named no error."""
+        if self.first_error and self.first_error.endswith(":") and self.exception:
+            # `node crashed:` and the like introduce a traceback: its last line is the cause.
+            return f"{self.first_error} {self.exception}"
+        return self.first_error or self.exception
+
+
+def launch_errors(text: str) -> list[str]:
+    """The launcher's error lines in its output (a launch.log), without the prefix: what callers
+    that run the launcher as a child show their user when it ends early."""
+    return [line[len(ERROR_PREFIX):].strip() for line in text.splitlines()
+            if line.startswith(ERROR_PREFIX)]
+
+
 class _Proc:
     def __init__(self, spec: NodeSpec):
         self.spec = spec
         self.popen: subprocess.Popen | None = None
         self.reader: threading.Thread | None = None
+        self.watch = ErrorWatch()
         self.restarts = 0
         self.restart_at: float | None = None
         self.exit_code: int | None = None
@@ -402,7 +479,6 @@ class Launcher:
         self._lock = threading.Lock()
         self._procs = [_Proc(s) for s in description.nodes]
         self._stop = threading.Event()
-        self._failed_required: str | None = None
         self._failures: list[str] = []
         self._logs: dict = {}
 
@@ -425,9 +501,11 @@ class Launcher:
     def log(self, line: str) -> None:
         self._emit("launcher", line, "1")
 
-    def _pump(self, proc: _Proc, stream, color: str) -> None:
+    def _pump(self, proc: _Proc, stream, watch: ErrorWatch, color: str) -> None:
         for raw in iter(stream.readline, b""):
-            self._emit(proc.spec.name, raw.decode(errors="replace").rstrip("\n"), color)
+            line = raw.decode(errors="replace").rstrip("\n")
+            watch.feed(line)
+            self._emit(proc.spec.name, line, color)
         stream.close()
 
     # -- processes -----------------------------------------------------------------------------
@@ -445,8 +523,9 @@ class Launcher:
             proc.spec.argv(), env=self.env(proc.spec), stdin=subprocess.DEVNULL,
             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True,
             preexec_fn=_die_with_parent)
-        proc.exit_code, proc.restart_at = None, None
-        proc.reader = threading.Thread(target=self._pump, args=(proc, proc.popen.stdout, color),
+        proc.exit_code, proc.restart_at, proc.watch = None, None, ErrorWatch()
+        proc.reader = threading.Thread(target=self._pump,
+                                       args=(proc, proc.popen.stdout, proc.watch, color),
                                        daemon=True)
         proc.reader.start()
         again = f" (restart {proc.restarts})" if proc.restarts else ""
@@ -465,18 +544,28 @@ class Launcher:
             proc.done = True
             return
         spec = proc.spec
-        if spec.respawn and (spec.respawn_max == 0 or proc.restarts < spec.respawn_max):
+        cause = proc.watch.cause() if code != 0 else None
+        permanent = code == EXIT_CONFIG
+        if spec.respawn and not permanent and (spec.respawn_max == 0
+                                               or proc.restarts < spec.respawn_max):
             proc.restarts += 1
             proc.restart_at = time.monotonic() + spec.respawn_delay
-            self.log(f"{spec.name} (pid {proc.popen.pid}) died with {how}; respawning in "
-                     f"{spec.respawn_delay:g} s (restart {proc.restarts})")
+            self.log(f"{spec.name} (pid {proc.popen.pid}) died with {how}"
+                     + (f" ({cause})" if cause else "")
+                     + f"; respawning in {spec.respawn_delay:g} s (restart {proc.restarts})")
             return
         proc.done = True
-        self.log(f"{spec.name} (pid {proc.popen.pid}) exited with {how}")
+        why = ""
+        if spec.respawn and permanent:
+            why = ": a bad configuration or file, not respawned"
+        elif spec.respawn and code != 0:
+            why = f": no restarts left ({spec.respawn_max})"
+        self.log(f"{spec.name} (pid {proc.popen.pid}) exited with {how}{why}")
         if code != 0:
             self._failures.append(spec.name)
+            self.log(f"error: {spec.name} failed ({how}): "
+                     + (cause or "it logged no error; see its output above"))
         if spec.required:
-            self._failed_required = spec.name
             self.log(f"{spec.name} is required: shutting down")
             self._stop.set()
 
@@ -519,7 +608,7 @@ class Launcher:
 
     def run(self) -> int:
         """Start everything, supervise, shut down; return 0 for a signal-initiated or clean end,
-        1 if a required node or any node without respawn failed."""
+        1 if a node ended for good with an error (a required one also ended the graph)."""
         prev = {s: signal.signal(s, lambda *_: self._stop.set())
                 for s in (signal.SIGINT, signal.SIGTERM)}
         try:
@@ -551,7 +640,7 @@ class Launcher:
                 for fh in self._logs.values():
                     fh.close()
                 self._logs.clear()
-        return 1 if (self._failed_required or self._failures) else 0
+        return 1 if self._failures else 0
 
 
 # ---------------------------------------------------------------------------------------------
@@ -572,7 +661,7 @@ def stop_launched(launcher: subprocess.Popen, timeout: float = 60.0) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
-        prog="launch.py", description="Start a graph of ROS 2 nodes from a YAML launch "
+        prog="sil-launch", description="Start a graph of ROS 2 nodes from a YAML launch "
         "description (the ros2launch stand-in; docs/launcher.md).")
     ap.add_argument("description", help="launch description YAML")
     ap.add_argument("launch_args", nargs="*", metavar="name:=value",
@@ -639,7 +728,7 @@ def main(argv=None) -> int:
             sigint_timeout_s=a.sigint_timeout, sigterm_timeout_s=a.sigterm_timeout,
             color=sys.stdout.isatty() if a.color is None else a.color, log_dir=a.log_dir)
     except LaunchError as e:
-        print(f"[launcher] error: {e}", file=sys.stderr)
+        print(f"{ERROR_PREFIX}{e}", file=sys.stderr)
         return 2
     launcher = Launcher(desc, cfg)
     if a.dry_run:

@@ -234,8 +234,11 @@ def from_dict(d: Mapping[str, Any]) -> Scenario:
     objs = d.get("objects") or {}
     if not isinstance(objs, Mapping):
         raise ValueError(f"scenario 'objects' must be a mapping, got {objs!r}")
+    raw_events = d.get("events") or []
+    if not isinstance(raw_events, (list, tuple)):
+        raise ValueError(f"scenario 'events' must be a list of events, got {raw_events!r}")
     events = []
-    for i, e in enumerate(d.get("events") or []):
+    for i, e in enumerate(raw_events):
         if not isinstance(e, Mapping):
             raise ValueError(f"event {i} must be a mapping, got {e!r}")
         bad = set(e) - {"at", "on_action", "move", "to", "door", "when_out"}
@@ -249,19 +252,28 @@ def from_dict(d: Mapping[str, Any]) -> Scenario:
     given = {n: _placement(n, pl, rng) for n, pl in objs.items()
              if isinstance(pl, Placement) or not isinstance(pl, Mapping) or "x" in pl or "y" in pl}
     # Placements without x, y are drawn from the seed, clear of the given ones and each other.
-    rest = {n: pl["region"] for n, pl in objs.items() if n not in given}
-    for n, region in rest.items():
+    rest = [n for n in objs if n not in given]
+    for n in rest:
         _placement(n, objs[n], rng)                    # validates the mapping itself
+    rest = {n: objs[n]["region"] for n in rest}
     drawn = draw_free(rest, rng, taken=given) if rest else {}
     return Scenario(task=d["task"], objects={n: given.get(n) or drawn[n] for n in objs},
                     door=d.get("door", "open"), seed=seed, events=tuple(events))
 
 
 def load(path: str | Path) -> Scenario:
+    """A scenario file (YAML or JSON); every way it can be bad is one ValueError line that names
+    the file (and the field)."""
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"scenario file {path} does not exist")
-    text = path.read_text()
+    try:
+        text = path.read_bytes().decode("utf-8")
+    except OSError as e:
+        raise ValueError(f"scenario file {path} cannot be read: {e.strerror or e}") from None
+    except UnicodeDecodeError as e:
+        raise ValueError(f"scenario file {path} is not UTF-8 text (byte {e.start}: {e.reason})"
+                         ) from None
     try:
         if path.suffix.lower() in (".yaml", ".yml"):
             import yaml
@@ -270,11 +282,15 @@ def load(path: str | Path) -> Scenario:
             data = json.loads(text)
     except Exception as e:  # noqa: BLE001 - any parse failure is the same user error
         raise ValueError(f"scenario file {path} is not valid {path.suffix[1:] or 'JSON'}: "
-                         f"{e}") from None
+                         f"{' '.join(str(e).split())}") from None
     try:
         return from_dict(data)
     except ValueError as e:
         raise ValueError(f"scenario file {path}: {e}") from None
+    except (TypeError, KeyError, AttributeError) as e:
+        # A value of a type no check above expected (a list for a name, ...): still the file's
+        # fault, so still one line that names it.
+        raise ValueError(f"scenario file {path}: malformed ({type(e).__name__}: {e})") from None
 
 
 def sample_placements(names, regions: Mapping[str, str], rng: np.random.Generator,
