@@ -47,6 +47,7 @@ def queue_node(request):
             proc.communicate()
 
 
+@pytest.mark.slow
 def test_negative_clock_does_not_kill_a_sim_time_node(queue_node):
     proc, node, exe = queue_node
     clock = contract_publisher(node, "clock")

@@ -19,6 +19,7 @@ from __future__ import annotations
 import dataclasses
 import faulthandler
 import os
+import re
 import signal
 import sys
 import typing
@@ -227,6 +228,7 @@ class PolledSubscription:
 
     def __init__(self, node, key: str):
         self._delivered: list = []      # by an executor that ignores callback groups (events)
+        self._log = ThrottledLog(node)
         self.sub = contract_subscription(node, key, self._delivered.append,
                                          callback_group=_NeverWaited())
 
@@ -235,9 +237,15 @@ class PolledSubscription:
         out, self._delivered[:] = self._delivered[:], []
         sub = self.sub
         with sub.handle:
-            while (got := sub.handle.take_message(sub.msg_type, sub.raw)) is not None:
-                out.append(got[0])
-        return out
+            while True:
+                got = sub.handle.take_message(sub.msg_type, sub.raw)
+                # A payload that does not decode is taken and dropped (nothing returned, the
+                # reason left in the rcutils error state): go on with the next one.
+                dropped = report_rmw_error(self._log)
+                if got is not None:
+                    out.append(got[0])
+                elif not dropped:
+                    return out
 
 
 def _contract_service_type(key: str):
@@ -262,6 +270,61 @@ def contract_client(node, key: str):
     """A client of contract service ``key``; returns (client, request class)."""
     sv, cls = _contract_service_type(key)
     return node.create_client(cls, sv.name), cls.Request
+
+
+class _RcutilsErrorState:
+    """The thread-local rcutils error state, read and cleared through ctypes (rclpy offers no
+    call for it). rmw_fastrtps takes a payload that does not decode, returns "nothing taken"
+    and leaves the reason set; rclpy never clears it, so the next error in the thread prints
+    rcutils' 7-line "This error state is being overwritten" block to stderr, unthrottled, one
+    per bad message. Clearing it after each take, with a throttled warning of ours, ends that."""
+
+    def __init__(self):
+        self._lib = None
+        try:
+            import ctypes
+            path = next((ln.split()[-1] for ln in open("/proc/self/maps")
+                         if "/librcutils" in ln.rsplit(None, 1)[-1]), "librcutils.so")
+            lib = ctypes.CDLL(path)
+
+            class ErrorString(ctypes.Structure):   # rcutils_error_string_t
+                _fields_ = [("str", ctypes.c_char * 1024)]
+
+            lib.rcutils_error_is_set.restype = ctypes.c_bool
+            lib.rcutils_get_error_string.restype = ErrorString
+            lib.rcutils_reset_error.restype = None
+            self._lib = lib
+        except (OSError, AttributeError):
+            pass        # no rcutils to reach: its blocks then stay as they are
+
+    def take(self) -> str | None:
+        """The error message left set, cleared; None when there is none."""
+        lib = self._lib
+        if lib is None or not lib.rcutils_error_is_set():
+            return None
+        text = lib.rcutils_get_error_string().str.decode(errors="replace")
+        lib.rcutils_reset_error()
+        return text
+
+
+_RCUTILS_ERROR = _RcutilsErrorState()
+
+
+def report_rmw_error(log: "ThrottledLog") -> bool:
+    """Clear an error the middleware left set (see _RcutilsErrorState) with a throttled warning;
+    True when there was one."""
+    text = _RCUTILS_ERROR.take()
+    if text is None:
+        return False
+    text = text.split(", at /")[0]      # the rmw source file and line tell a user nothing
+    m = re.search(r"deserializing message of type (\S+?)\.?$", text)
+    if m:
+        typ = m.group(1).replace("::dds_::", "::").rstrip("_").replace("::", "/")
+        log.warn(f"undecodable {typ}", f"dropped a message that does not decode as {typ} "
+                 f"({text})")
+    else:
+        log.warn(text, f"the ROS middleware reported: {text}")
+    return True
 
 
 class ThrottledLog:
@@ -425,6 +488,7 @@ class CallbackErrors:
     def __init__(self, node, period_s: float = 5.0):
         self._node = node
         self._log = ThrottledLog(node, period_s)
+        self.log = ThrottledLog(node)       # the node's other throttled warnings
         self._seen: set[str] = set()
         self.count = 0
 
@@ -464,6 +528,7 @@ def spin(exe, node, errors: CallbackErrors | None = None) -> None:
             if not ctx.ok():
                 raise    # a signal interrupted a take: run_node's clean stop
             errors.report(e)
+        report_rmw_error(errors.log)
 
 
 def run_node(node_cls, args=None, executor: str | None = None, **node_kwargs) -> int:
