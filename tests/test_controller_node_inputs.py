@@ -1,10 +1,12 @@
 """The controller node's input handling, in-process on a private domain (nothing spins: the
 test calls the node's polled-input handlers and its tick with the times it chooses)."""
-import numpy as np
+import time
+
 import pytest
 import rclpy
 from geometry_msgs.msg import Pose, PoseArray
 
+from dsp_primitives.dsp_controller_node import NEXT_ACTION_TIMEOUT_S, DspControllerNode
 from ros_fixtures.graph import unique_domain_id
 from sil_common import contract
 from sil_common.msg_convert import arrays_to_joint_state, ns_to_stamp
@@ -30,7 +32,6 @@ class Log:
 
 @pytest.fixture
 def node(request):
-    from dsp_primitives.dsp_controller_node import DspControllerNode
     rclpy.init(args=["x", "--ros-args", "-p", "primitives:=linear_baseline"],
                domain_id=unique_domain_id(request.node.name))
     n = DspControllerNode()
@@ -55,7 +56,10 @@ def poses(ns: int) -> PoseArray:
 
 def tick(node, now: int, js=True, bad: int | None = None) -> None:
     """One control period: this tick's inputs (and a badly stamped copy of each, stamped
-    ``bad``), handled as the node's tick handles what it polled, then the tick itself."""
+    ``bad``), handled as the node's tick handles what it polled, then the tick itself. The
+    warnings' throttle runs on the same time, so what it lets through does not depend on how
+    fast the machine is."""
+    node.log._time = lambda: now * 1e-9
     if js:
         node.on_joints(joints(now - 10_000_000), now)
     node.on_poses(poses(now - 50_000_000), now)
@@ -75,9 +79,13 @@ def test_far_stamps_are_dropped_and_a_hold_is_logged_once(node):
         assert (node.js_ns, node.poses_ns) == (now - 10_000_000, now - 50_000_000)
     assert log.count("HOLDING the arm") == 0, log.lines
     assert log.count("inputs fresh: controlling") == 1
-    assert log.count("dropped joint state: stamp 2000000000.000 s is") == 1
-    assert log.count("dropped object poses: stamp 2000000000.000 s is") == 1
-    assert log.count("dropped") == 2, "drop warnings are throttled (2 s per input)"
+    # 120 bad messages per input in 18 s; one warning per 2 s gets through, at the first bad
+    # message after it: ticks 0, 42, ... 336 (all of them stamped in 2033)
+    assert log.count("dropped joint state: stamp 2000000000.000 s is 1999999900.000 s ahead") \
+        == 1
+    assert log.count("dropped joint state: stamp 2000000000.000 s") == 9
+    assert log.count("dropped object poses: stamp 2000000000.000 s") == 9
+    assert log.count("dropped") == 18, log.lines
     # the joint states stop for 3 s (a real hold), bad stamps still coming: HOLDING once
     t1 = t0 + 360 * dt
     for k in range(60):
@@ -97,3 +105,28 @@ def test_a_world_reset_takes_the_new_stamps(node):
     tick(node, 200_000_000)
     assert (node.js_ns, node.poses_ns) == (190_000_000, 150_000_000)
     assert log.count("HOLDING") == 0 and log.count("dropped") == 0 and node.holding is False
+
+
+def test_an_unanswered_next_action_call_is_asked_again(node):
+    # a queue killed with the controller's request in flight never answers it; the respawned
+    # one was never asked (the controller waited on the lost call for good)
+    from std_srvs.srv import Trigger
+    dead = rclpy.create_node("dead_queue")
+    dead.create_service(Trigger, contract.SERVICES["next_action"].name, lambda req, res: res)
+    try:
+        for _ in range(100):                 # discovery within the process: never spun, the
+            if node.next_client.service_is_ready():    # server never answers
+                break
+            time.sleep(0.05)
+        assert node.next_client.service_is_ready()
+        node.request_next(10.0)
+        first = node._pending
+        assert first is not None
+        node.request_next(11.0)
+        assert node._pending is first       # within the timeout: still waiting
+        node._pending_since -= NEXT_ACTION_TIMEOUT_S
+        node.request_next(12.0)
+        assert node._pending is not None and node._pending is not first
+        assert node.test_log.count("next-action call unanswered after 2.0 s") == 1
+    finally:
+        dead.destroy_node()

@@ -98,6 +98,45 @@ def test_malformed_messages_are_dropped_not_fatal(graph):
     assert "died" not in after and "Traceback" not in after, after
 
 
+def test_decodable_bad_input_is_dropped_and_outlives_a_respawn(graph):
+    """A JSON nest on the latched /dsp_controller/state put action_queue into a crash loop;
+    far stamps made the controller hold and resume per message; images of another size or
+    frame were embedded. Each is dropped now, also by a subscriber started meanwhile."""
+    before = len(graph.lines)
+    holds = sum("HOLDING the arm" in x for x in graph.lines)
+    pid = None
+    p = subprocess.Popen([sys.executable, str(PROBE), "decodable", "12"],
+                         env=ros_env(graph.domain_id), cwd=REPO, stdout=subprocess.PIPE,
+                         stderr=subprocess.STDOUT, text=True)
+    try:
+        nest = r"\[WARN\].*dropped controller state: nested deeper than 16 levels"
+        for node in ("action_queue", "symbol_predictor", "sim_bridge"):
+            graph.wait_for(rf"^\[{node}\] .*{nest}", timeout=30)
+        graph.wait_for(r"^\[dsp_controller\] .*\[WARN\].*dropped joint state: stamp .* "
+                       r"(from the future|stale)", timeout=20)
+        graph.wait_for(r"^\[embedding\] .*\[WARN\].*dropped image: image "
+                       r"(is \d+ x \d+|frame_id)", timeout=20)
+        graph.wait_for(r"^\[perception\] .*\[WARN\].*dropped rgb message: colour image "
+                       r"(is \d+ x \d+|frame_id)", timeout=20)
+        # a queue started while the nest is latched gets it at once: dropped, not a crash loop
+        pid = graph.started_pids()["action_queue"][-1]
+        os.kill(pid, signal.SIGKILL)
+        graph.wait_for(r"\[launcher\] started action_queue pid \d+ \(restart 1\)", timeout=10)
+        graph.wait_for(rf"^\[action_queue\] .*{nest}", count=2, timeout=60)
+        assert p.wait(60) == 0, p.stdout.read()
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+    time.sleep(1.0)
+    after = graph.lines[before:]
+    died = [x for x in after if "died" in x and f"(pid {pid})" not in x]
+    assert not died and not any("Traceback" in x for x in after), "\n".join(after)
+    assert len(graph.started_pids()["action_queue"]) == 2, "\n".join(after)
+    # stamps of 0 and 2033, 20 a second, taken as the newest input made a hold per message
+    assert sum("HOLDING the arm" in x for x in graph.lines) - holds <= 1, "\n".join(after)
+
+
 def test_killed_node_respawns_and_controller_holds_meanwhile(graph, tmp_path):
     out = tmp_path / "probe.json"
     p = probe(graph, out, 40, "H", "C")

@@ -6,6 +6,10 @@
       for DURATION s or until SIGINT
   graph_probe.py malformed
       publishes malformed messages on every topic a node of the graph subscribes to
+  graph_probe.py decodable DURATION
+      for DURATION s, bad input that decodes: a JSON nest on the latched controller state,
+      joint states and object poses stamped far from the clock, camera images of another
+      size or frame
 """
 from __future__ import annotations
 
@@ -117,6 +121,39 @@ def malformed() -> None:
     node.destroy_node()
 
 
+def decodable(duration: float) -> None:
+    node = rclpy.create_node("decodable_publisher")
+    pubs = {k: contract_publisher(node, k) for k in ("controller_state", "joint_states",
+                                                     "object_poses", "color_image")}
+    for pub in pubs.values():
+        _wait_subscribers(node, pub)
+    _spin_for(node, 1.0)
+    # latched: a subscriber that (re)starts while this node lives gets it too
+    pubs["controller_state"].publish(String(data="[" * 60_000))
+    joints = [f"panda_joint{i}" for i in range(1, 8)] + ["panda_finger_joint1",
+                                                         "panda_finger_joint2"]
+    images = [Image(height=h, width=w, encoding="rgb8", step=3 * w, data=bytes(3 * w * h))
+              for h, w in ((1, 1), (2, 3), (1, 4000), (128, 128), (128, 128))]
+    images[3].header.frame_id = "base_link"          # the last one keeps frame_id ""
+    for m in images[:3]:
+        m.header.frame_id = "camera_color_optical_frame"
+    end = time.monotonic() + duration
+    while time.monotonic() < end:
+        for sec in (0, 2_000_000_000):               # stamp 0 and one in 2033
+            js = JointState(name=joints, position=[0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.8,
+                                                   0.04, 0.04])
+            js.header.stamp = Time(sec=sec)
+            poses = PoseArray(poses=[Pose()] * 8)
+            poses.header.stamp, poses.header.frame_id = Time(sec=sec), "panda_link0"
+            pubs["joint_states"].publish(js)
+            pubs["object_poses"].publish(poses)
+        for m in images:
+            pubs["color_image"].publish(m)
+        _spin_for(node, 0.1)
+    print("decodable messages sent", flush=True)
+    node.destroy_node()
+
+
 if __name__ == "__main__":
     rclpy.init()
     try:
@@ -125,6 +162,8 @@ if __name__ == "__main__":
                    sys.argv[sys.argv.index("--force") + 1:] if "--force" in sys.argv else [])
         elif sys.argv[1] == "malformed":
             malformed()
+        elif sys.argv[1] == "decodable":
+            decodable(float(sys.argv[2]))
         else:
             sys.exit(f"unknown command {sys.argv[1]!r}")
     finally:

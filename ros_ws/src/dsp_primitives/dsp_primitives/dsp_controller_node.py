@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 import math
 import sys
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -34,6 +35,9 @@ from .controller import Controller, ControllerConfig, ObjectObs, Status
 from .library import all_ds_names, load_primitives, places_from_layout
 
 PRIMITIVE_KINDS = ("learned", "linear_baseline")
+#: Wall seconds an /action_queue/next call may go unanswered (the queue answers in
+#: milliseconds) before it is given up and asked again.
+NEXT_ACTION_TIMEOUT_S = 2.0
 
 
 @dataclass(frozen=True)
@@ -103,6 +107,7 @@ class DspControllerNode(Node):
         self.next_client, self._Req = contract_client(self, "next_action")
         self.q9 = self.js_ns = self.objects = self.poses_ns = None
         self._pending = None
+        self._pending_since = 0.0
         self._last_poll = -1e9
         self._state_key = None
         self.executed: list[str] = []
@@ -191,13 +196,23 @@ class DspControllerNode(Node):
         self.publish_state(out.status.value, out.message, out.phase)
 
     def request_next(self, now: float) -> None:
-        if self._pending is not None or now - self._last_poll < self.ncfg.poll_period_s:
+        if self._pending is not None:
+            # A request that reached a queue as it died is never answered; without this the
+            # controller would wait on it forever and never ask the respawned queue.
+            if time.monotonic() - self._pending_since < NEXT_ACTION_TIMEOUT_S:
+                return
+            self.next_client.remove_pending_request(self._pending)
+            self._pending = None
+            self.log.warn("queue", f"next-action call unanswered after {NEXT_ACTION_TIMEOUT_S} "
+                                   f"s (the queue restarted?): asking again")
+        if now - self._last_poll < self.ncfg.poll_period_s:
             return
         if not self.next_client.service_is_ready():
             self.log.warn("queue", "action queue service not available yet")
             return
         self._last_poll = now
         self._pending = self.next_client.call_async(self._Req())
+        self._pending_since = time.monotonic()
         self._pending.add_done_callback(self.on_next)
 
     def on_next(self, future) -> None:

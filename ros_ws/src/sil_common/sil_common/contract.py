@@ -281,8 +281,8 @@ TOPICS = MappingProxyType({
 })
 
 #: Limits on the JSON carried by std_msgs/String topics (``controller_state``, ``queue_state``,
-#: ``sim_goal_status``), checked before decoding (``msg_convert.decode_json``). The largest
-#: payload the graph writes is ~2 KB, 3 levels deep; Python's decoder recurses once per level
+#: ``sim_goal_status``), checked before decoding (``msg_convert.decode_json``). The graph's own
+#: payloads are about 1 KB and at most 4 levels deep; Python's decoder recurses once per level
 #: and dies with RecursionError near 1000, which one message must not be able to reach.
 JSON_MAX_CHARS = 65536
 JSON_MAX_DEPTH = 16
