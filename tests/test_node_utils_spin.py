@@ -155,3 +155,39 @@ def test_polled_subscription_skips_undecodable_payloads(request, capfd):
     err = capfd.readouterr().err
     assert "error state is being overwritten" not in err, err
     assert err.count("dropped a message that does not decode as sensor_msgs/msg/JointState") == 1
+
+
+def test_spin_gives_up_on_an_executor_that_fails_at_once_every_time(request):
+    """Exceptions from callbacks are survived; an executor that raises on every call without a
+    pause (nothing a callback does) would spin hot forever, so it ends the node."""
+    from sil_common.node_utils import HOT_FAILURES, CallbackErrors, spin
+
+    class Broken:
+        calls = 0
+
+        def spin_once(self, timeout_sec=None):
+            self.calls += 1
+            raise RuntimeError("wait set broken")
+
+    class SlowlyFailing(Broken):
+        def spin_once(self, timeout_sec=None):
+            if self.calls == 3:
+                ctx.shutdown()
+            time.sleep(0.01)
+            super().spin_once()
+
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=unique_domain_id(request.node.name))
+    node = Node("spin_hot", context=ctx, enable_rosout=False)
+    try:
+        errors = CallbackErrors(node)
+        with pytest.raises(RuntimeError, match="wait set broken"):
+            spin(Broken(), node, errors)
+        assert errors.count == HOT_FAILURES - 1
+        slow = SlowlyFailing()
+        with pytest.raises(RuntimeError):      # raised while the context shuts down: re-raised
+            spin(slow, node, errors)
+        assert slow.calls == 4 and errors.count == HOT_FAILURES + 2
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)

@@ -22,6 +22,7 @@ import os
 import re
 import signal
 import sys
+import time
 import typing
 
 import rclpy
@@ -508,6 +509,10 @@ class CallbackErrors:
             diag.set_value("callback_errors", self.count)
 
 
+#: spin gives up after this many spin_once calls in a row raised within one second.
+HOT_FAILURES = 1000
+
+
 def spin(exe, node, errors: CallbackErrors | None = None) -> None:
     """Run ``exe``'s callbacks until the context shuts down; an exception from a callback is
     reported (``CallbackErrors``) and the executor goes on. Shutdown (SIGINT, SIGTERM,
@@ -519,22 +524,36 @@ def spin(exe, node, errors: CallbackErrors | None = None) -> None:
     # of these wheels never returns, not even on SIGINT (measured), so it gets a timeout.
     timeout = None if isinstance(exe, SingleThreadedExecutor) else 0.1
     ctx = node.context
+    failed_in_a_row, since = 0, 0.0
     while ctx.ok():
         try:
             exe.spin_once(timeout_sec=timeout)
+            failed_in_a_row = 0
         except ExternalShutdownException:
             raise
         except Exception as e:  # noqa: BLE001 -- no callback may take the node down
             if not ctx.ok():
                 raise    # a signal interrupted a take: run_node's clean stop
+            # The executor itself failing (not a callback) fails again at once, forever: a
+            # node spinning on that is better dead (exit 1, respawned) than hot and silent.
+            now = time.monotonic()
+            if failed_in_a_row == 0:
+                since = now
+            failed_in_a_row += 1
+            if failed_in_a_row % HOT_FAILURES == 0:
+                if now - since < 1.0:
+                    raise
+                since = now
             errors.report(e)
         report_rmw_error(errors.log)
 
 
 def run_node(node_cls, args=None, executor: str | None = None, **node_kwargs) -> int:
-    """Init rclpy, build ``node_cls(**node_kwargs)``, spin until SIGINT / SIGTERM / shutdown,
-    clean up, and return the process exit code: 0 on a signal or a clean stop, 2 for a bad
-    config (NodeConfigError), 1 for any other error (logged with its traceback)."""
+    """Init rclpy, build ``node_cls(**node_kwargs)``, spin until SIGINT / SIGTERM / shutdown
+    (``spin``: an exception from a callback is logged and the node goes on), clean up, and
+    return the process exit code: 0 on a signal or a clean stop, 2 for a bad config
+    (NodeConfigError), N for ``sys.exit(N)`` in a callback, 1 for any other error (logged with
+    its traceback)."""
     # rclpy's own SIGINT handler shuts the context down (spin then raises
     # ExternalShutdownException) and then chains to the Python handler found at init. Python's
     # default raises KeyboardInterrupt at whatever bytecode runs next, even inside a __del__,
