@@ -168,7 +168,7 @@ def main(argv=None) -> int:
     a = parse(argv)
     from tqdm import tqdm
 
-    from sil_common.launcher import default_domain_id, stop_launched
+    from sil_common.launcher import default_domain_id, discovery_env, stop_launched
     from sil_common.report import make_report
 
     a.run_dir.mkdir(parents=True, exist_ok=True)
@@ -177,7 +177,9 @@ def main(argv=None) -> int:
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain),
                ROS_AUTOMATIC_DISCOVERY_RANGE=os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE",
                                                             "LOCALHOST"))
-    os.environ.update(env)
+    # This process's monitor node joins the graph the way the launched nodes do (loopback only
+    # for LOCALHOST); the launcher itself gets the range as the user gave it.
+    os.environ.update(env, **discovery_env(env["ROS_AUTOMATIC_DISCOVERY_RANGE"], env))
     cmd = [sys.executable, str(REPO / "scripts" / "launch.py"), str(REPO / "launch" / "graph.yaml"),
            "--task", a.task, "--seed", str(a.seed), "--rtf", str(a.rtf), "--record",
            "--run-dir", str(a.run_dir), "--log-dir", str(a.run_dir / "logs"), "--no-color",

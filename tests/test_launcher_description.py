@@ -7,8 +7,8 @@ import textwrap
 import pytest
 
 from ros_fixtures.graph import FIXTURES
-from sil_common.launcher import (RECORDER_MODULE, LaunchError, LauncherConfig, default_domain_id,
-                                 load_description, main, render_param)
+from sil_common.launcher import (LOCALHOST_PROFILE, RECORDER_MODULE, LaunchError, LauncherConfig,
+                                 default_domain_id, load_description, main, render_param)
 
 DEMO = FIXTURES / "demo_launch.yaml"
 
@@ -135,7 +135,11 @@ def test_domain_id_defaults_and_validation(monkeypatch):
         LauncherConfig(discovery_range="WAN")
 
 
-def test_main_reports_errors_and_dry_run(capsys):
+def test_main_reports_errors_and_dry_run(capsys, monkeypatch):
+    for var in ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE",
+                "ROS_STATIC_PEERS", "ROS_DISCOVERY_SERVER", "RMW_IMPLEMENTATION"):
+        monkeypatch.delenv(var, raising=False)
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     assert main([str(DEMO), "--dry-run", "bogus:=1"]) == 2
     assert "unknown launch argument 'bogus'" in capsys.readouterr().err
     assert main([str(DEMO), "--dry-run", "-p", "rate_hz:=1.0"]) == 2
@@ -144,8 +148,14 @@ def test_main_reports_errors_and_dry_run(capsys):
                  "-p", "talker.rate_hz:=5"]) == 0
     out = capsys.readouterr().out.splitlines()
     assert [ln.split()[0] for ln in out] == ["[recorder]", "[talker]", "[listener]"]
-    assert all("ROS_DOMAIN_ID=12 ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST" in ln for ln in out)
+    # LOCALHOST: the loopback-only profile, with the rmw told to leave its transports alone.
+    assert all(f"ROS_DOMAIN_ID=12 ROS_AUTOMATIC_DISCOVERY_RANGE=SYSTEM_DEFAULT "
+               f"FASTRTPS_DEFAULT_PROFILES_FILE={LOCALHOST_PROFILE} " in ln for ln in out)
     assert "output:=/tmp/r/run.mcap" in out[0] and "rate_hz:=5.0" in out[1]
+    assert main([str(DEMO), "--dry-run", "--discovery-range", "SUBNET"]) == 0
+    out = capsys.readouterr().out
+    assert all(ln.split()[2] == "ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET" and "PROFILES" not in ln
+               for ln in out.splitlines())
 
 
 @pytest.mark.parametrize("content, match", [

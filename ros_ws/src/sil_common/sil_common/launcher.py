@@ -58,6 +58,28 @@ def default_domain_id() -> int:
     return 102 + os.getuid() % 100
 
 
+#: Keeps every DDS socket of a LOCALHOST graph on 127.0.0.1 (the file says why it is needed).
+LOCALHOST_PROFILE = Path(__file__).with_name("fastdds_localhost.xml")
+#: What a user sets to choose the DDS setup; the profile then stays out of the way.
+_USER_DDS_VARS = ("FASTRTPS_DEFAULT_PROFILES_FILE", "FASTDDS_DEFAULT_PROFILES_FILE",
+                  "ROS_STATIC_PEERS", "ROS_DISCOVERY_SERVER")
+
+
+def discovery_env(discovery_range: str, environ=None) -> dict:
+    """The environment that puts a process on ``discovery_range``. rmw_fastrtps's own LOCALHOST
+    setup still binds sockets on 0.0.0.0 and the external interfaces, so with Fast DDS the
+    loopback profile replaces it (SYSTEM_DEFAULT makes the rmw leave the profile's transports
+    alone). Not when the user chose a profile, static peers (LOCALHOST plus peers) or a
+    discovery server: the profile would silently override them."""
+    environ = os.environ if environ is None else environ
+    rmw = environ.get("RMW_IMPLEMENTATION", "").strip() or "rmw_fastrtps_cpp"
+    if (discovery_range == "LOCALHOST" and rmw.startswith("rmw_fastrtps")
+            and not any(environ.get(v, "").strip() for v in _USER_DDS_VARS)):
+        return {"ROS_AUTOMATIC_DISCOVERY_RANGE": "SYSTEM_DEFAULT",
+                "FASTRTPS_DEFAULT_PROFILES_FILE": str(LOCALHOST_PROFILE)}
+    return {"ROS_AUTOMATIC_DISCOVERY_RANGE": discovery_range}
+
+
 def parse_domain_id(value) -> int:
     try:
         d = int(value)
@@ -510,10 +532,10 @@ class Launcher:
 
     # -- processes -----------------------------------------------------------------------------
     def env(self, spec: NodeSpec) -> dict:
-        env = dict(os.environ)
-        env.update(ROS_DOMAIN_ID=str(self.cfg.domain_id),
-                   ROS_AUTOMATIC_DISCOVERY_RANGE=self.cfg.discovery_range,
-                   PYTHONUNBUFFERED="1", RCUTILS_COLORIZED_OUTPUT="0")
+        env = {**os.environ, **dict(spec.env)}
+        env.update(ROS_DOMAIN_ID=str(self.cfg.domain_id), PYTHONUNBUFFERED="1",
+                   RCUTILS_COLORIZED_OUTPUT="0",
+                   **discovery_env(self.cfg.discovery_range, env))
         env.update(dict(spec.env))
         return env
 
@@ -612,8 +634,11 @@ class Launcher:
         prev = {s: signal.signal(s, lambda *_: self._stop.set())
                 for s in (signal.SIGINT, signal.SIGTERM)}
         try:
+            loopback = "FASTRTPS_DEFAULT_PROFILES_FILE" in discovery_env(self.cfg.discovery_range)
             self.log(f"ROS_DOMAIN_ID={self.cfg.domain_id} ROS_AUTOMATIC_DISCOVERY_RANGE="
-                     f"{self.cfg.discovery_range}; launch arguments: "
+                     f"{self.cfg.discovery_range}"
+                     + (" (Fast DDS profile: loopback only)" if loopback else "")
+                     + "; launch arguments: "
                      + " ".join(f"{k}={v}" for k, v in self.desc.arguments))
             for p in self._procs:
                 if self._stop.is_set():
@@ -733,9 +758,10 @@ def main(argv=None) -> int:
     launcher = Launcher(desc, cfg)
     if a.dry_run:
         for spec in desc.nodes:
-            print(f"[{spec.name}] ROS_DOMAIN_ID={cfg.domain_id} "
-                  f"ROS_AUTOMATIC_DISCOVERY_RANGE={cfg.discovery_range} "
-                  + shlex.join(spec.argv()))
+            env = launcher.env(spec)
+            dds = " ".join(f"{k}={env[k]}" for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE",
+                                                     "FASTRTPS_DEFAULT_PROFILES_FILE") if k in env)
+            print(f"[{spec.name}] {dds} " + shlex.join(spec.argv()))
         return 0
     return launcher.run()
 

@@ -19,7 +19,7 @@ import time
 
 import yaml
 
-from sil_common.launcher import LaunchError, default_domain_id, parse_domain_id
+from sil_common.launcher import LaunchError, default_domain_id, discovery_env, parse_domain_id
 from sil_common.msg_convert import MessageError, message_class, readable
 from sil_common.rate_stats import RateMeter
 
@@ -245,6 +245,10 @@ def main(argv=None) -> int:
     except LaunchError as e:
         print(f"sil-topic: error: {e}", file=sys.stderr)
         return 2
+    # The launcher's DDS setup (LOCALHOST when unset: the loopback profile), read by rcl and Fast
+    # DDS when Graph creates this process's first participant, so it must come before.
+    os.environ.update(discovery_env(os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE", "").strip()
+                                    or "LOCALHOST"))
     g = None
     try:
         g = Graph(domain)
