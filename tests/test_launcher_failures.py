@@ -96,7 +96,8 @@ def test_a_required_node_ending_cleanly_ends_the_graph_with_0(launch_text):
 
 def test_error_watch_names_the_cause():
     w = ErrorWatch()
-    for line in ["[INFO] [1.0] [n]: up", "[WARN] [1.1] [n]: slow", "[FATAL] [2.0] [n]: node crashed:",
+    for line in ["[INFO] [1.0] [n]: up", "[WARN] [1.1] [n]: slow",
+                 "[FATAL] [2.0] [n]: node crashed:",
                  "Traceback (most recent call last):", '  File "x.py", line 1, in <module>',
                  "    f()", "KeyError: 'region'", "[ERROR] [3.0] [n]: a later error"]:
         w.feed(line)

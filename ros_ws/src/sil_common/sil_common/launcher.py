@@ -759,8 +759,8 @@ def main(argv=None) -> int:
     if a.dry_run:
         for spec in desc.nodes:
             env = launcher.env(spec)
-            dds = " ".join(f"{k}={env[k]}" for k in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE",
-                                                     "FASTRTPS_DEFAULT_PROFILES_FILE") if k in env)
+            shown = ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTRTPS_DEFAULT_PROFILES_FILE")
+            dds = " ".join(f"{k}={env[k]}" for k in shown if k in env)
             print(f"[{spec.name}] {dds} " + shlex.join(spec.argv()))
         return 0
     return launcher.run()
