@@ -292,7 +292,6 @@ def test_config_validation_names_field(field, value):
 
 def test_library_geometry_matches_the_world_layout():
     from sim_bridge import assets
-    assert assets.BLOCK_HEIGHT == pytest.approx(BLOCK_HEIGHT)
     assert CUP_GRASP[2] == pytest.approx(assets.CUP_HEIGHT - 0.02)      # 2 cm below the rim
     assert HANDLE_GRASP[0] == pytest.approx(assets.HANDLE_GRASP_X - 0.5 * sum(assets.HANDLE_X))
     for colour, shape in assets.BLOCK_SHAPES.items():

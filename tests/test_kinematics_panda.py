@@ -3,7 +3,7 @@ import numpy as np
 import pybullet as p
 import pytest
 
-from dsp_primitives.kinematics import HOME_Q, IKConfig, PandaKinematics, URDF_PATH
+from dsp_primitives.kinematics import HOME_Q, IKConfig, PandaKinematics, default_urdf_path
 from sil_common import contract
 
 
@@ -15,7 +15,7 @@ def kin():
 @pytest.fixture(scope="module")
 def bullet():
     cid = p.connect(p.DIRECT)
-    robot = p.loadURDF(URDF_PATH, useFixedBase=True, physicsClientId=cid)
+    robot = p.loadURDF(default_urdf_path(), useFixedBase=True, physicsClientId=cid)
     names = {p.getJointInfo(robot, j, physicsClientId=cid)[1].decode(): j
              for j in range(p.getNumJoints(robot, physicsClientId=cid))}
     links = {p.getJointInfo(robot, j, physicsClientId=cid)[12].decode(): j

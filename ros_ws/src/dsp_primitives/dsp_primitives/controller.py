@@ -143,6 +143,9 @@ class ControllerConfig:
     wrist_margin: float = 0.3         # rad: grasp variants keep joint 7 this far inside its range
     cabinet_front_x: float | None = None  # the cabinet opening's plane (x); None: no cabinet
     home_q: tuple[float, ...] = HOME_Q  # where '#' takes the arm (e.g. the world's rest pose)
+    #: the arm's URDF, which the kinematics is built from; None: the simulated Panda's
+    #: (kinematics.default_urdf_path). A real arm names its own description.
+    urdf_path: str | None = None
     ik: IKConfig = IKConfig()
 
     def __post_init__(self) -> None:
@@ -170,6 +173,9 @@ class ControllerConfig:
         if home.shape != (N_ARM,) or not np.all(np.isfinite(home)):
             raise ValueError(f"ControllerConfig.home_q must be {N_ARM} finite angles, got "
                              f"{self.home_q!r}")
+        if self.urdf_path is not None and not (isinstance(self.urdf_path, str) and self.urdf_path):
+            raise ValueError(f"ControllerConfig.urdf_path must be a file name or None, got "
+                             f"{self.urdf_path!r}")
         if not isinstance(self.ik, IKConfig):
             raise ValueError(f"ControllerConfig.ik must be an IKConfig, got {self.ik!r}")
 
@@ -249,7 +255,7 @@ class Controller:
         self.primitives = dict(primitives)
         self.config = config
         self.table = table
-        self.kin = kinematics or PandaKinematics()
+        self.kin = kinematics or PandaKinematics(config.urdf_path)
         # The null-space posture is the IK config's (the ready pose) except on the way home,
         # where it is the home posture itself, so '#' ends in that joint configuration.
         self._ik_home = replace(config.ik, home=tuple(config.home_q))

@@ -1,9 +1,10 @@
 """Panda kinematics on Pinocchio: forward kinematics, Jacobian, differential and iterative IK.
 
-The model is built from the very URDF the PyBullet world loads (pybullet_data's
-``franka_panda/panda.urdf``), so the controller, the demonstrator and the simulated robot agree
-on every link. The tool frame is ``contract.EE_FRAME`` (the point between the fingertips),
-expressed in ``contract.BASE_FRAME`` (``panda_link0``).
+The model is built from a URDF given by the caller. By default it is the very URDF the PyBullet
+world loads (pybullet_data's ``franka_panda/panda.urdf``), so the controller, the demonstrator and
+the simulated robot agree on every link; a real arm passes its own description, and then
+nothing here needs the simulator installed. The tool frame is ``contract.EE_FRAME`` (the
+point between the fingertips), expressed in ``contract.BASE_FRAME`` (``panda_link0``).
 
 Joint vectors: functions accept 7 arm joints or the 9 of ``joint_positions()`` (7 arm + 2
 fingers; the fingers do not move the tool frame) and return 7 arm joints.
@@ -16,15 +17,24 @@ from dataclasses import dataclass
 
 import numpy as np
 import pinocchio as pin
-import pybullet_data
 
 from sil_common import contract
 
-URDF_PATH = pybullet_data.getDataPath() + "/franka_panda/panda.urdf"
 N_ARM = len(contract.ARM_JOINTS)
 PANDA_VELOCITY_LIMITS = contract.ARM_VELOCITY_LIMITS
 #: The Panda "ready" posture: elbow up, tool pointing down, well inside every joint range.
 HOME_Q = (0.0, -np.pi / 4, 0.0, -3 * np.pi / 4, 0.0, np.pi / 2, np.pi / 4)
+
+
+def default_urdf_path() -> str:
+    """The simulated Panda's URDF (the file ``sim_bridge.assets.fast_panda_urdf`` derives the
+    world's arm from), for callers that name no URDF of their own."""
+    try:
+        import pybullet_data    # ships with the simulator: only the default needs it
+    except ImportError:
+        raise FileNotFoundError("no arm URDF given, and the simulator's Panda (pybullet_data) is "
+                                "not installed: pass the arm's URDF (urdf_path)") from None
+    return pybullet_data.getDataPath() + "/franka_panda/panda.urdf"
 
 
 def _positive(name: str, value: float, allow_zero: bool = False) -> None:
@@ -80,7 +90,8 @@ def _check_target(target_pos, target_R) -> tuple[np.ndarray, np.ndarray]:
 class PandaKinematics:
     """FK, Jacobian and IK of the tool frame of the Panda (see module docstring)."""
 
-    def __init__(self, urdf_path: str = URDF_PATH, ee_frame: str = contract.EE_FRAME):
+    def __init__(self, urdf_path: str | None = None, ee_frame: str = contract.EE_FRAME):
+        urdf_path = urdf_path or default_urdf_path()
         self.model = pin.buildModelFromUrdf(urdf_path)
         self.data = self.model.createData()
         if not self.model.existFrame(ee_frame):

@@ -35,6 +35,7 @@ from types import MappingProxyType
 import numpy as np
 
 from sil_common import contract
+from sil_common import scene_layout as layout
 
 GRIPPER_EVENTS = (None, "open", "close")
 STYLES = ("top", "keep", "home")
@@ -178,8 +179,8 @@ CABINET_EXIT = 0.20  # after placing in the cabinet, back the hand out through t
 GRASP_TOL = 0.015    # convergence radius of a grasp (m)
 CABINET_ENTRY = 0.25  # reaching into the cabinet: first this far in front of the pre-grasp (-x)
 DOOR_RETREAT = (-0.20, 0.0, 0.06)  # off the handle: up and back, clear of the cabinet's side
-BLOCK_HEIGHT = 0.035  # sim_bridge.assets.BLOCK_HEIGHT (tests check they agree)
-#: Per block: grasp point in the block frame and finger-axis yaw there (sim_bridge.assets
+BLOCK_HEIGHT = layout.BLOCK_HEIGHT
+#: Per block: grasp point in the block frame and finger-axis yaw there (scene_layout.
 #: BLOCK_SHAPES: grasp cell, closing axis y -> 0, x -> pi/2; tests check they agree).
 BLOCK_GRASPS = MappingProxyType({
     "blue": ((0.0, 0.0, 0.0025), 0.0),
@@ -332,15 +333,14 @@ def load_primitives(directory, names=None) -> dict:
 
 
 def places_from_layout() -> dict[str, np.ndarray]:
-    """The fixed frames of the simulated scene, from ``sim_bridge.assets`` (its one layout).
+    """The fixed frames of the scene, from ``sil_common.scene_layout`` (its one layout).
 
-    A real cell would calibrate these; in simulation the world's layout module is the truth.
+    A real cell would calibrate these; in simulation the layout the world is built from is the
+    truth.
     Place frames say where the carried object's frame ends up; ``handle_*`` where the handle's.
     Places on the table are (N, 3) candidate spots, most preferred first (the controller takes
     the first one clear of the objects it sees).
     """
-    from sim_bridge import assets as a   # only the simulated scene needs the simulator's layout
-
     def spots(box, z, fx, fy, margin=0.0):
         """Grid spots of a region, ordered by distance from the preferred point (fx, fy)."""
         xs = np.linspace(box.x[0] + margin, box.x[1] - margin, 3)
@@ -349,15 +349,15 @@ def places_from_layout() -> dict[str, np.ndarray]:
         pref = np.array([box.x[0] + fx * (box.x[1] - box.x[0]), box.y[0] + fy * (box.y[1] - box.y[0])])
         return g[np.argsort(np.linalg.norm(g[:, :2] - pref, axis=1), kind="stable")]
 
-    front, inside, table = a.REGIONS["front"], a.REGIONS["inside"], a.REGIONS["table"]
-    handle = np.array([0.5 * sum(a.HANDLE_X), a.DOOR_Y_CLOSED + a.HANDLE_DY, a.HANDLE_Z])
-    bz = a.BLOCK_HEIGHT / 2
+    front, inside, table = layout.REGIONS["front"], layout.REGIONS["inside"], layout.REGIONS["table"]
+    handle = np.array([0.5 * sum(layout.HANDLE_X), layout.DOOR_Y_CLOSED + layout.HANDLE_DY, layout.HANDLE_Z])
+    bz = layout.BLOCK_HEIGHT / 2
     return {
         "place_cup_front": spots(front, 0.0, 0.5, 0.25),
-        "place_ball_front": spots(front, a.BALL_RADIUS, 0.5, 0.8),
+        "place_ball_front": spots(front, layout.BALL_RADIUS, 0.5, 0.8),
         "place_cup_inside": spots(inside, 0.0, 0.5, 0.5),
         "handle_closed": handle,
-        "handle_open": handle + [0.0, a.DOOR_TRAVEL, 0.0],
+        "handle_open": handle + [0.0, layout.DOOR_TRAVEL, 0.0],
         "place_stack_yellow": spots(table, bz, 0.4, 0.15),
         "place_stack_red": spots(table, bz, 0.4, 0.85),
         "place_blue": spots(table, bz, 0.7, 0.5),
