@@ -76,7 +76,7 @@ def _ms(v) -> str:
 def run_once(a, lockstep: bool, model_args, domain, rtf: float, load: int):
     from tqdm import tqdm
 
-    from sil_common.launcher import launch_errors, stop_launched
+    from sil_tools.launcher import launch_errors, stop_launched
     launcher = subprocess.Popen(
         [sys.executable, str(REPO / "scripts/launch.py"), str(REPO / "launch/graph.yaml"),
          "--task", "C", "--seed", "0", "--rtf", str(rtf), "--domain-id", str(domain),
@@ -215,7 +215,7 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     if a.duration <= 5 or a.rtf <= 0 or a.load < 0 or a.speed_rtf < 0:
         ap.error("need --duration > 5, --rtf > 0, --load >= 0, --speed-rtf >= 0")
-    from sil_common.launcher import default_domain_id
+    from sil_tools.launcher import default_domain_id
     domain = a.domain_id if a.domain_id is not None else default_domain_id()
     os.environ.update(ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     tmp = Path(tempfile.mkdtemp(prefix="bench_graph_"))

@@ -7,7 +7,7 @@
 Every episode is one `scripts/run_episode.py` run (the whole graph, sim time, its own
 ROS_DOMAIN_ID) on a scene drawn from SEED + episode index (seeds 0 and 7 made the training data),
 with the learned predictor choosing every action. Episodes are classified from their recordings
-(sil_common.episode_eval: success / recovered / failure, goal from the simulator's physics).
+(sil_tools.episode_eval: success / recovered / failure, goal from the simulator's physics).
 Finished episodes (a summary.json in their run dir) are not run again, so a killed evaluation
 continues where it stopped. Writes results/closed_loop/{table2.md, table2.json, bars_<task>.png,
 perturbations.png, timelines/, episodes/, mcap/} and ends with ONE JSON line.
@@ -31,7 +31,8 @@ from types import MappingProxyType
 
 import numpy as np
 
-from sil_common import contract, episode_eval as ee
+from sil_common import contract
+from sil_tools import episode_eval as ee
 
 REPO = Path(__file__).resolve().parents[1]
 SUITES = ("main", "perturb", "wrong", "ablation", "multi", "blocks")
@@ -326,7 +327,7 @@ class Runner:
 
     def stop(self) -> None:
         self.stopping = True
-        from sil_common.launcher import stop_launched
+        from sil_tools.launcher import stop_launched
         with self.lock:
             live = list(self.live)
         for p in live:

@@ -6,7 +6,7 @@
 Launches launch/graph.yaml (recording to runs/<id>/run.mcap; node output in runs/<id>/logs/),
 shows progress (sim time, current prediction, queue, action being executed), stops when the
 simulator's goal check holds (and the arm has settled) or the sim-time limit passes, writes the
-run outputs (sil_common.report: camera.mp4, timeline.png, summary.json), prints a short summary
+run outputs (sil_tools.report: camera.mp4, timeline.png, summary.json), prints a short summary
 and then ONE JSON line with goal_reached, duration_s, symbols, run_dir.
 """
 from __future__ import annotations
@@ -119,7 +119,7 @@ def clear_run(run_dir: Path) -> None:
 
 def failure(what: str, log: Path) -> str:
     """``what``, then the causes the launcher named in ``log``, then where the log is."""
-    from sil_common.launcher import launch_errors
+    from sil_tools.launcher import launch_errors
     errors = launch_errors(log.read_text(errors="replace")) if log.is_file() else []
     return "\n".join([what, *(f"  {e}" for e in errors), f"see {log}"])
 
@@ -168,8 +168,8 @@ def main(argv=None) -> int:
     a = parse(argv)
     from tqdm import tqdm
 
-    from sil_common.launcher import default_domain_id, discovery_env, stop_launched
-    from sil_common.report import make_report
+    from sil_tools.launcher import default_domain_id, discovery_env, stop_launched
+    from sil_tools.report import make_report
 
     a.run_dir.mkdir(parents=True, exist_ok=True)
     clear_run(a.run_dir)

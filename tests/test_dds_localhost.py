@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 from ros_fixtures.graph import FIXTURES, REPO, SIL_TOPIC, LaunchedGraph, ros_env, unique_domain_id
-from sil_common.launcher import LOCALHOST_PROFILE, discovery_env
+from sil_tools.launcher import LOCALHOST_PROFILE, discovery_env
 
 TABLES = ("udp", "udp6", "tcp", "tcp6")
 

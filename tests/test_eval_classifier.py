@@ -1,11 +1,11 @@
-"""The closed-loop episode classifier (sil_common.episode_eval) on hand-made traces."""
+"""The closed-loop episode classifier (sil_tools.episode_eval) on hand-made traces."""
 import itertools
 import json
 
 import pytest
 
-from sil_common import episode_eval as ee
 from sil_common import task_model as tm
+from sil_tools import episode_eval as ee
 
 INSIDE = tm.ManipState(door="open", cup="inside", ball="inside")
 

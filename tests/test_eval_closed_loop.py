@@ -17,8 +17,8 @@ import pytest
 
 from ros_fixtures.graph import REPO, ros_env, unique_domain_id
 from ros_fixtures.graph_models import write_random_models
-from sil_common import episode_eval as ee
-from sil_common.report import read_run
+from sil_tools import episode_eval as ee
+from sil_tools.report import read_run
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 SCENARIO = REPO / "scenarios" / "cup_moved_while_reaching.yaml"

@@ -1,4 +1,4 @@
-"""Run outputs from a recording (sil_common.report): a synthetic MCAP of a short run, written
+"""Run outputs from a recording (sil_tools.report): a synthetic MCAP of a short run, written
 with the project's recorder, must give the right summary, a timeline PNG and an MP4 with one
 frame per recorded camera frame."""
 import json
@@ -10,8 +10,8 @@ from std_msgs.msg import Header, String
 
 from sil_common import contract
 from sil_common.msg_convert import array_to_image, ns_to_stamp
-from sil_common.recorder import McapRecorder
-from sil_common.report import make_report, segments
+from sil_tools.recorder import McapRecorder
+from sil_tools.report import make_report, segments
 
 T = contract.TOPICS
 S = 1_000_000_000

@@ -7,7 +7,7 @@ import textwrap
 import pytest
 
 from ros_fixtures.graph import FIXTURES
-from sil_common.launcher import (LOCALHOST_PROFILE, RECORDER_MODULE, LaunchError, LauncherConfig,
+from sil_tools.launcher import (LOCALHOST_PROFILE, RECORDER_MODULE, LaunchError, LauncherConfig,
                                  default_domain_id, load_description, main, render_param)
 
 DEMO = FIXTURES / "demo_launch.yaml"

@@ -7,7 +7,7 @@ import textwrap
 import pytest
 
 from ros_fixtures.graph import alive
-from sil_common.launcher import ErrorWatch, launch_errors
+from sil_tools.launcher import ErrorWatch, launch_errors
 from test_launcher_graph import launch  # noqa: F401 - the fixture launch_text builds on
 
 pytestmark = pytest.mark.ros

@@ -144,7 +144,7 @@ def test_node_with_bad_config_exits_2_with_clear_log(request, param, message):
 
 
 def test_core_modules_do_not_import_rclpy():
-    code = ("import sys, sil_common.msg_convert, sil_common.launcher, sil_common.recorder, "
+    code = ("import sys, sil_common.msg_convert, sil_tools.launcher, sil_tools.recorder, "
             "sil_common.rate_stats; print('rclpy' in sys.modules)")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert r.stdout.strip() == "False", r.stderr

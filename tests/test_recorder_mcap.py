@@ -13,7 +13,7 @@ from std_msgs.msg import String
 
 from ros_fixtures.graph import FIXTURES, LaunchedGraph, unique_domain_id
 from sil_common.msg_convert import array_to_image, image_to_array
-from sil_common.recorder import (SEPARATOR, McapRecorder, MessageDefinitionError, field_types,
+from sil_tools.recorder import (SEPARATOR, McapRecorder, MessageDefinitionError, field_types,
                                  message_definition)
 
 

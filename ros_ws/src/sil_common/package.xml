@@ -3,7 +3,7 @@
 <package format="3">
   <name>sil_common</name>
   <version>0.1.0</version>
-  <description>The one contract module (symbols, tasks, topics, QoS, frames) and shared ROS-free utilities</description>
+  <description>The one contract module (symbols, tasks, topics, QoS, frames) and the node toolkit</description>
   <maintainer email="dev@sil.invalid">SIL developers</maintainer>
   <license>Apache-2.0</license>
 

@@ -1,6 +1,6 @@
 """Recorder node: subscribes (raw=True) to every topic it discovers and writes an MCAP file.
 
-    python -m sil_common.recorder_node --ros-args -p output:=runs/x/run.mcap
+    python -m sil_tools.recorder_node --ros-args -p output:=runs/x/run.mcap
 
 The launcher starts it with ``--record``. Topics are re-discovered every ``discovery_period_s``;
 a topic is subscribed once it has a publisher, with a QoS that matches all its publishers then
@@ -20,7 +20,7 @@ from rclpy.node import Node
 
 from sil_common.msg_convert import MessageError, message_class
 from sil_common.node_utils import Diagnostics, declare_params_from_dataclass, run_node
-from sil_common.recorder import COMPRESSIONS, McapRecorder, MessageDefinitionError
+from sil_tools.recorder import COMPRESSIONS, McapRecorder, MessageDefinitionError
 from sil_common.ros_qos import compatible_subscription_qos, describe_qos
 
 

@@ -1,6 +1,6 @@
 """The ros2launch stand-in: start a graph of nodes, one process each, from a YAML description.
 
-    python -m sil_common.launcher DESCRIPTION.yaml [--task ABC] [--seed 3] [--record]
+    python -m sil_tools.launcher DESCRIPTION.yaml [--task ABC] [--seed 3] [--record]
         [-p talker.rate_hz:=20.0] [name:=value ...] [--domain-id 42]
 
 See docs/launcher.md for the description format. ROS-free: nodes are separate processes and only
@@ -34,7 +34,7 @@ from sil_common.contract import task_spec
 STANDARD_ARGS = {"task": "ABCDEF", "scenario": "", "seed": 0, "rtf": 1.0, "record": False,
                  "driver": "sim", "run_dir": ""}
 DRIVERS = ("sim", "external")
-RECORDER_MODULE = "sil_common.recorder_node"
+RECORDER_MODULE = "sil_tools.recorder_node"
 _SUBST = re.compile(r"\$\((arg|env)\s+([A-Za-z_][A-Za-z0-9_]*)(?:\s+([^)]*))?\)")
 _TRUE, _FALSE = ("true", "1", "yes", "on"), ("false", "0", "no", "off", "")
 #: A node's exit code for a bad configuration or file (sil_common.node_utils.run_node): starting

@@ -237,7 +237,7 @@ def episode_from_run(run_dir: str | Path, scenario: Mapping, time_limit: float,
                      forced: Sequence[tuple[float, str]] = ()) -> Episode:
     """An Episode from ``run_dir/run.mcap`` and the scenario (``Scenario.to_dict()`` form) it
     ran. Raises FileNotFoundError for a missing recording, ValueError for a bad scenario."""
-    from sil_common.report import read_run
+    from sil_tools.report import read_run
 
     log = read_run(Path(run_dir) / "run.mcap", images=False)
     reached, at = goal_from_status(log.goal)

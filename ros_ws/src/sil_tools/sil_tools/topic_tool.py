@@ -1,10 +1,10 @@
 """The ros2cli stand-in: inspect any running graph (honours ROS_DOMAIN_ID / --domain-id).
 
-    python -m sil_common.topic_tool list [-t]
-    python -m sil_common.topic_tool info TOPIC
-    python -m sil_common.topic_tool echo TOPIC [--once | -n N] [--max-array 16]
-    python -m sil_common.topic_tool hz TOPIC [--window 100] [--duration S] [--json]
-    python -m sil_common.topic_tool nodes
+    python -m sil_tools.topic_tool list [-t]
+    python -m sil_tools.topic_tool info TOPIC
+    python -m sil_tools.topic_tool echo TOPIC [--once | -n N] [--max-array 16]
+    python -m sil_tools.topic_tool hz TOPIC [--window 100] [--duration S] [--json]
+    python -m sil_tools.topic_tool nodes
 
 The tool's own node is hidden (its name starts with '_'), like ros2cli's daemon-less mode.
 `hz` subscribes with raw=True, so large messages are never deserialised. docs/topic_tool.md.
@@ -19,7 +19,7 @@ import time
 
 import yaml
 
-from sil_common.launcher import LaunchError, default_domain_id, discovery_env, parse_domain_id
+from sil_tools.launcher import LaunchError, default_domain_id, discovery_env, parse_domain_id
 from sil_common.msg_convert import MessageError, message_class, readable
 from sil_common.rate_stats import RateMeter
 

@@ -112,7 +112,7 @@ class McapRecorder:
         self._fh = open(self.path, "wb")
         self._writer = Writer(self._fh, chunk_size=chunk_size,
                               compression=COMPRESSIONS[compression])
-        self._writer.start(profile="ros2", library="sil_common.recorder")
+        self._writer.start(profile="ros2", library="sil_tools.recorder")
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self.counts: dict[str, int] = {}

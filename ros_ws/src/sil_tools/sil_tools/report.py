@@ -1,6 +1,6 @@
 """Run outputs from a recorded run (ROS-free: reads the MCAP file only).
 
-    python -m sil_common.report runs/<id>       # -> camera.mp4, timeline.png, summary.json
+    python -m sil_tools.report runs/<id>       # -> camera.mp4, timeline.png, summary.json
 
 From runs/<id>/run.mcap: the camera frames, the stamped predictions, the queue's and the
 controller's state and the simulator's goal status. It writes
