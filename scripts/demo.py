@@ -1,9 +1,10 @@
 #!/usr/bin/env python3
-"""`make run` for now: the SCRIPTED DEMONSTRATOR performs one task in the PyBullet world.
+"""One task performed by the SCRIPTED DEMONSTRATOR in the PyBullet world.
 
-This is not the learned closed loop (that comes later): a scripted tele-operator stand-in runs a
-planner-sampled action order. Saves runs/<id>/demo.mp4, a PNG strip of frames with their labels
-and a label bar, prints a summary and ends with ONE JSON line.
+The demonstrator is the stand-in for the paper's tele-operator that records the data sets; it
+runs a planner-sampled action order from simulator ground truth. (`make run` is the learned
+closed loop, scripts/run_episode.py.) Saves runs/<id>/demo.mp4, a PNG strip of frames with their
+labels and a label bar, prints a summary and ends with ONE JSON line.
 
     python scripts/demo.py --task ABCDEF --seed 0 [--scenario file.yaml] [--out runs]
 """
