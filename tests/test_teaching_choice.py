@@ -131,3 +131,10 @@ def test_config_refuses_tasks_that_cannot_teach_every_ds():
     with pytest.raises(ValueError, match="slide"):
         D.TeachConfig(tasks=("C", "BLOCKS"))
     D.TeachConfig(tasks=("C",), names=("grasp", "home"))
+
+
+def test_demos_command_refuses_a_bad_config_with_one_line_and_writes_nothing(tmp_path, capsys):
+    assert D.main(["--out", str(tmp_path / "p"), "--demos", "0"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "n_demos" in err[0]
+    assert not (tmp_path / "p").exists()
