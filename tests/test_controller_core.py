@@ -3,8 +3,7 @@ whose fingers stop on an object of a given width): phases, events, re-targeting,
 import numpy as np
 import pytest
 
-from dsp_primitives.bench_controller import LinearDS
-from dsp_primitives.controller import (Controller, ControllerConfig, ObjectObs, Status)
+from dsp_primitives.controller import Controller, ControllerConfig, LinearDS, ObjectObs, Status
 from dsp_primitives.kinematics import HOME_Q, PandaKinematics
 from dsp_primitives.library import (BLOCK_GRASPS, BLOCK_HEIGHT, CUP_GRASP, HANDLE_GRASP,
                                     PREGRASP, STYLE_ROTATION, all_ds_names, places_from_layout,

@@ -94,7 +94,7 @@ def test_far_stamps_are_dropped_and_a_hold_is_logged_once(node):
     assert log.count("HOLDING the arm (no motion commands): joint state is 1.0") == 1
     tick(node, t1 + 60 * dt)
     assert log.count("inputs fresh again: resuming") == 1
-    assert node.holding is False
+    assert node.hold.holding is False
 
 
 def test_a_world_reset_takes_the_new_stamps(node):
@@ -104,7 +104,7 @@ def test_a_world_reset_takes_the_new_stamps(node):
     # sim time back to 0: the old stamps now lie in the future of the clock
     tick(node, 200_000_000)
     assert (node.js_ns, node.poses_ns) == (190_000_000, 150_000_000)
-    assert log.count("HOLDING") == 0 and log.count("dropped") == 0 and node.holding is False
+    assert log.count("HOLDING") == 0 and log.count("dropped") == 0 and node.hold.holding is False
 
 
 def test_an_unanswered_next_action_call_is_asked_again(node):
@@ -120,13 +120,13 @@ def test_an_unanswered_next_action_call_is_asked_again(node):
             time.sleep(0.05)
         assert node.next_client.service_is_ready()
         node.request_next(10.0)
-        first = node._pending
+        first = node.polling.pending
         assert first is not None
         node.request_next(11.0)
-        assert node._pending is first       # within the timeout: still waiting
-        node._pending_since -= NEXT_ACTION_TIMEOUT_S
+        assert node.polling.pending is first       # within the timeout: still waiting
+        node.polling._pending_since -= NEXT_ACTION_TIMEOUT_S
         node.request_next(12.0)
-        assert node._pending is not None and node._pending is not first
+        assert node.polling.pending is not None and node.polling.pending is not first
         assert node.test_log.count("next-action call unanswered after 2.0 s") == 1
     finally:
         dead.destroy_node()

@@ -25,7 +25,7 @@ import numpy as np
 
 from sil_common import contract
 
-from .controller import Controller, ControllerConfig, LinearDS, ObjectObs, Status  # noqa: F401 (LinearDS: re-exported)
+from .controller import Controller, ControllerConfig, LinearDS, ObjectObs, Status
 from .library import all_ds_names, load_primitives, places_from_layout, primitive_spec
 
 

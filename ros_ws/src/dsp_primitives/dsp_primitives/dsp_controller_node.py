@@ -15,7 +15,6 @@ from __future__ import annotations
 import json
 import math
 import sys
-import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -31,7 +30,8 @@ from sil_common.node_utils import (ERROR, OK, Diagnostics, NodeConfigError, Thro
                                    PolledSubscription, contract_client, contract_publisher,
                                    declare_params_from_dataclass, run_node)
 
-from .controller import Controller, ControllerConfig, ObjectObs, Status
+from .control_loop import Changed, Hold, NextActionPolling, stale_input
+from .controller import Controller, ControllerConfig, LinearDS, ObjectObs, Status
 from .library import all_ds_names, load_primitives, places_from_layout
 
 PRIMITIVE_KINDS = ("learned", "linear_baseline")
@@ -45,7 +45,7 @@ class ControllerNodeConfig:
     task: str = "C"
     primitives_dir: str = "models/primitives"
     #: "learned": the DS models in primitives_dir; "linear_baseline": x_dot = -k x for every
-    #: primitive (dsp_primitives.bench_controller.LinearDS), to test the graph without models
+    #: primitive (dsp_primitives.controller.LinearDS), to test the graph without models
     primitives: str = "learned"
     max_input_age_s: float = 1.0     # joint state or object poses older than this: hold
     poll_period_s: float = 0.25      # how often an idle controller asks the queue again
@@ -88,7 +88,6 @@ class DspControllerNode(Node):
             if self.ncfg.primitives == "learned":
                 prims = load_primitives(self.ncfg.primitives_dir)
             else:
-                from .bench_controller import LinearDS
                 prims = {n: LinearDS() for n in all_ds_names()}
         except (FileNotFoundError, ValueError) as e:
             self.get_logger().error(f"cannot load the primitives: {e}")
@@ -106,12 +105,10 @@ class DspControllerNode(Node):
         self.in_poses = PolledSubscription(self, "object_poses")
         self.next_client, self._Req = contract_client(self, "next_action")
         self.q9 = self.js_ns = self.objects = self.poses_ns = None
-        self._pending = None
-        self._pending_since = 0.0
-        self._last_poll = -1e9
-        self._state_key = None
+        self.polling = NextActionPolling(self.ncfg.poll_period_s, NEXT_ACTION_TIMEOUT_S)
+        self.state_changed = Changed()
         self.executed: list[str] = []
-        self.holding = None
+        self.hold = Hold()
         self.create_timer(self.ccfg.dt, self.tick)
         self.publish_state("idle", "")
         self.get_logger().info(f"dsp_controller: task {self.ncfg.task}, primitives "
@@ -140,17 +137,6 @@ class DspControllerNode(Node):
         self.diag.input(msg.header.stamp)
 
     # -- the tick ---------------------------------------------------------------------------
-    def _stale(self, now_ns: int) -> str | None:
-        lim = self.ncfg.max_input_age_s
-        for what, ns in (("joint state", self.js_ns), ("object poses", self.poses_ns)):
-            if ns is None:
-                return f"no {what} yet"
-            if (ns - now_ns) * 1e-9 > contract.STAMP_FUTURE_TOLERANCE_S:
-                return f"{what} stamped in the future (clock reset?)"
-            if (now_ns - ns) * 1e-9 > lim:
-                return f"{what} is {(now_ns - ns) * 1e-9:.2f} s old > {lim} s"
-        return None
-
     def tick(self) -> None:
         now_ns = self.get_clock().now().nanoseconds
         for msg in self.in_joints.take():
@@ -165,18 +151,18 @@ class DspControllerNode(Node):
     def _tick(self, now_ns: int) -> None:
         now = now_ns * 1e-9
         self.diag.tick()
-        why = self._stale(now_ns)
+        why = stale_input({"joint state": self.js_ns, "object poses": self.poses_ns}, now_ns,
+                          self.ncfg.max_input_age_s)
+        change = self.hold.update(why)
         if why:
-            if self.holding is not True:
+            if change:
                 self.get_logger().warning(f"HOLDING the arm (no motion commands): {why}")
-            self.holding = True
             self.diag.set_status(ERROR, f"holding: {why}")
             self.publish_state("hold_stale_input", why)
             return
-        if self.holding is not False:      # None: the first fresh inputs since the start
-            self.get_logger().info("inputs fresh: controlling" if self.holding is None else
+        if change:
+            self.get_logger().info("inputs fresh: controlling" if change == "control" else
                                    "inputs fresh again: resuming")
-            self.holding = False
             self.diag.set_status(OK)
         if self.ctrl.status not in (Status.RUNNING, Status.HOLD):
             self.request_next(now)
@@ -196,50 +182,50 @@ class DspControllerNode(Node):
         self.publish_state(out.status.value, out.message, out.phase)
 
     def request_next(self, now: float) -> None:
-        if self._pending is not None:
-            # A request that reached a queue as it died is never answered; without this the
-            # controller would wait on it forever and never ask the respawned queue.
-            if time.monotonic() - self._pending_since < NEXT_ACTION_TIMEOUT_S:
-                return
-            self.next_client.remove_pending_request(self._pending)
-            self._pending = None
+        overdue = self.polling.overdue()
+        if overdue is not None:
+            self.next_client.remove_pending_request(overdue)
             self.log.warn("queue", f"next-action call unanswered after {NEXT_ACTION_TIMEOUT_S} "
                                    f"s (the queue restarted?): asking again")
-        if now - self._last_poll < self.ncfg.poll_period_s:
+        if not self.polling.due(now):
             return
         if not self.next_client.service_is_ready():
             self.log.warn("queue", "action queue service not available yet")
             return
-        self._last_poll = now
-        self._pending = self.next_client.call_async(self._Req())
-        self._pending_since = time.monotonic()
-        self._pending.add_done_callback(self.on_next)
+        call = self.next_client.call_async(self._Req())
+        self.polling.asked(now, call)
+        call.add_done_callback(self.on_next)
 
     def on_next(self, future) -> None:
-        self._pending = None
+        started = False
+        try:
+            started = self._start_next(future)
+        finally:
+            self.polling.answered(started)
+        if started:
+            self.publish_state(self.ctrl.status.value, "started")
+
+    def _start_next(self, future) -> bool:
         try:
             res = future.result()
         except Exception as e:  # noqa: BLE001 -- a failed call is retried on the next poll
             self.log.warn("queue", f"next-action call failed: {e}")
-            return
+            return False
         if not res.success:
-            return
+            return False
         try:
             self.ctrl.start(res.message)
         except ValueError as e:
             self.log.warn("start", f"cannot run symbol {res.message!r}: {e}")
-            return
+            return False
         self.executed.append(res.message)
         self.get_logger().info(f"executing {res.message}")
-        self._last_poll = -1e9
-        self.publish_state(self.ctrl.status.value, "started")
+        return True
 
     def publish_state(self, status: str, message: str, phase: str | None = None) -> None:
         symbol = self.ctrl.spec.symbol if self.ctrl.spec else None
-        key = (symbol, phase, status, len(self.executed))
-        if key == self._state_key:
+        if not self.state_changed((symbol, phase, status, len(self.executed))):
             return
-        self._state_key = key
         self.pub_state.publish(String(data=json.dumps({
             "symbol": symbol, "phase": phase, "status": status, "message": message,
             "executed": self.executed[-50:], "stamp_ns": self.get_clock().now().nanoseconds})))

@@ -21,8 +21,8 @@ from geometry_msgs.msg import Pose, PoseArray
 from rclpy.node import Node
 
 from sil_common import contract
-from sil_common.msg_convert import (MessageError, camera_info_to_K, check_camera_message,
-                                    check_stamp, image_to_array)
+from sil_common.msg_convert import (EpisodeStamps, MessageError, camera_info_to_K,
+                                    check_camera_message, check_stamp, image_to_array)
 from sil_common.node_utils import (Diagnostics, NodeConfigError, ThrottledLog,
                                    contract_publisher, contract_subscription,
                                    declare_params_from_dataclass, run_node)
@@ -100,7 +100,7 @@ class PerceptionNode(Node):
         self.diag = Diagnostics(self, expected_rate_hz=contract.CAMERA_HZ, max_input_age_s=0.5)
         self.pub = contract_publisher(self, "object_poses")
         self._parts: dict[str, tuple[int, object]] = {}
-        self._last_ns = -1
+        self.stamps = EpisodeStamps()
         contract_subscription(self, "color_image", lambda m: self.on_part("rgb", m))
         contract_subscription(self, "depth_image", lambda m: self.on_part("depth", m))
         contract_subscription(self, "color_info", lambda m: self.on_part("info", m))
@@ -133,9 +133,8 @@ class PerceptionNode(Node):
             self.log.warn("size", f"dropped frame: rgb {rgb.shape[:2]}, depth {depth.shape}, "
                                   f"camera_info {w}x{h} disagree")
             return
-        if ns < self._last_ns and self.smoother:      # the clock went back: a new episode
+        if self.stamps.update(ns) and self.smoother:     # a new episode: no old tracks
             self.smoother.reset()
-        self._last_ns = ns
         self.diag.input(stamp)
         try:
             est = self.detector.detect(rgb, depth, K, self.T, ns * 1e-9)

@@ -85,6 +85,35 @@ def check_stamp(stamp, now_ns: int, max_age_s: float = contract.STAMP_MAX_AGE_S,
     return ns
 
 
+
+class EpisodeStamps:
+    """The order of one input stream's stamps: the next frame, the same frame again, or a new
+    episode.
+
+    The simulator's clock starts again from 0 when the world is reset, so a stamp before the
+    last one accepted begins a new episode: whatever a node keeps from frame to frame (a motion
+    CNN's previous frame, a smoother's tracks, a predictor's window) belongs to the episode
+    before and must be reset. ``accept`` is separate from the checks so that a node which then
+    skips the frame keeps comparing with the last frame it used."""
+
+    def __init__(self) -> None:
+        self.last_ns = -1
+
+    def went_back(self, ns: int) -> bool:
+        return ns < self.last_ns
+
+    def repeated(self, ns: int) -> bool:
+        return ns == self.last_ns
+
+    def accept(self, ns: int) -> None:
+        self.last_ns = ns
+
+    def update(self, ns: int) -> bool:
+        """Accept ``ns``; True when it began a new episode."""
+        back = self.went_back(ns)
+        self.accept(ns)
+        return back
+
 def _stamp(stamp) -> Time:
     if stamp is None:
         return Time()

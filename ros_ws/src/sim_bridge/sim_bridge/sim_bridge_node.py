@@ -17,7 +17,6 @@ from __future__ import annotations
 import json
 import math
 import sys
-import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -37,6 +36,7 @@ from sil_common.node_utils import (OK, WARN, Diagnostics, NodeConfigError, Polle
 
 from . import goals, scenario as scen
 from .driver import ArmDriver, ArmDriverConfig, mark_no_return, scene_for
+from .pacing import TIMED_OUT, WAIT, Lockstep, Pacer, pace_period_s
 from .world import World, WorldConfig
 
 
@@ -120,10 +120,8 @@ class SimBridgeNode(Node):
                           (PolledSubscription(self, "gripper_command"), self.on_gripper),
                           (PolledSubscription(self, "controller_state"), self.on_controller_state)]
         contract_subscription(self, "controller_tick", self.on_controller_tick)
-        self._tick_ns = -1          # the last control tick the controller announced
-        self._waiting_since = None
-        self._period_ns = int(round(1e9 / contract.CONTROL_HZ))
-        self.lockstep_waits = 0
+        self.lockstep = Lockstep(self.cfg.lockstep, int(round(1e9 / contract.CONTROL_HZ)),
+                                 self.cfg.lockstep_timeout_s)
         contract_service(self, "sim_reset", self.on_reset)
         # The bridge's own clock must be wall time: it is what /clock is made from.
         self.diag = Diagnostics(self, expected_rate_hz=None, period_s=1.0)
@@ -131,17 +129,13 @@ class SimBridgeNode(Node):
         self._last_action = None
         self._goal_t = -1e9
         self._reached_at = None
-        self._wall0, self._sim0 = time.monotonic(), 0.0
-        self._sim_base, self._wall_base = 0.0, time.monotonic()
         # Physics advances in units of the finer of the two publication periods.
         self._unit = min(self.cfg.clock_steps, self.cfg.joint_state_steps)
-        self._unit_s = self._unit / self.world.config.physics_hz
-        # One timer wake per sim clock period at the target rtf (more would be executor
-        # overhead: nothing can observe sim time between clock messages). While lockstep waits
-        # for the controller, the awaited tick itself resumes stepping and the timer only
-        # watches for the timeout.
-        self._pace_ns = int(max(1e-3, min(0.1, self.cfg.clock_steps / self.world.config.physics_hz
-                                          / self.cfg.rtf)) * 1e9)
+        self.pacer = Pacer(self.cfg.rtf, self._unit / self.world.config.physics_hz)
+        # While lockstep waits for the controller, the awaited tick itself resumes stepping and
+        # the timer only watches for the timeout.
+        self._pace_ns = int(pace_period_s(self.cfg.clock_steps, self.world.config.physics_hz,
+                                          self.cfg.rtf) * 1e9)
         self._watch_ns = int(self.cfg.lockstep_timeout_s * 1e9)
         self._running = not self.cfg.start_after
         self._timer = self.create_timer(self._pace_ns * 1e-9, self.tick, clock=self._wall_clock())
@@ -176,52 +170,31 @@ class SimBridgeNode(Node):
         self._wait_timer.cancel()
         self.diag.set_status(OK)
         self._running = True
-        self._wall0 = self._wall_base = time.monotonic()
+        self.pacer.restart(self.world.sim_time)
         self.publish_camera()
         self.get_logger().info("all awaited publishers are up: sim time starts")
         self.tick()
 
     def on_controller_tick(self, msg) -> None:
-        self._tick_ns = max(self._tick_ns, stamp_to_ns(msg.stamp))
-        if self._waiting_since is not None:     # the awaited tick: go on now, not next timer
-            self.tick()
+        if self.lockstep.announced(stamp_to_ns(msg.stamp)):
+            self.tick()                 # the awaited tick: go on now, not at the next wake
 
     def _lockstep_wait(self) -> bool:
-        """True while the controller's next tick (one period after its last) is due and not yet
-        announced. Before its first tick nothing is awaited."""
-        if not self.cfg.lockstep or self._tick_ns < 0:
-            return False
         now_ns = int(round(self.world.sim_time * 1e9))
-        if now_ns < self._tick_ns + self._period_ns - 1000:
-            self._waiting_since = None
-            return False
-        if self._waiting_since is None:
-            self._waiting_since = time.monotonic()
-            self.lockstep_waits += 1
-        if time.monotonic() - self._waiting_since > self.cfg.lockstep_timeout_s:
+        state = self.lockstep.check(now_ns)
+        if state == TIMED_OUT:
             self.log.warn("lockstep", f"no controller tick for sim time {now_ns * 1e-9:.3f} s "
                                       f"after {self.cfg.lockstep_timeout_s} s: running on")
-            self._waiting_since = None
-            self._tick_ns = now_ns
-            return False
-        return True
+        return state == WAIT
 
     def tick(self) -> None:
-        """Advance sim time to rtf x the wall time since the last (re)base; at most 0.1 s of sim
-        per call, and a run that fell behind is rebased rather than rushed."""
+        """Advance sim time as ``pacing.Pacer`` says, waiting for the controller in lockstep."""
         if not self._running:
             self._set_timer(self._watch_ns)     # nothing to pace before the start
             return
-        target = self._sim_base + self.cfg.rtf * (time.monotonic() - self._wall_base)
-        waiting = False
-        for _ in range(max(1, int(0.1 / self._unit_s))):
-            waiting = self._lockstep_wait()
-            if waiting or self.world.sim_time + self._unit_s > target + 1e-9:
-                break
-            self.step_unit()
+        waiting = self.pacer.advance(lambda: self.world.sim_time, self.step_unit,
+                                     self._lockstep_wait)
         self._set_timer(self._watch_ns if waiting else self._pace_ns)
-        if target - self.world.sim_time > 0.1:
-            self._sim_base, self._wall_base = self.world.sim_time, time.monotonic()
 
     def _set_timer(self, period_ns: int) -> None:
         if self._timer.timer_period_ns != period_ns:
@@ -247,11 +220,11 @@ class SimBridgeNode(Node):
         if w.sim_time - self._goal_t >= self.cfg.goal_period_s:
             self.publish_goal()
         self.diag.tick()
-        wall = time.monotonic() - self._wall0
-        if wall > 1.0:
-            self.diag.set_value("rtf", f"{(w.sim_time - self._sim0) / wall:.3f}")
+        rtf = self.pacer.achieved_rtf(w.sim_time)
+        if rtf is not None:
+            self.diag.set_value("rtf", f"{rtf:.3f}")
         self.diag.set_value("sim_time_s", f"{w.sim_time:.3f}")
-        self.diag.set_value("lockstep_waits", self.lockstep_waits)
+        self.diag.set_value("lockstep_waits", self.lockstep.waits)
 
     def publish_camera(self) -> None:
         f = self.world.render()
@@ -320,9 +293,8 @@ class SimBridgeNode(Node):
     def on_reset(self, request, response):
         self.world.reset(self.scenario)
         self._reached_at, self._goal_t, self._last_action = None, -1e9, None
-        self._tick_ns, self._waiting_since = -1, None
-        self._wall0, self._sim0 = time.monotonic(), 0.0
-        self._sim_base, self._wall_base = 0.0, time.monotonic()
+        self.lockstep.reset()
+        self.pacer.restart(0.0)
         self.publish_clock()
         response.success, response.message = True, "world reset to the scenario; sim time 0"
         self.get_logger().info(response.message)

@@ -42,7 +42,8 @@ shape that retry:
 ``max_length`` bounds what is pending; beyond it the OLDEST entries are dropped. With 1 (the
 shipped config/action_queue.yaml) the queue holds only the newest change of prediction: while a
 long primitive runs, the predictor's changes of mind do not pile up to be executed later, out of
-date, one after another (ablation row ``queue_fifo``: the paper's unbounded first-in first-out).
+date, one after another (ablation row ``no_one_slot_queue``: the paper's unbounded first-in
+first-out).
 
 ``drop_done_pending``: when the controller reports an action done, copies of it still pending
 are dropped. They were predicted while it ran (the model names the running action, and a
@@ -243,3 +244,28 @@ class ActionQueue:
 
     def __len__(self) -> int:
         return len(self._forced) + len(self._queue)
+
+
+class ActionEnds:
+    """Which of the controller's states tell that an action ended, once per action.
+
+    The controller republishes its state on every change of phase or status, and a state may
+    arrive again (a late joiner's latched copy): an action's end is acted on the first time it
+    is seen. An action is told apart by its symbol and the controller's count of actions
+    started, so the same symbol run again ends again.
+    """
+
+    def __init__(self) -> None:
+        self._done = self._failed = None       # (symbol, #started) of the last end of each kind
+
+    def ended(self, symbol: str | None, status: str, executed: int) -> str | None:
+        """``"done"`` or ``"failed"`` the first time an action's state says it ended so, else
+        None."""
+        key = (symbol, executed)
+        if status == "done" and key != self._done:
+            self._done = key
+            return "done"
+        if status.startswith("failed") and key != self._failed:
+            self._failed = key
+            return "failed"
+        return None

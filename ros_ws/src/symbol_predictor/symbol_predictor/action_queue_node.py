@@ -22,7 +22,7 @@ from sil_common.node_utils import (Diagnostics, ThrottledLog, contract_publisher
                                    contract_service, contract_subscription,
                                    declare_params_from_dataclass, run_node)
 
-from .action_queue import ActionQueue, QueueConfig
+from .action_queue import ActionEnds, ActionQueue, QueueConfig
 
 
 @dataclass(frozen=True)
@@ -48,8 +48,7 @@ class ActionQueueNode(Node):
         contract_service(self, "next_action", self.on_next)
         contract_service(self, "queue_clear", self.on_clear)
         self.last_prediction, self.last_stamp_ns, self.popped = None, None, []
-        self._failed_key = None     # (symbol, #executed) of the last failed action seen
-        self._done_key = None       # ... and of the last one done
+        self.ends = ActionEnds()
         self.publish_state()
         self.get_logger().info(f"action_queue: task {self.ncfg.task}, rule {self.qcfg.rule}")
 
@@ -96,22 +95,19 @@ class ActionQueueNode(Node):
             self.log.warn("controller_state", f"dropped {e}")
             return
         self.queue.controller_status(st.status)
-        key = (st.symbol, st.executed)
-        # The state repeats at 20 Hz: act once per action that ended.
-        if st.status == "done" and key != self._done_key:
-            self._done_key = key
+        ended = self.ends.ended(st.symbol, st.status, st.executed)
+        if ended == "done":
             self.queue.primitive_done(st.symbol)
             self.publish_state()
-        if st.failed and key != self._failed_key:
-            self._failed_key = key
+        elif ended == "failed":
             if self.queue.primitive_failed(st.symbol):
                 home = " after # (home)" if self.queue.pending[:1] == (contract.TERMINAL,) \
                     else ""
-                self.get_logger().info(f"{key[0]} failed: the next prediction may queue it "
+                self.get_logger().info(f"{st.symbol} failed: the next prediction may queue it "
                                        f"again{home}")
             elif st.symbol in self.queue.gave_up:
                 self.get_logger().warning(
-                    f"{key[0]} failed {self.queue.config.max_retries + 1} times: gave "
+                    f"{st.symbol} failed {self.queue.config.max_retries + 1} times: gave "
                     f"up retrying it (it runs again only when the prediction changes to it)")
             self.publish_state()
 

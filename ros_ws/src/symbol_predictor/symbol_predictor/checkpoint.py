@@ -95,3 +95,15 @@ def load_checkpoint(path: str | Path, kind: str | tuple[str, ...] | None = None
                          f"({str(e).splitlines()[0][:300]})") from None
     model.eval()
     return model, dict(blob.get("meta", {}))
+
+
+def load_model(node, path: str | Path, kind):
+    """``load_checkpoint`` for a node: a missing or bad file is logged and raises
+    ``NodeConfigError`` (exit code 2: a wrong parameter, not worth a respawn)."""
+    from sil_common.node_utils import NodeConfigError   # ROS: only nodes call this
+
+    try:
+        return load_checkpoint(path, kind)
+    except (FileNotFoundError, ValueError) as e:
+        node.get_logger().error(f"cannot load the model: {e}")
+        raise NodeConfigError(str(e)) from None

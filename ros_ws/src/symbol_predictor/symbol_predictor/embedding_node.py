@@ -14,13 +14,13 @@ import torch
 from rclpy.node import Node
 
 from sil_common import contract
-from sil_common.msg_convert import (MessageError, array_to_image, check_camera_message,
-                                    check_stamp, image_to_array)
-from sil_common.node_utils import (Diagnostics, NodeConfigError, ThrottledLog,
-                                   contract_publisher, contract_subscription,
-                                   declare_params_from_dataclass, run_node)
+from sil_common.msg_convert import (EpisodeStamps, MessageError, array_to_image,
+                                    check_camera_message, check_stamp, image_to_array)
+from sil_common.node_utils import (Diagnostics, ThrottledLog, contract_publisher,
+                                   contract_subscription, declare_params_from_dataclass,
+                                   run_node)
 
-from .checkpoint import load_checkpoint
+from .checkpoint import load_model
 from .streaming import FrameEmbedder
 
 
@@ -36,15 +36,6 @@ class EmbeddingNodeConfig:
             raise ValueError(f"EmbeddingNodeConfig.threads must be in 1..64, got {self.threads!r}")
 
 
-def load_model(node, path: str, kind):
-    """load_checkpoint, with a missing or bad file logged and turned into exit code 2."""
-    try:
-        return load_checkpoint(path, kind)
-    except (FileNotFoundError, ValueError) as e:
-        node.get_logger().error(f"cannot load the model: {e}")
-        raise NodeConfigError(str(e)) from None
-
-
 class EmbeddingNode(Node):
     def __init__(self):
         super().__init__("embedding")
@@ -52,7 +43,7 @@ class EmbeddingNode(Node):
         torch.set_num_threads(self.cfg.threads)
         self.model, self.meta = load_model(self, self.cfg.model_path, "embedding")
         self.embedder = FrameEmbedder(self.model)
-        self._last_ns = -1
+        self.stamps = EpisodeStamps()
         self.log = ThrottledLog(self)
         self.diag = Diagnostics(self, expected_rate_hz=contract.CAMERA_HZ, max_input_age_s=0.5)
         self.pub = contract_publisher(self, "embedding")
@@ -69,11 +60,10 @@ class EmbeddingNode(Node):
         except MessageError as e:
             self.log.warn("image", f"dropped image: {e}")
             return
-        if ns < self._last_ns:
-            # The clock went back (world reset): a motion CNN must not pair this frame with
-            # one of the episode before (the predictor resets on the same sign).
+        if self.stamps.update(ns):
+            # A new episode: a motion CNN must not pair this frame with one of the episode
+            # before (the predictor resets on the same sign).
             self.embedder.reset()
-        self._last_ns = ns
         self.diag.input(msg.header.stamp)
         emb = self.embedder(rgb).astype(np.float32)
         self.pub.publish(array_to_image(emb[None], "32FC1", msg.header.stamp,

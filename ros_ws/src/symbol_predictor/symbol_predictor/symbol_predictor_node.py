@@ -25,13 +25,14 @@ from rclpy.node import Node
 from std_msgs.msg import Header, String
 
 from sil_common import contract
-from sil_common.msg_convert import (MessageError, check_stamp, controller_state_from_msg,
-                                    image_to_array, joint_state_to_arrays)
+from sil_common.msg_convert import (EpisodeStamps, MessageError, check_stamp,
+                                    controller_state_from_msg, image_to_array,
+                                    joint_state_to_arrays)
 from sil_common.node_utils import (Diagnostics, NodeConfigError, ThrottledLog,
                                    contract_publisher, contract_subscription,
                                    declare_params_from_dataclass, run_node)
 
-from .embedding_node import load_model
+from .checkpoint import load_model
 from .joints import JOINT_FEATURES, JOINT_NAMES, JointBuffer, JointFeatures
 from .masking import MaskConfig, SymbolMasker
 from .postprocess import FlickerConfig
@@ -127,7 +128,7 @@ class SymbolPredictorNode(Node):
         if self.joint_buffer is not None:
             contract_subscription(self, "joint_states", self.on_joint_states)
         self.masker = SymbolMasker(self.cfg.masks(), self.table)
-        self._last_ns, self._last_slot = -1, None
+        self.stamps, self._last_slot = EpisodeStamps(), None
         self.get_logger().info(f"symbol_predictor: {self.cfg.model_path} (task {self.cfg.task}, "
                                f"SL {model.cfg.window}, flicker {self.cfg.flicker()})")
 
@@ -156,15 +157,14 @@ class SymbolPredictorNode(Node):
         except MessageError as e:
             self.log.warn("embedding", f"dropped embedding: {e}")
             return
-        if ns <= self._last_ns:
-            if ns < self._last_ns:          # the clock went back (world reset): a new episode
-                self.get_logger().info("stamps went back in time: predictor reset")
-                self.sp.reset()
-                self.joint_features.reset()
-                self._last_slot = None
-                self.masker.reset()
-            else:
-                return                      # a duplicate frame
+        if self.stamps.repeated(ns):
+            return
+        if self.stamps.went_back(ns):
+            self.get_logger().info("stamps went back in time: predictor reset")
+            self.sp.reset()
+            self.joint_features.reset()
+            self._last_slot = None
+            self.masker.reset()
         x = emb
         if self.joint_buffer is not None:
             q = self.joint_buffer.at(ns * 1e-9, self.cfg.joint_tolerance_s)
@@ -173,7 +173,7 @@ class SymbolPredictorNode(Node):
                                         f"{self.cfg.joint_tolerance_s} s of its stamp")
                 return
             x = np.concatenate([emb, self.joint_features(q, ns * 1e-9)])
-        self._last_ns = ns
+        self.stamps.accept(ns)
         self.diag.input(msg.header.stamp)
         exclude = np.array([self.masker.mask(ns * 1e-9) or [-1]])
         index = int(self.sp.step(x[None], exclude)[0])
