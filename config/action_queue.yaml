@@ -4,7 +4,7 @@ action_queue:
     min_repeats: 2
     # Only the newest change of prediction waits (symbol_predictor/action_queue.py): with the
     # paper's unbounded queue, 10-16 stale symbols piled up behind one long primitive and ran
-    # afterwards, out of date (ablation row queue_fifo: max_length 16).
+    # afterwards, out of date (ablation row no_one_slot_queue: max_length 16).
     max_length: 1
     retry_failed: true
     recover_home: true      # a failed approach is retried from home (`#` first)

@@ -58,8 +58,8 @@ class EvalConfig:
     extra_time: float = 1.5         # perturbed and forced-symbol episodes get this much longer
     wrong_symbol: str = "J"         # forced into the queue mid-episode (Fig. 11)
     wrong_when: int = 0             # ... when the controller starts this action (0: mid-plan)
-    flicker_min_len: int = 3        # ablation row "flicker"
-    debounce_repeats: int = 2       # ablation row "queue_debounce"
+    flicker_min_len: int = 3        # ablation row "with_flicker_filter"
+    debounce_repeats: int = 2       # ablation row "with_debounce_queue"
     keep_mcap: int = 2              # recordings copied into the results
     timelines: int = 1              # timeline PNGs copied per table cell
     domain_base: int = 215          # job slots take the first free ROS_DOMAIN_IDs from here
@@ -124,42 +124,45 @@ def build_rows(cfg: EvalConfig, suites, models: Path, scenarios: Path,
                    str(models / f"embedding_{table}.pt"),
                    limit=TIME_LIMITS[task] * cfg.time_scale * scale, **kw)
 
+    # Each row is named for what it changes from the main row: "with_*" adds a component,
+    # "no_*" switches one closed-loop rule off (the parameter it sets, where that says it).
     ablations = {
         "seq2seq_sl10": {"predictor": "seq2seq_sl10"}, "seq2seq_sl30": {"predictor": "seq2seq_sl30"},
         "attn_lstm_sl20": {"predictor": "attn_lstm_sl20"}, "tcn_sl20": {"predictor": "tcn_sl20"},
-        # session 12: the seq2seq that also reads /joint_states (shipped for ABCDEF; the other
-        # tasks' rows are skipped for lack of the file unless `make train` was told to train it)
+        # the seq2seq that also reads /joint_states (shipped for ABCDEF; the other tasks' rows
+        # are skipped for lack of the file unless `make train` was told to train it)
         "seq2seq_joints_sl20": {"predictor": "seq2seq_joints_sl20"},
-        "flicker": {"args": ("-p", f"symbol_predictor.flicker_min_len:={cfg.flicker_min_len}")},
-        "queue_debounce": {"args": ("--arg", "queue_rule:=debounce", "--arg",
-                                    f"queue_min_repeats:={cfg.debounce_repeats}")},
-        # Our two closed-loop rules off, one at a time: the paper's queue exactly (a failed
-        # primitive is not retried), and the predictor free to repeat the action just done.
-        "queue_no_retry": {"args": ("-p", "action_queue.retry_failed:=false")},
-        "queue_no_home": {"args": ("-p", "action_queue.recover_home:=false")},
-        "queue_fifo": {"args": ("-p", "action_queue.max_length:=16")},
-        "no_completed_mask": {"args": ("-p", "symbol_predictor.mask_completed:=false")},
-        "mask_last_only": {"args": ("-p", "symbol_predictor.mask_through_approach:=false")},
-        # session 4: each rule made default, switched off alone, and all five off together
-        # (the session-3 behaviour behind results of commit 2f0de59)
+        "with_flicker_filter": {"args": ("-p", f"symbol_predictor.flicker_min_len:="
+                                               f"{cfg.flicker_min_len}")},
+        "with_debounce_queue": {"args": ("--arg", "queue_rule:=debounce", "--arg",
+                                         f"queue_min_repeats:={cfg.debounce_repeats}")},
+        # The closed-loop rules off, one at a time (docs/evaluation.md: the failure each answers)
+        "no_retry_failed": {"args": ("-p", "action_queue.retry_failed:=false")},
+        "no_recover_home": {"args": ("-p", "action_queue.recover_home:=false")},
+        "no_one_slot_queue": {"args": ("-p", "action_queue.max_length:=16")},
+        "no_mask_completed": {"args": ("-p", "symbol_predictor.mask_completed:=false")},
+        "no_mask_through_approach": {"args": ("-p",
+                                              "symbol_predictor.mask_through_approach:=false")},
         "no_approach_grammar": {"args": ("-p", "symbol_predictor.approach_grammar:=false")},
         "no_approach_first": {"args": ("-p", "symbol_predictor.approach_first:=false")},
-        # session 5
-        "no_dead_approach_mask": {"args": ("-p", "symbol_predictor.mask_dead_approach:=false")},
-        "done_after_recovery": {"args": ("-p", "symbol_predictor.no_done_after_recovery:=false")},
-        "queue_keep_done": {"args": ("-p", "action_queue.drop_done_pending:=false")},
-        "queue_retry_in_place": {"args": ("-p", "action_queue.home_after_failures:=0")},
-        # session 9: the idle robot with work left
-        "idle_no_action_off": {"args": ("-p", "symbol_predictor.idle_no_action_s:=0.0")},
-        "queue_no_requeue": {"args": ("-p", "action_queue.requeue_standing:=0")},
-        "rules_s3": {"args": ("-p", "symbol_predictor.approach_grammar:=false",
-                              "-p", "symbol_predictor.approach_first:=false",
-                              "-p", "symbol_predictor.mask_dead_approach:=false",
-                              "-p", "symbol_predictor.no_done_after_recovery:=false",
-                              "-p", "symbol_predictor.idle_no_action_s:=0.0",
-                              "-p", "action_queue.drop_done_pending:=false",
-                              "-p", "action_queue.home_after_failures:=0",
-                              "-p", "action_queue.requeue_standing:=0")},
+        "no_mask_dead_approach": {"args": ("-p", "symbol_predictor.mask_dead_approach:=false")},
+        "no_home_mask_after_recovery": {"args": ("-p",
+                                                 "symbol_predictor.no_done_after_recovery:=false")},
+        "no_drop_done_pending": {"args": ("-p", "action_queue.drop_done_pending:=false")},
+        "no_home_after_failures": {"args": ("-p", "action_queue.home_after_failures:=0")},
+        "no_idle_no_action_mask": {"args": ("-p", "symbol_predictor.idle_no_action_s:=0.0")},
+        "no_requeue_standing": {"args": ("-p", "action_queue.requeue_standing:=0")},
+        # ... and the approach grammar, recovery and idle rules off together: masking the
+        # completed action and retrying from home are all that is left
+        "no_grammar_recovery_idle_rules": {"args": (
+            "-p", "symbol_predictor.approach_grammar:=false",
+            "-p", "symbol_predictor.approach_first:=false",
+            "-p", "symbol_predictor.mask_dead_approach:=false",
+            "-p", "symbol_predictor.no_done_after_recovery:=false",
+            "-p", "symbol_predictor.idle_no_action_s:=0.0",
+            "-p", "action_queue.drop_done_pending:=false",
+            "-p", "action_queue.home_after_failures:=0",
+            "-p", "action_queue.requeue_standing:=0")},
     }
     # Perception reports the manipulation objects unless told otherwise (its config); the block
     # primitives target the blocks ("no recent pose of 'block_yellow'").
@@ -177,8 +180,8 @@ def build_rows(cfg: EvalConfig, suites, models: Path, scenarios: Path,
             # ... and with `_` allowed at rest (masked after 2 s by default)
             rows += [row("ablation", name, "BLOCKS", models / "BLOCKS" / f"{cfg.blocks_model}.pt",
                          args=("-p", f"perception.objects:={blocks}", "-p", f"symbol_predictor.{p}"))
-                     for name, p in (("blocks_mask_last", "mask_all_done:=false"),
-                                     ("blocks_idle_no_action_off", "idle_no_action_s:=0.0"))]
+                     for name, p in (("blocks_no_mask_all_done", "mask_all_done:=false"),
+                                     ("blocks_no_idle_no_action_mask", "idle_no_action_s:=0.0"))]
         elif suite == "multi":
             rows += [row("multi", "multi_seq2seq_sl20", t, models / "MULTI" / f"{MAIN_ROW}.pt")
                      for t in cfg.tasks]

@@ -36,11 +36,11 @@ def test_rows_of_each_suite(tmp_path):
     assert [(r.name, r.task, r.limit) for r in by["main"]] == [("seq2seq_sl20", "C", 30.0),
                                                                ("seq2seq_sl20", "ABC", 60.0)]
     assert len(by["ablation"]) == 21 * 2 + 2 and len(by["multi"]) == 2 and len(by["wrong"]) == 2
-    strict = next(r for r in by["ablation"] if r.name == "queue_no_retry")
+    strict = next(r for r in by["ablation"] if r.name == "no_retry_failed")
     assert strict.args == ("-p", "action_queue.retry_failed:=false")
-    unmasked = next(r for r in by["ablation"] if r.name == "no_completed_mask")
+    unmasked = next(r for r in by["ablation"] if r.name == "no_mask_completed")
     assert unmasked.args == ("-p", "symbol_predictor.mask_completed:=false")
-    old = next(r for r in by["ablation"] if r.name == "rules_s3")     # the session-3 rules
+    old = next(r for r in by["ablation"] if r.name == "no_grammar_recovery_idle_rules")
     assert old.args == ("-p", "symbol_predictor.approach_grammar:=false",
                         "-p", "symbol_predictor.approach_first:=false",
                         "-p", "symbol_predictor.mask_dead_approach:=false",
@@ -49,10 +49,10 @@ def test_rows_of_each_suite(tmp_path):
                         "-p", "action_queue.drop_done_pending:=false",
                         "-p", "action_queue.home_after_failures:=0",
                         "-p", "action_queue.requeue_standing:=0")
-    for name, arg in (("idle_no_action_off", "symbol_predictor.idle_no_action_s:=0.0"),
-                      ("queue_no_requeue", "action_queue.requeue_standing:=0")):
+    for name, arg in (("no_idle_no_action_mask", "symbol_predictor.idle_no_action_s:=0.0"),
+                      ("no_requeue_standing", "action_queue.requeue_standing:=0")):
         assert next(r for r in by["ablation"] if r.name == name).args == ("-p", arg)
-    idle = next(r for r in by["ablation"] if r.name == "blocks_idle_no_action_off")
+    idle = next(r for r in by["ablation"] if r.name == "blocks_no_idle_no_action_mask")
     assert idle.task == "BLOCKS" and "symbol_predictor.idle_no_action_s:=0.0" in idle.args
     assert {r.name for r in by["perturb"]} == {p.stem for p in SCEN.glob("*.yaml")}
     assert by["blocks"][0].embedding.endswith("embedding_blocks.pt")
@@ -60,7 +60,7 @@ def test_rows_of_each_suite(tmp_path):
     assert tcn.predictor == str(tmp_path / "m" / "ABC" / "tcn_sl20.pt")
     joints = next(r for r in by["ablation"] if r.name == "seq2seq_joints_sl20" and r.task == "C")
     assert joints.predictor == str(tmp_path / "m" / "C" / "seq2seq_joints_sl20.pt")
-    flick = next(r for r in by["ablation"] if r.name == "flicker")
+    flick = next(r for r in by["ablation"] if r.name == "with_flicker_filter")
     assert "symbol_predictor.flicker_min_len:=3" in flick.args
     wrong = by["wrong"][0]
     assert wrong.forced == "J" and wrong.args == ("--force", "J")
