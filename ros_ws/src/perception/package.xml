@@ -16,6 +16,7 @@
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>std_srvs</exec_depend>
   <exec_depend>sil_common</exec_depend>
+  <exec_depend>sim_bridge</exec_depend>
   <test_depend>python3-pytest</test_depend>
 
   <export>
