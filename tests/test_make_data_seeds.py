@@ -2,6 +2,7 @@
 the motion-primitive demonstrations) succeed and their outputs load. The commands are the ones
 `make -n data` prints, so this runs what the Makefile runs (without its setup step)."""
 import json
+import re
 import shlex
 import subprocess
 import zlib
@@ -9,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from dsp_primitives.demos import load_demos
+from dsp_primitives.offline.demos import load_demos
 from dsp_primitives.library import all_ds_names
 from sil_common.dataset import Dataset
 from sim_bridge.offline.datagen import SCALES
@@ -23,7 +24,7 @@ def make_data_commands(seed: int, data: Path) -> list[str]:
     out = subprocess.run(["make", "-n", "data", "SCALE=tiny", f"SEED={seed}", f"DATA={data}"],
                          cwd=ROOT, capture_output=True, text=True, check=True).stdout
     cmds = [ln.strip() for ln in out.splitlines()
-            if "-m sim_bridge.offline.datagen" in ln or "-m dsp_primitives.demos" in ln]
+            if re.search(r" -m \S*\.(datagen|demos) ", ln)]
     assert len(cmds) == 2 and "datagen" in cmds[0] and "demos" in cmds[1], out
     return cmds
 
@@ -33,6 +34,7 @@ def _last_json(stdout: str) -> dict:
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(900)       # about 2.5 min a seed on 2 free cores, far more on loaded ones
 @pytest.mark.parametrize("seed", SEEDS)
 def test_make_data_tiny_for_an_unused_seed(tmp_path, seed):
     assert seed not in (0, 7, 98, 5151, 424242)
