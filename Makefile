@@ -52,20 +52,20 @@ run: setup
 		$(if $(SCENARIO),--scenario $(SCENARIO))
 
 data: setup
-	$(PY) -m sim_bridge.datagen --scale $(SCALE) --seed $(SEED) --out $(DATA) --jobs $(JOBS)
-	nice -n 10 $(PY) -m dsp_primitives.demos --out $(DEMOS) --seed $(SEED)
+	$(PY) -m sim_bridge.offline.datagen --scale $(SCALE) --seed $(SEED) --out $(DATA) --jobs $(JOBS)
+	nice -n 10 $(PY) -m dsp_primitives.offline.demos --out $(DEMOS) --seed $(SEED)
 
 bench-data: setup
-	$(PY) -m sim_bridge.bench_data --seed $(SEED)
+	$(PY) -m sim_bridge.offline.bench_data --seed $(SEED)
 
 bench-perception: setup
-	$(PY) -m perception.bench_perception --seed $(SEED)
+	$(PY) -m perception.offline.bench_perception --seed $(SEED)
 
 bench-primitives: setup
-	nice -n 10 $(PY) -m dsp_primitives.bench_controller --seed $(SEED)
+	nice -n 10 $(PY) -m dsp_primitives.offline.bench_controller --seed $(SEED)
 
 bench-lasa: setup
-	nice -n 10 $(PY) -m dsp_primitives.lasa_bench --seed $(SEED)
+	nice -n 10 $(PY) -m dsp_primitives.offline.lasa_bench --seed $(SEED)
 
 # Learning core (docs/models.md): every model from $(DATA) into models/, then Table 1.
 MODELS  ?= models
@@ -74,16 +74,16 @@ THREADS ?= 1
 # of a `make train`; OFFLINE_OUT=results/offline/shipped reproduces the shipped files' tables.
 OFFLINE_OUT ?= results/offline
 train: setup
-	nice -n 10 $(PY) -m symbol_predictor.train --data $(DATA) --out $(MODELS) --threads $(THREADS) \
+	nice -n 10 $(PY) -m symbol_predictor.offline.train --data $(DATA) --out $(MODELS) --threads $(THREADS) \
 		--jobs $(JOBS)
-	nice -n 10 $(PY) -m dsp_primitives.fit_primitives --demos $(DEMOS) --out $(MODELS)/primitives
+	nice -n 10 $(PY) -m dsp_primitives.offline.fit_primitives --demos $(DEMOS) --out $(MODELS)/primitives
 
 # Only the motion primitives (seconds): $(DEMOS) from `make data` -> models/primitives.
 train-primitives: setup
-	nice -n 10 $(PY) -m dsp_primitives.fit_primitives --demos $(DEMOS) --out $(MODELS)/primitives
+	nice -n 10 $(PY) -m dsp_primitives.offline.fit_primitives --demos $(DEMOS) --out $(MODELS)/primitives
 
 eval-offline: setup
-	nice -n 10 $(PY) -m symbol_predictor.eval_offline --data $(DATA) --models $(MODELS) \
+	nice -n 10 $(PY) -m symbol_predictor.offline.eval_offline --data $(DATA) --models $(MODELS) \
 		--out $(OFFLINE_OUT) --threads $(THREADS)
 
 # The node graph's timing with both cores loaded (docs/interfaces.md); ~2.5 min.

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from sil_common.contract import BLOCK_TABLE, MANIP_TABLE
-from symbol_predictor import eval_offline, train
+from symbol_predictor.offline import eval_offline, train
 from symbol_predictor.checkpoint import load_checkpoint
 from symbol_predictor.data import next_action_targets
 from symbol_predictor.synthetic import SyntheticDataset

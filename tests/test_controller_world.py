@@ -4,7 +4,7 @@ truth here (the perception stand-in for this test); the controller's grasp state
 from the finger joints."""
 import pytest
 
-from dsp_primitives.bench_controller import run_symbol
+from dsp_primitives.offline.bench_controller import run_symbol
 from dsp_primitives.controller import Controller, LinearDS, Status
 from dsp_primitives.library import all_ds_names, places_from_layout
 from sim_bridge import assets, goals

@@ -8,8 +8,8 @@ import pytest
 
 from sil_common import contract
 from sil_common.dataset import Dataset, DatasetError, EpisodeRecord
-from sim_bridge import datagen
-from sim_bridge.datagen import Backend, GenConfig, generate
+from sim_bridge.offline import datagen
+from sim_bridge.offline.datagen import Backend, GenConfig, generate
 from sim_bridge.imu import ImuConfig, label_from_states
 from test_imu_labeller import block_motion
 
@@ -111,7 +111,7 @@ def test_resume_remakes_only_what_is_missing_identically(tmp_path):
     assert head["new_frames"] == gone.length
     assert _labels(tmp_path / "d") == before
     assert not list(gone.path.parent.glob(".tmp-*"))
-    from sim_bridge import dataset_stats
+    from sim_bridge.offline import dataset_stats
     assert dataset_stats.main([str(tmp_path / "d"), "--verify", "--no-figures"]) == 0
     (gone.path / "rgb.npz").write_bytes(b"corrupt")
     assert dataset_stats.main([str(tmp_path / "d"), "--verify", "--no-figures"]) == 2
@@ -155,7 +155,7 @@ def test_bad_config_is_a_clear_error():
 
 
 def test_figure_frames_cover_every_action_run():
-    from sim_bridge.dataset_stats import sample_frames
+    from sim_bridge.offline.dataset_stats import sample_frames
     labels = "__HHHHCCCCCC###"
     idx = sample_frames(labels, 6)
     assert idx == sorted(idx) and len(idx) == 6

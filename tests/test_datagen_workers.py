@@ -46,7 +46,7 @@ def _wait(cond, timeout: float, step: float = 0.05) -> bool:
 def test_sigkilled_datagen_takes_its_workers_along_and_leaves_only_whole_episodes(tmp_path):
     out = tmp_path / "d"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "sim_bridge.datagen", "--scale", "tiny", "--seed", "31",
+        [sys.executable, "-m", "sim_bridge.offline.datagen", "--scale", "tiny", "--seed", "31",
          "--tasks", "C", "--jobs", "2", "--no-figures", "--out", str(out)],
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     workers: set[int] = set()

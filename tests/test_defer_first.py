@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from sil_common.contract import MANIP_TABLE, NO_ACTION
-from symbol_predictor import train
+from symbol_predictor.offline import train
 from symbol_predictor.data import Episode, defer_first_action, first_actions, first_choices
 from symbol_predictor.models import build
 from symbol_predictor.streaming import predict_episodes
@@ -93,7 +93,7 @@ def test_only_the_model_trained_to_defer_waits_and_only_in_choice_scenes():
 
 
 def test_defer_model_trained_named_and_scored_raw_only(tmp_path):
-    from symbol_predictor import eval_offline
+    from symbol_predictor.offline import eval_offline
     from symbol_predictor.checkpoint import load_checkpoint
     from symbol_predictor.postprocess import FlickerConfig
     from symbol_predictor.synthetic import SyntheticDataset

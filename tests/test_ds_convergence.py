@@ -5,7 +5,8 @@ import json
 import numpy as np
 import pytest
 
-from dsp_primitives import ds, lasa_bench
+from dsp_primitives import ds
+from dsp_primitives.offline import lasa_bench
 
 
 def test_clf_rollouts_from_lasa_spoon_reach_the_target():

@@ -3,7 +3,8 @@ metrics and a tiny LASA fit."""
 import numpy as np
 import pytest
 
-from dsp_primitives import ds, lasa_bench
+from dsp_primitives import ds
+from dsp_primitives.offline import lasa_bench
 from test_ds_stability import curved_demos
 
 

@@ -2,7 +2,7 @@
 demos themselves, with the bench's own metrics."""
 import numpy as np
 
-from dsp_primitives import lasa_bench
+from dsp_primitives.offline import lasa_bench
 
 
 def test_a_demo_scored_against_itself_is_zero_and_a_shift_is_not():

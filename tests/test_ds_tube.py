@@ -4,7 +4,8 @@ continuous and 20 Hz time, starts far outside the tube), and on LASA it follows 
 import numpy as np
 import pytest
 
-from dsp_primitives import ds, lasa_bench
+from dsp_primitives import ds
+from dsp_primitives.offline import lasa_bench
 
 
 def random_tube(d, seed, alpha=1e-3):

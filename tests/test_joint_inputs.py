@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from sil_common.contract import symbol_table_for
-from symbol_predictor import train
+from symbol_predictor.offline import train
 from symbol_predictor.checkpoint import load_checkpoint, save_checkpoint
 from symbol_predictor.data import Episode, embed_episodes, model_inputs
 from symbol_predictor.joints import (JOINT_FEATURES, JOINT_NAMES, JointBuffer, JointFeatures,

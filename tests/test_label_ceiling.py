@@ -1,10 +1,10 @@
-"""The per-frame ceiling probe (symbol_predictor.label_ceiling): its features are causal, it
+"""The per-frame ceiling probe (symbol_predictor.offline.label_ceiling): its features are causal, it
 reads block poses at the camera's stamps, and it tells a label a single state determines from
 one only the motion determines."""
 import numpy as np
 import pytest
 
-from symbol_predictor.label_ceiling import fit_and_score, state_features, with_context
+from symbol_predictor.offline.label_ceiling import fit_and_score, state_features, with_context
 
 
 def _states(T, blocks=False):
@@ -67,7 +67,7 @@ def test_first_action_floor_counts_the_scenes_where_the_first_action_is_a_coin_f
     from types import SimpleNamespace
 
     from sim_bridge.scenario import sample_scenario
-    from symbol_predictor.label_ceiling import first_action_floor
+    from symbol_predictor.offline.label_ceiling import first_action_floor
     rng = np.random.default_rng(0)
     refs = lambda task, n: [SimpleNamespace(task=task, scenario=sample_scenario(  # noqa: E731
         task, rng).to_dict()) for _ in range(n)]

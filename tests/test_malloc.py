@@ -1,4 +1,5 @@
-"""symbol_predictor.malloc: freed training-size blocks are reused instead of faulted in again."""
+"""symbol_predictor.offline.malloc: freed training-size blocks are reused instead of faulted in
+again."""
 import subprocess
 import sys
 
@@ -11,7 +12,7 @@ PROBE = """
 import os, resource, sys, threading
 import torch
 if sys.argv[1] == "on":
-    from symbol_predictor.malloc import keep_freed_memory
+    from symbol_predictor.offline.malloc import keep_freed_memory
     assert keep_freed_memory()
 from symbol_predictor.models import build
 

@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from symbol_predictor import eval_offline, train
+from symbol_predictor.offline import eval_offline, train
 from symbol_predictor import metrics as m
 from symbol_predictor.checkpoint import load_checkpoint
 from symbol_predictor.synthetic import SyntheticDataset

@@ -1,5 +1,5 @@
 """The shipped perception calibration still matches the world's renderer and colours (if the
-camera model or an object colour changes, re-run `python -m perception.calibrate`), and the
+camera model or an object colour changes, re-run `python -m perception.offline.calibrate`), and the
 calibration procedure's pieces behave."""
 import colorsys
 
@@ -7,7 +7,7 @@ import cv2
 import numpy as np
 import pytest
 
-from perception.calibrate import colour_range, geometric_calibration
+from perception.offline.calibrate import colour_range, geometric_calibration
 from perception.calibration import ColourRange, default_calibration
 
 
@@ -37,7 +37,7 @@ def test_shipped_geometry_matches_the_renderer():
     from sim_bridge.scenario import from_dict
     from sim_bridge.world import World
 
-    from perception.truth import object_boxes, object_masks, table_pixels
+    from perception.offline.truth import object_boxes, object_masks, table_pixels
     scenes = [
         {"task": "C", "objects": {"cup": {"region": "front", "x": 0.42, "y": -0.2},
                                   "ball": {"region": "front", "x": 0.40, "y": 0.05}}},

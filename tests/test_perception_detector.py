@@ -106,7 +106,7 @@ def test_arm_occlusion_is_reported_not_guessed(det):
     from sim_bridge.scenario import from_dict
     from sim_bridge.world import World
 
-    from perception.truth import object_masks
+    from perception.offline.truth import object_masks
     seen = []
     with World() as w:
         w.reset(from_dict(SCENES["front"]))

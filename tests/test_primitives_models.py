@@ -6,9 +6,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dsp_primitives.demos import (Demo, TeachConfig, load_demos, record_demos, save_demos,
-                                  select_diverse)
-from dsp_primitives.fit_primitives import complete_demo
+from dsp_primitives.offline.demos import (Demo, TeachConfig, load_demos, record_demos,
+                                          save_demos, select_diverse)
+from dsp_primitives.offline.fit_primitives import complete_demo
 from dsp_primitives.library import all_ds_names, load_primitives
 
 MODELS = Path(__file__).resolve().parents[1] / "models" / "primitives"
@@ -121,7 +121,7 @@ def test_teach_config_rejects_bad_values():
 
 def test_fit_all_fits_the_learner_its_config_names(tmp_path):
     from dsp_primitives.ds import StepConfig, TubeDSConfig, load_ds
-    from dsp_primitives.fit_primitives import fit_all
+    from dsp_primitives.offline.fit_primitives import fit_all
     rng = np.random.default_rng(2)
     save_demos({"lift": [_demo(rng) for _ in range(5)]}, tmp_path / "d", TeachConfig())
     recs = fit_all(tmp_path / "d", tmp_path / "m", TubeDSConfig(), progress=False)

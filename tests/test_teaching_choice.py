@@ -1,12 +1,13 @@
-"""Which teaching episodes `make data` records for the motion primitives (dsp_primitives.demos):
-the task / door choice covers every DS for any seed, deterministically; no physics here."""
+"""Which teaching episodes `make data` records for the motion primitives
+(dsp_primitives.offline.demos): the task / door choice covers every DS for any seed,
+deterministically; no physics here."""
 from collections import Counter
 
 import numpy as np
 import pytest
 
 from sil_common import task_model
-from dsp_primitives import demos as D
+from dsp_primitives.offline import demos as D
 from dsp_primitives.library import all_ds_names
 
 CFG = D.TeachConfig()

@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from sil_common.contract import MANIP_TABLE
-from symbol_predictor import eval_offline, train
+from symbol_predictor.offline import eval_offline, train
 from symbol_predictor.checkpoint import load_checkpoint
 from symbol_predictor.data import Episode, Windows
 from symbol_predictor.models import build

@@ -1,6 +1,6 @@
 """The perception calibration file: per-object colour ranges in HSV and the depth correction.
 
-Written by ``python -m perception.calibrate`` from rendered, labelled images (as one would
+Written by ``python -m perception.offline.calibrate`` from rendered, labelled images (as one would
 calibrate colours with a real camera), shipped as ``calibration.json`` beside this module, read
 as plain JSON (no pickle). Hues are OpenCV's 0..179; a range is a centre and a tolerance, so red
 wrapping around 0/179 needs no special case.
@@ -92,7 +92,7 @@ def load_calibration(path: str | Path = DEFAULT_PATH) -> Calibration:
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"perception calibration {path} does not exist; run "
-                         f"`python -m perception.calibrate` to make it")
+                         f"`python -m perception.offline.calibrate` to make it")
     try:
         d = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError) as e:

@@ -3,7 +3,7 @@
 Labels follow each task's grammar (approach symbol, then action, `_` gaps, `#` at the end, the
 order of A/B and of the blocks varying as in the real demonstrations); frames are 128x128 images
 where a coloured square per symbol moves with progress through its segment, plus noise. It is a
-test fixture: the real data come from ``sim_bridge.datagen``.
+test fixture: the real data come from ``sim_bridge.offline.datagen``.
 """
 from __future__ import annotations
 

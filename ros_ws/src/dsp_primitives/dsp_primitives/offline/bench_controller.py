@@ -6,7 +6,7 @@ and final error, the task goal rate, and the compute time of one control step (p
 p99 <= 5 ms). Object poses are the world's ground truth here: the benchmark measures the
 controller and its primitives, not perception.
 
-    python -m dsp_primitives.bench_controller [--episodes 4] [--tasks C,ABC,ABCDEF,BLOCKS]
+    python -m dsp_primitives.offline.bench_controller [--episodes 4] [--tasks C,ABC,ABCDEF,BLOCKS]
         [--models models/primitives | --baseline linear] [--out results/primitives]
 
 It runs the learned primitives in ``--models`` (missing or corrupt files are an error naming the
@@ -25,8 +25,8 @@ import numpy as np
 
 from sil_common import contract
 
-from .controller import Controller, ControllerConfig, LinearDS, ObjectObs, Status
-from .library import all_ds_names, load_primitives, places_from_layout, primitive_spec
+from ..controller import Controller, ControllerConfig, LinearDS, ObjectObs, Status
+from ..library import all_ds_names, load_primitives, places_from_layout, primitive_spec
 
 
 def run_symbol(world, ctrl: Controller, symbol: str, max_s: float = 30.0,

@@ -1,6 +1,6 @@
 """Data set statistics (the paper's Table 3) and sample-frame figures (its Fig. 5 and 9).
 
-    python -m sim_bridge.dataset_stats DATA_DIR      # rewrite stats.md/json and figures/
+    python -m sim_bridge.offline.dataset_stats DATA_DIR      # rewrite stats.md/json and figures/
 
 Reads only episode.json files for the table; a figure loads the RGB of two episodes per task.
 """
@@ -185,7 +185,7 @@ def imu_figure(ref: EpisodeRef, path: Path, config=None) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from .imu import ImuConfig, imu_signals
+    from ..imu import ImuConfig, imu_signals
     st = ref.load_states()
     cfg = config or ImuConfig(**Dataset(ref.path.parents[1]).meta["config"]["imu"])
     # the IMU noise stream datagen used for this episode's labels

@@ -1,6 +1,7 @@
 """Offline evaluation of the trained models in the paper's Table 1 layout.
 
-    python -m symbol_predictor.eval_offline --data DIR --models models/ [--out results/offline]
+    python -m symbol_predictor.offline.eval_offline --data DIR --models models/ \
+        [--out results/offline]
 
 Every frame of each test episode is predicted by streaming (symbol_predictor.streaming), as the
 closed loop does; metrics are those of symbol_predictor.metrics. Writes
@@ -25,13 +26,13 @@ from tqdm import tqdm
 
 from sil_common.contract import ALL_TASKS, MANIP_TASKS, symbol_table_for
 
-from . import metrics
-from .checkpoint import load_checkpoint
-from .data import DOMAINS, domain_of, embed_episodes, episodes_of, frame_accuracy, save_json
+from .. import metrics
+from ..checkpoint import load_checkpoint
+from ..data import DOMAINS, domain_of, embed_episodes, episodes_of, frame_accuracy, save_json
 from .malloc import keep_freed_memory
-from .models import SEQ_KINDS
-from .postprocess import FlickerConfig
-from .streaming import StreamingPredictor
+from ..models import SEQ_KINDS
+from ..postprocess import FlickerConfig
+from ..streaming import StreamingPredictor
 from .train import DEFER_SUFFIX, HEADLINE, JOINTS_SUFFIX, MULTI, stream_metrics
 
 PAPER_METRICS = ("symbol_error", "structure_error", "edit_distance")
@@ -521,10 +522,9 @@ def _filters_text(per_task: dict) -> str:
         per_task, key=lambda t: TABLE_TASKS.index(t) if t in TABLE_TASKS else 99))
 
 
-def render_markdown(res: dict, title: str) -> str:
-    L = [f"# Table 1 on {title}", "",
-         "Errors in % (lower is better), every frame of every test episode predicted by "
-         "streaming; `ours (paper)`. Metric definitions: docs/metrics.md.", ""]
+def _md_notes(res: dict) -> list[str]:
+    """The bullets above Table 1: embedding accuracy, data provenance, episodes, filters."""
+    L = []
     for dom, e in res["embedding"].items():
         L.append(f"- Embedding CNN ({dom}): per-frame test accuracy "
                  f"{100 * e['test_frame_accuracy']:.2f}% over {e['test_frames']} frames")
@@ -558,9 +558,14 @@ def render_markdown(res: dict, title: str) -> str:
         L[-1:-1] = ["- `+filter` of the multi-task model: its own setting per task" + (
             ", chosen on the validation split (filter_tuning.md)" if tuned else "") + ": " +
             _filters_text(fm)]
+    return L
+
+
+def _md_table1(res: dict) -> list[str]:
+    """Table 1 proper: symbol, structure and edit error per SL, the paper's value beside ours."""
     head = ("| Method | Task | " + " | ".join(f"{m} SL{sl}" for m in ("Symbol", "Structure", "Edit")
                                             for sl in (10, 20, 30)) + " |")
-    L += [head, "|" + "---|" * 11]
+    L = [head, "|" + "---|" * 11]
     for family in FAMILIES:
         for filt in ("raw", "filtered"):
             for task in TABLE_TASKS:
@@ -578,9 +583,13 @@ def render_markdown(res: dict, title: str) -> str:
                         cells.append(v)
                 name = MODEL_LABEL[family] + (" +filter" if filt == "filtered" else "")
                 L.append(f"| {name} | {ROW_NAME[task]} | " + " | ".join(cells) + " |")
-    L += ["", "## Segmentation metrics (MS-TCN style), SL20", "",
-          "| Method | Task | Edit dist raw % | Edit score % | F1@10 % | F1@25 % | F1@50 % | "
-          "Over-seg (x) | Switch delay (frames) |", "|" + "---|" * 9]
+    return L
+
+
+def _md_segmentation(res: dict) -> list[str]:
+    L = ["", "## Segmentation metrics (MS-TCN style), SL20", "",
+         "| Method | Task | Edit dist raw % | Edit score % | F1@10 % | F1@25 % | F1@50 % | "
+         "Over-seg (x) | Switch delay (frames) |", "|" + "---|" * 9]
     for family in FAMILIES:
         for filt in ("raw", "filtered"):
             for task in TABLE_TASKS:
@@ -593,13 +602,17 @@ def render_markdown(res: dict, title: str) -> str:
                 vals += [f"{m['over_segmentation']:.2f}", "-" if d is None or np.isnan(d)
                          else f"{d:.1f}"]
                 L.append(f"| {name} | {ROW_NAME[task]} | " + " | ".join(vals) + " |")
-    L += ["", "## Structure errors: first action or later (seq2seq, SL20)", "",
-          "The demonstrator draws the first action at random among the valid ones; a model "
-          "that starts with the other one fails the structure metric. `first` counts test "
-          "sequences whose first predicted action is wrong, `later` the other structure errors "
-          "(extra, split or wrong segments). Percent of sequences.", "",
-          "| Task | raw structure | raw first | raw later | +filter structure | "
-          "+filter first | +filter later |", "|" + "---|" * 7]
+    return L
+
+
+def _md_structure(res: dict) -> list[str]:
+    L = ["", "## Structure errors: first action or later (seq2seq, SL20)", "",
+         "The demonstrator draws the first action at random among the valid ones; a model "
+         "that starts with the other one fails the structure metric. `first` counts test "
+         "sequences whose first predicted action is wrong, `later` the other structure errors "
+         "(extra, split or wrong segments). Percent of sequences.", "",
+         "| Task | raw structure | raw first | raw later | +filter structure | "
+         "+filter first | +filter later |", "|" + "---|" * 7]
     for family in ("seq2seq", "seq2seq" + DEFER_SUFFIX):
         for task in TABLE_TASKS:
             per = res["cells"].get(task, {}).get(family, {})
@@ -613,14 +626,28 @@ def render_markdown(res: dict, title: str) -> str:
                     None if first is None else m["structure_error"] - first)]
             name = ROW_NAME[task] + ("" if family == "seq2seq" else ", deferred first action")
             L.append(f"| {name} | " + " | ".join(vals) + " |")
-    if res["seeds"]:
-        L += ["", "## Headline model over training seeds (seq2seq, ABCDEF, SL20)", "",
-              "| metric | " + " | ".join(f"seed {s}" for s in sorted(res["seeds"])) +
-              " | mean | std |", "|" + "---|" * (len(res["seeds"]) + 3)]
-        for metric in PAPER_METRICS:
-            v = [res["seeds"][s][metric] for s in sorted(res["seeds"])]
-            L.append(f"| {metric} | " + " | ".join(_fmt(x) for x in v) +
-                     f" | {_fmt(float(np.mean(v)))} | {_fmt(float(np.std(v)))} |")
+    return L
+
+
+def _md_seeds(res: dict) -> list[str]:
+    if not res["seeds"]:
+        return []
+    L = ["", "## Headline model over training seeds (seq2seq, ABCDEF, SL20)", "",
+         "| metric | " + " | ".join(f"seed {s}" for s in sorted(res["seeds"])) +
+         " | mean | std |", "|" + "---|" * (len(res["seeds"]) + 3)]
+    for metric in PAPER_METRICS:
+        v = [res["seeds"][s][metric] for s in sorted(res["seeds"])]
+        L.append(f"| {metric} | " + " | ".join(_fmt(x) for x in v) +
+                 f" | {_fmt(float(np.mean(v)))} | {_fmt(float(np.std(v)))} |")
+    return L
+
+
+def render_markdown(res: dict, title: str) -> str:
+    L = [f"# Table 1 on {title}", "",
+         "Errors in % (lower is better), every frame of every test episode predicted by "
+         "streaming; `ours (paper)`. Metric definitions: docs/metrics.md.", ""]
+    L += _md_notes(res) + _md_table1(res) + _md_segmentation(res) + _md_structure(res)
+    L += _md_seeds(res)
     L += [""] + [f"Cells better than the paper{' (+filter)' if filt == 'filtered' else ''}: "
                  + ", ".join(f"{MODEL_LABEL[f]} {b}/{n}" for f, (b, n) in
                              compare(res, filt).items()) for filt in ("raw", "filtered")] + [""]

@@ -1,6 +1,6 @@
 """Benchmark of the scripted demonstrator: success rate per task and generation throughput.
 
-    python -m sim_bridge.bench_data --episodes 10 --jobs 2 [--tasks C ABC ...] [--seed 0]
+    python -m sim_bridge.offline.bench_data --episodes 10 --jobs 2 [--tasks C ABC ...] [--seed 0]
 
 Prints a per-task table and ends with ONE JSON line of headline figures. Throughput counts
 everything an episode costs (physics, IK, rendering RGB-D at the default resolution, recording),
@@ -21,8 +21,8 @@ from sil_common import contract, task_model
 
 
 def _one(job: tuple[str, int]) -> dict:
-    from . import demonstrator
-    from .scenario import sample_scenario
+    from .. import demonstrator
+    from ..scenario import sample_scenario
     task, seed = job
     rng = np.random.default_rng(seed)
     sc = sample_scenario(task, rng)

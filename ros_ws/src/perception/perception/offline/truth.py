@@ -12,7 +12,7 @@ import pybullet as p
 from sim_bridge import assets
 from sim_bridge.camera import CameraFrame
 
-from .geometry import backproject, block_boxes, cup_boxes
+from ..geometry import backproject, block_boxes, cup_boxes
 
 
 def _seg_image(world) -> np.ndarray:

@@ -14,7 +14,8 @@ pixels, so nothing is hidden by the camera, and reports its test accuracy with
 It reads ground truth (``object_poses``, ``block_states``) on purpose: that is the point of an
 oracle, and nothing here reaches a model or a controller that is evaluated.
 
-    python -m symbol_predictor.label_ceiling --data data/full-seed0 --out results/offline/full-seed0
+    python -m symbol_predictor.offline.label_ceiling --data data/full-seed0 \
+        --out results/offline/full-seed0
 """
 from __future__ import annotations
 
@@ -31,7 +32,7 @@ from tqdm import tqdm
 from sil_common.contract import MANIP_TASKS
 from sil_common.dataset import Dataset
 
-from .data import DOMAINS, episodes_of, first_actions
+from ..data import DOMAINS, episodes_of, first_actions
 from .malloc import keep_freed_memory
 
 FEATURE_SETS = ("state", "state+vel", "state+hist")

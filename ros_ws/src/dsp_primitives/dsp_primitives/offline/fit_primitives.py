@@ -1,8 +1,8 @@
-"""Learn every motion primitive from its demonstrations (``dsp_primitives.demos``) with the main
-DS learner (CLF-DS, docs/ds.md) and ship the models.
+"""Learn every motion primitive from its demonstrations (``dsp_primitives.offline.demos``) with
+the main DS learner (CLF-DS, docs/ds.md) and ship the models.
 
-    python -m dsp_primitives.fit_primitives --demos data/full-seed0/primitive_demos --out models/primitives
-        [--plots results/primitives]
+    python -m dsp_primitives.offline.fit_primitives --demos data/full-seed0/primitive_demos \
+        --out models/primitives [--plots results/primitives]
 
 Writes ``<out>/<name>.npz`` (``ds.StableDS.save``: parameters + config, no pickle), ``<out>/<name>
 .json`` (learner config, where the demos came from, fit metrics) and ``<out>/README.md`` (the model
@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import ds as dsmod
+from .. import ds as dsmod
 from .demos import load_demos
 
 DT = 0.05   # the demos' sample period: one control tick
@@ -111,7 +111,7 @@ def _model_card(records: dict, path: Path) -> None:
 
 One {learner}, docs/ds.md) per DS name of the primitive library
 (`dsp_primitives.library`), in its phase's target frame (attractor at the origin), fitted from
-5 demonstrations recorded in the PyBullet world by `dsp_primitives.demos` (seed {seed}; the
+5 demonstrations recorded in the PyBullet world by `dsp_primitives.offline.demos` (seed {seed}; the
 controller with a human-like teacher, the arm really moving, demos expressed with
 `Phase.ds_state`). Globally asymptotically stable by construction; `StableDS.step` makes the
 Lyapunov function decrease every 20 Hz tick, speed capped at 1.5x the fastest demo.
@@ -152,7 +152,7 @@ def plot_fits(records: dict, demo_dir, model_dir, path, names=None) -> Path:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from .library import load_primitives
+    from ..library import load_primitives
     names = names or sorted(records)
     demos = load_demos(demo_dir, names)
     models = load_primitives(model_dir, names)

@@ -23,7 +23,7 @@ from tqdm import tqdm
 
 from sil_common import contract
 
-from .ds import LEARNERS, StableDS, fit_ds
+from ..ds import LEARNERS, StableDS, fit_ds
 
 SINGLE_PATTERN = ("Angle", "CShape", "DoubleBendedLine", "GShape", "Khamesh", "LShape", "NShape",
                   "PShape", "Sine", "Snake", "Spoon", "Sshape", "Worm", "heee")
@@ -427,7 +427,8 @@ def main(argv=None) -> dict:
                 keep[m][name] = (ds, demos, res)
             table[m][name] = {k: v for k, v in res.items() if not k.startswith("_")}
     summary = summarise(table, shapes)
-    cmd = " ".join(["python -m dsp_primitives.lasa_bench"] + list(sys.argv[1:] if argv is None else argv))
+    cmd = " ".join(["python -m dsp_primitives.offline.lasa_bench"]
+                   + list(sys.argv[1:] if argv is None else argv))
     (out / "lasa.json").write_text(json.dumps({"command": cmd, "bench_config": cfg.__dict__,
                                                "summary": summary, "per_shape": table}, indent=1))
     write_markdown(table, summary, shapes, out / "lasa.md", cmd)

@@ -1,6 +1,6 @@
 """Perception benchmark: random scenes, random arm postures, detector vs ground truth.
 
-    python -m perception.bench_perception [--scenes 150] [--seed 0] [--depth-noise 0.0]
+    python -m perception.offline.bench_perception [--scenes 150] [--seed 0] [--depth-noise 0.0]
 
 Per object it reports the detection rate when truly visible, the false-visible rate when truly
 hidden (e.g. behind the closed door), the same for partly occluded views, position error
@@ -26,8 +26,8 @@ from tqdm import tqdm
 
 from sil_common import contract
 
-from .detector import ALL_OBJECTS, Detector, PerceptionConfig
-from .geometry import symmetry_period
+from ..detector import ALL_OBJECTS, Detector, PerceptionConfig
+from ..geometry import symmetry_period
 
 TASKS = contract.MANIP_TASKS + ("BLOCKS",)
 VISIBLE_FRACTION = 0.7

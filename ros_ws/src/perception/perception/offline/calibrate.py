@@ -2,7 +2,7 @@
 sensor's inverse-depth offset. Ground truth (segmentation) is used here as a calibration target
 would be with a real camera; the detector itself only reads the resulting JSON.
 
-    python -m perception.calibrate [--scenes 40] [--seed 0] [--out PATH]
+    python -m perception.offline.calibrate [--scenes 40] [--seed 0] [--out PATH]
 """
 from __future__ import annotations
 
@@ -15,9 +15,9 @@ from tqdm import tqdm
 
 from sil_common import contract
 
-from .calibration import DEFAULT_PATH, Calibration, ColourRange
-from .detector import ALL_OBJECTS
-from .geometry import backproject, boxes_sdf, correct_depth
+from ..calibration import DEFAULT_PATH, Calibration, ColourRange
+from ..detector import ALL_OBJECTS
+from ..geometry import backproject, boxes_sdf, correct_depth
 
 MARGIN_H, MARGIN_S, MARGIN_V = 3, 12, 30
 

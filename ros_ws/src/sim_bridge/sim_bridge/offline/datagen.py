@@ -1,6 +1,6 @@
 """Parallel, resumable generation of the demonstration data sets (``make data``).
 
-    python -m sim_bridge.datagen --scale tiny|small|full --seed N --out DIR --jobs 2
+    python -m sim_bridge.offline.datagen --scale tiny|small|full --seed N --out DIR --jobs 2
 
 Each episode has a fixed id (``<task>-<index>``) and split, and its seeds derive from the data
 set seed, so a killed run resumed with the same arguments skips what is on disk and makes the
@@ -8,8 +8,9 @@ same data as an uninterrupted run. A demonstration that fails its goal is discar
 and retried with the next derived seed. Workers (multiprocessing spawn, one simulator each)
 write their episodes themselves (atomically, sil_common.dataset); the parent only collects
 small summaries. Workers end with the parent, however it ends: a killed run leaves no worker
-behind and no half-written episode (a temp dir at most, removed by the next run). At the end the stats table and figures are written (sim_bridge.dataset_stats)
-and ONE JSON line of headline figures is printed.
+behind and no half-written episode (a temp dir at most, removed by the next run). At the end
+the stats table and figures are written (sim_bridge.offline.dataset_stats) and ONE JSON line
+of headline figures is printed.
 """
 from __future__ import annotations
 
@@ -33,7 +34,7 @@ from tqdm import tqdm
 from sil_common import contract, task_model
 from sil_common.dataset import Dataset, EpisodeRecord, assign_splits
 
-from .imu import ImuConfig, label_agreement, label_from_states
+from ..imu import ImuConfig, label_agreement, label_from_states
 
 GENERATOR_VERSION = "1"
 
@@ -94,14 +95,14 @@ class Backend:
 
 def sim_description() -> dict:
     """The simulator's configuration (camera included), stored in meta.json."""
-    from .demonstrator import DemoConfig
-    from .world import WorldConfig
+    from ..demonstrator import DemoConfig
+    from ..world import WorldConfig
     return {"world": asdict(WorldConfig()), "demonstrator": asdict(DemoConfig())}
 
 
 def sim_backend() -> Backend:
     """The PyBullet world and scripted demonstrator (sim_bridge.demonstrator)."""
-    from . import demonstrator, scenario
+    from .. import demonstrator, scenario
     return Backend(demonstrator.record_episode, scenario.sample_scenario,
                    demonstrator.DemoConfig, sim_description)
 

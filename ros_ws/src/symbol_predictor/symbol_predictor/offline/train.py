@@ -2,7 +2,8 @@
 the attention LSTM (paper's baseline) and the causal TCN, plus the goal-conditioned multi-task
 seq2seq; extra seeds for the headline model (ABCDEF, SL20).
 
-    python -m symbol_predictor.train --data DIR --out models/ [--tasks ABCDEF C] [--windows 20]
+    python -m symbol_predictor.offline.train --data DIR --out models/ [--tasks ABCDEF C] \
+        [--windows 20]
 
 Progress with tqdm; a loss-curve PNG per model under OUT/curves/; checkpoints carry config,
 data set seed and version, code commit, validation and test metrics. Ends with one JSON line.
@@ -24,14 +25,14 @@ from tqdm import tqdm
 
 from sil_common.contract import ALL_TASKS, MANIP_TASKS, NO_ACTION, symbol_table_for
 
-from . import metrics
-from .checkpoint import load_checkpoint, save_checkpoint
-from .data import DOMAINS, Episode, Windows, defer_first_action, domain_of, embed_episodes, \
+from .. import metrics
+from ..checkpoint import load_checkpoint, save_checkpoint
+from ..data import DOMAINS, Episode, Windows, defer_first_action, domain_of, embed_episodes, \
     episodes_of, frame_accuracy, frame_samples, model_inputs, next_action_targets, save_json
 from .malloc import keep_freed_memory
-from .joints import JOINT_FEATURES
-from .models import SEQ_KINDS, EmbeddingConfig, EmbeddingNet, build, resize_frames
-from .streaming import StreamingPredictor, predict_episodes
+from ..joints import JOINT_FEATURES
+from ..models import SEQ_KINDS, EmbeddingConfig, EmbeddingNet, build, resize_frames
+from ..streaming import StreamingPredictor, predict_episodes
 
 HEADLINE = ("ABCDEF", 20)
 #: Per (kind, SL) budgets (epochs, max_steps_per_epoch) of TrainConfig.seq_budget; the others use
@@ -830,7 +831,7 @@ def kind_fit_under(seq_over: dict) -> dict:
             for k, over in KIND_FIT.items()}
 
 
-def main(argv=None) -> int:
+def parse(argv) -> argparse.Namespace:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--data", required=True, help="data set root (sil_common.dataset format)")
     ap.add_argument("--out", default="models", help="output folder for checkpoints")
@@ -876,31 +877,68 @@ def main(argv=None) -> int:
     ap.add_argument("--jobs", type=int, default=1,
                     help="worker processes (CNNs of both domains, then sequence models)")
     a = ap.parse_args(argv)
-    keep_freed_memory()      # before the first big tensor: see malloc.py
     if a.jobs < 1:
         ap.error(f"--jobs must be >= 1, got {a.jobs}")
+    return a
+
+
+def config_from_args(a: argparse.Namespace) -> TrainConfig:
+    """The TrainConfig the command line asks for; ValueError / TypeError for a bad override."""
+    seq_over = _overrides(a.seq, "--seq")
+    cfg = TrainConfig(tasks=tuple(a.tasks), windows=tuple(a.windows), kinds=tuple(a.kinds),
+                      multitask=not a.no_multitask, headline_seeds=tuple(a.seeds),
+                      next_action_targets=a.next_action_targets,
+                      cnn=replace(TrainConfig.cnn, epochs=a.cnn_epochs,
+                                  **_overrides(a.cnn, "--cnn")),
+                      embedding=_overrides(a.embedding, "--embedding"),
+                      # An explicit --epochs/--steps applies to every model.
+                      seq=replace(TrainConfig.seq, **{k: v for k, v in (
+                          ("epochs", a.epochs), ("max_steps_per_epoch", a.steps))
+                          if v is not None}, **seq_over),
+                      kind_fit=kind_fit_under(seq_over),
+                      seq_budget={} if (a.epochs, a.steps) != (None, None) else SEQ_BUDGET,
+                      **({} if a.defer is None else {"defer_models": tuple(
+                          (t, "seq2seq", HEADLINE[1], n) for t, n in
+                          _overrides(a.defer, "--defer").items() if n)}))
+    EmbeddingConfig(**cfg.embedding)       # a bad override fails here, before any work
+    return cfg
+
+
+def print_estimate(est: dict) -> None:
+    for name, c in est["models"].items():
+        print(f"{name:32s} " + " ".join(f"{k} {v:6.0f}" for k, v in c.items()) +
+              f"  = {sum(c.values()):6.0f} CPU-s")
+    for name, v in est["stages"].items():
+        print(f"{name:32s} {v / 60:7.1f} CPU-min")
+    print(json.dumps({"projected_cpu_min": round(est["total_cpu_s"] / 60, 1),
+                      **{f"{k}_cpu_min": round(v / 60, 1) for k, v in est["stages"].items()},
+                      "models": len(est["models"])}))
+
+
+def summary_line(s: dict, jobs: int) -> dict:
+    """The one JSON line a training run ends with: time, model count, peak memory, CNN accuracy."""
+    import resource
+    # ru_maxrss is in KiB on Linux; workers are reaped children, so RUSAGE_CHILDREN is their max.
+    peak = max(resource.getrusage(who).ru_maxrss for who in (resource.RUSAGE_SELF,
+                                                              resource.RUSAGE_CHILDREN))
+    line = {"train_s": s["train_s"], "models": len(s["models"]),
+            "peak_rss_mb_per_process": round(peak / 1024, 1), "jobs": jobs}
+    for dom in DOMAINS:
+        if f"embedding_{dom}" in s["models"]:
+            line[f"embedding_{dom}_test_accuracy"] = s["models"][f"embedding_{dom}"][
+                "test_frame_accuracy"]
+    return line
+
+
+def main(argv=None) -> int:
+    a = parse(argv)
+    keep_freed_memory()      # before the first big tensor: see malloc.py
     # Forking after multi-threaded torch work can deadlock the workers: one thread with jobs.
     torch.set_num_threads(1 if a.jobs > 1 else a.threads)
     from sil_common.dataset import Dataset       # lazily: tests use the synthetic stand-in
     try:
         ds = Dataset(a.data)
-        seq_over = _overrides(a.seq, "--seq")
-        cfg = TrainConfig(tasks=tuple(a.tasks), windows=tuple(a.windows), kinds=tuple(a.kinds),
-                          multitask=not a.no_multitask, headline_seeds=tuple(a.seeds),
-                          next_action_targets=a.next_action_targets,
-                          cnn=replace(TrainConfig.cnn, epochs=a.cnn_epochs,
-                                      **_overrides(a.cnn, "--cnn")),
-                          embedding=_overrides(a.embedding, "--embedding"),
-                          # An explicit --epochs/--steps applies to every model.
-                          seq=replace(TrainConfig.seq, **{k: v for k, v in (
-                              ("epochs", a.epochs), ("max_steps_per_epoch", a.steps))
-                              if v is not None}, **seq_over),
-                          kind_fit=kind_fit_under(seq_over),
-                          seq_budget={} if (a.epochs, a.steps) != (None, None) else SEQ_BUDGET,
-                          **({} if a.defer is None else {"defer_models": tuple(
-                              (t, "seq2seq", HEADLINE[1], n) for t, n in
-                              _overrides(a.defer, "--defer").items() if n)}))
-        EmbeddingConfig(**cfg.embedding)       # a bad override fails here, before any work
+        cfg = config_from_args(a)
         if a.estimate:
             est = estimate_cost(ds, Path(a.out), cfg, Path(a.cache) if a.cache else None)
         elif a.cnn_only:
@@ -911,27 +949,10 @@ def main(argv=None) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     if a.estimate:
-        for name, c in est["models"].items():
-            print(f"{name:32s} " + " ".join(f"{k} {v:6.0f}" for k, v in c.items()) +
-                  f"  = {sum(c.values()):6.0f} CPU-s")
-        for name, v in est["stages"].items():
-            print(f"{name:32s} {v / 60:7.1f} CPU-min")
-        print(json.dumps({"projected_cpu_min": round(est["total_cpu_s"] / 60, 1),
-                          **{f"{k}_cpu_min": round(v / 60, 1) for k, v in est["stages"].items()},
-                          "models": len(est["models"])}))
+        print_estimate(est)
         return 0
     s = train_all(ds, Path(a.out), cfg, Path(a.cache) if a.cache else None, a.resume, a.jobs)
-    import resource
-    # ru_maxrss is in KiB on Linux; workers are reaped children, so RUSAGE_CHILDREN is their max.
-    peak = max(resource.getrusage(who).ru_maxrss for who in (resource.RUSAGE_SELF,
-                                                              resource.RUSAGE_CHILDREN))
-    line = {"train_s": s["train_s"], "models": len(s["models"]),
-            "peak_rss_mb_per_process": round(peak / 1024, 1), "jobs": a.jobs}
-    for dom in DOMAINS:
-        if f"embedding_{dom}" in s["models"]:
-            line[f"embedding_{dom}_test_accuracy"] = s["models"][f"embedding_{dom}"][
-                "test_frame_accuracy"]
-    print(json.dumps(line))
+    print(json.dumps(summary_line(s, a.jobs)))
     return 0
 
 

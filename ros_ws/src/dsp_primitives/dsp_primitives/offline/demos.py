@@ -18,7 +18,7 @@ teach any DS still short of demonstrations, and closes the door when that teache
 them off). ``teaching_episode`` draws the scene, start posture and plan of an episode from
 ``[seed, episode]``, so the whole run is deterministic in the seed.
 
-    python -m dsp_primitives.demos --out data/<data set>/primitive_demos [--seed 0]
+    python -m dsp_primitives.offline.demos --out data/<data set>/primitive_demos [--seed 0]
 
 Files: ``<out>/<ds name>.npz`` (per demo i: ``t{i}`` (T,), ``x{i}`` (T, 3), ``v{i}`` (T, 3),
 ``quat{i}`` (T, 4) xyzw) and ``<out>/index.json`` (seed, config, per demo its episode, task,
@@ -43,8 +43,8 @@ import numpy as np
 
 from sil_common import contract
 
-from .library import all_ds_names, primitive_spec
-from .trajectory import CartesianPath
+from ..library import all_ds_names, primitive_spec
+from ..trajectory import CartesianPath
 
 #: Per DS: (mean tool speed range m/s, via-point offset range as a fraction of the path length).
 #: Transit motions are faster and curve more than the short, careful ones near objects; the door
@@ -320,8 +320,8 @@ def record_demos(config: TeachConfig | None = None, progress: bool = True,
     from sim_bridge.world import World
 
     from .bench_controller import run_symbol, symbols_for
-    from .controller import Controller, ControllerConfig, Status
-    from .library import places_from_layout
+    from ..controller import Controller, ControllerConfig, Status
+    from ..library import places_from_layout
 
     config = config or TeachConfig()
     # The teacher leads each phase all the way to its attractor: with the controller's hybrid
@@ -448,7 +448,7 @@ def load_demos(directory, names=None) -> dict:
     idx_path = directory / "index.json"
     if not idx_path.is_file():
         raise FileNotFoundError(f"{idx_path}: no demonstrations index (run `make data` or "
-                                f"python -m dsp_primitives.demos)")
+                                f"python -m dsp_primitives.offline.demos)")
     try:
         index = json.loads(idx_path.read_text())
         metas = index["demos"]
