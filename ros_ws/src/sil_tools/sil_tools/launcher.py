@@ -291,19 +291,9 @@ def _flatten(d: dict, prefix: str = "") -> dict:
     return out
 
 
-def load_description(path, launch_args: dict | None = None,
-                     param_overrides: dict | None = None, python: str | None = None
-                     ) -> LaunchDescription:
-    """Read a launch description, apply launch arguments (strings from the command line, coerced
-    to the type of each argument's default) and per-node parameter overrides
-    ({node: {param: text}}), and return it with every substitution done."""
-    path = Path(path).resolve()
-    data = _read_yaml(path, "launch description")
-    if not isinstance(data, dict) or not isinstance(data.get("nodes"), list):
-        raise LaunchError(f"launch description {path} needs a 'nodes:' list")
-    unknown = set(data) - {"arguments", "nodes", "global_parameters"}
-    if unknown:
-        raise LaunchError(f"launch description {path}: unknown keys {sorted(unknown)}")
+def _launch_args(data: dict, path: Path, launch_args: dict | None) -> dict:
+    """The launch arguments: the standard ones and the description's, with the command line's
+    values coerced to each default's type, and checked."""
     defaults = dict(STANDARD_ARGS)
     defaults["run_dir"] = "runs/" + time.strftime("%Y%m%d-%H%M%S", time.gmtime())
     defaults.update(_expect(data.get("arguments"), dict, path.name, "arguments", {}))
@@ -329,6 +319,70 @@ def load_description(path, launch_args: dict | None = None,
         # The recorder would overwrite it without a word.
         raise LaunchError(f"launch argument run_dir: {args['run_dir']} already holds a recording "
                           f"(run.mcap); choose another --run-dir or remove it")
+    return args
+
+
+def _node_command(raw: dict, where: str, base: Path, python: str) -> list[str]:
+    """The command line that starts one node: its module, script or executable, then its args."""
+    kinds = [k for k in ("module", "script", "executable") if k in raw]
+    if len(kinds) != 1:
+        raise LaunchError(f"{where}: give exactly one of module / script / executable")
+    if "module" in raw:
+        cmd = [python, "-m", str(raw["module"])]
+    elif "script" in raw:
+        script = (base / str(raw["script"])).resolve()
+        if not script.is_file():
+            raise LaunchError(f"{where}: script {script} does not exist")
+        cmd = [python, str(script)]
+    else:
+        exe = raw["executable"]
+        if not isinstance(exe, (str, list)) or not exe:
+            raise LaunchError(f"{where}: 'executable' must be a command line or a list, got "
+                              f"{exe!r}")
+        cmd = shlex.split(exe) if isinstance(exe, str) else [str(x) for x in exe]
+    return cmd + [str(a) for a in _expect(raw.get("args"), list, where, "args", [])]
+
+
+def _node_spec(raw: dict, name: str, where: str, base: Path, python: str, global_params: dict,
+               cli_overrides: dict) -> NodeSpec:
+    """One node, substituted and checked: its command, parameter files and overrides (the
+    description's, then the command line's, parsed to the type of the value they replace)."""
+    cmd = _node_command(raw, where, base, python)
+    files = [str((base / str(f)).resolve())
+             for f in _expect(raw.get("parameters"), list, where, "parameters", [])]
+    file_params = {}
+    for f in files:
+        file_params.update(_params_in_file(Path(f), name))
+    ovr = {**global_params, **_expect(raw.get("overrides"), dict, where, "overrides", {})}
+    known = {**file_params, **ovr}
+    for k, text in cli_overrides.items():
+        ovr[k] = parse_cli_value(text, known.get(k))
+    return NodeSpec(
+        name=name, command=tuple(cmd), param_files=tuple(files),
+        overrides=tuple(ovr.items()), respawn=coerce(raw.get("respawn", False), True,
+                                                     f"{where}: respawn"),
+        respawn_delay=coerce(raw.get("respawn_delay", 1.0), 1.0, f"{where}: respawn_delay"),
+        respawn_max=coerce(raw.get("respawn_max", 0), 0, f"{where}: respawn_max"),
+        required=coerce(raw.get("required", True), True, f"{where}: required"),
+        env=tuple((str(k), str(v))
+                  for k, v in _expect(raw.get("env"), dict, where, "env", {}).items()),
+        file_params=tuple(file_params.items()))
+
+
+def load_description(path, launch_args: dict | None = None,
+                     param_overrides: dict | None = None, python: str | None = None
+                     ) -> LaunchDescription:
+    """Read a launch description, apply launch arguments (strings from the command line, coerced
+    to the type of each argument's default) and per-node parameter overrides
+    ({node: {param: text}}), and return it with every substitution done."""
+    path = Path(path).resolve()
+    data = _read_yaml(path, "launch description")
+    if not isinstance(data, dict) or not isinstance(data.get("nodes"), list):
+        raise LaunchError(f"launch description {path} needs a 'nodes:' list")
+    unknown = set(data) - {"arguments", "nodes", "global_parameters"}
+    if unknown:
+        raise LaunchError(f"launch description {path}: unknown keys {sorted(unknown)}")
+    args = _launch_args(data, path, launch_args)
 
     base, python = path.parent, python or sys.executable
     global_params = _substitute(_expect(data.get("global_parameters"), dict, path.name,
@@ -356,42 +410,8 @@ def load_description(path, launch_args: dict | None = None,
         if "if" in raw and not _condition(raw["if"], where):
             overrides.pop(name, None)
             continue
-        kinds = [k for k in ("module", "script", "executable") if k in raw]
-        if len(kinds) != 1:
-            raise LaunchError(f"{where}: give exactly one of module / script / executable")
-        if "module" in raw:
-            cmd = [python, "-m", str(raw["module"])]
-        elif "script" in raw:
-            script = (base / str(raw["script"])).resolve()
-            if not script.is_file():
-                raise LaunchError(f"{where}: script {script} does not exist")
-            cmd = [python, str(script)]
-        else:
-            exe = raw["executable"]
-            if not isinstance(exe, (str, list)) or not exe:
-                raise LaunchError(f"{where}: 'executable' must be a command line or a list, got "
-                                  f"{exe!r}")
-            cmd = shlex.split(exe) if isinstance(exe, str) else [str(x) for x in exe]
-        cmd += [str(a) for a in _expect(raw.get("args"), list, where, "args", [])]
-        files = [str((base / str(f)).resolve())
-                 for f in _expect(raw.get("parameters"), list, where, "parameters", [])]
-        file_params = {}
-        for f in files:
-            file_params.update(_params_in_file(Path(f), name))
-        ovr = {**global_params, **_expect(raw.get("overrides"), dict, where, "overrides", {})}
-        known = {**file_params, **ovr}
-        for k, text in overrides.pop(name, {}).items():
-            ovr[k] = parse_cli_value(text, known.get(k))
-        nodes.append(NodeSpec(
-            name=name, command=tuple(cmd), param_files=tuple(files),
-            overrides=tuple(ovr.items()), respawn=coerce(raw.get("respawn", False), True,
-                                                         f"{where}: respawn"),
-            respawn_delay=coerce(raw.get("respawn_delay", 1.0), 1.0, f"{where}: respawn_delay"),
-            respawn_max=coerce(raw.get("respawn_max", 0), 0, f"{where}: respawn_max"),
-            required=coerce(raw.get("required", True), True, f"{where}: required"),
-            env=tuple((str(k), str(v))
-                      for k, v in _expect(raw.get("env"), dict, where, "env", {}).items()),
-            file_params=tuple(file_params.items())))
+        nodes.append(_node_spec(raw, name, where, base, python, global_params,
+                                overrides.pop(name, {})))
     if overrides:
         raise LaunchError(f"parameter overrides for nodes not in the launch: {sorted(overrides)}; "
                           f"nodes: {[n.name for n in nodes]}")
