@@ -105,7 +105,7 @@ def test_the_retry_cap_holds_when_failures_alternate():
 
 
 def test_an_action_done_drops_its_copies_predicted_while_it_ran():
-    # ABCDEF-001 (session-3 Table 2): H C H C while C ran left C pending, and C ran twice
+    # ABCDEF-001 of a Table 2 run: H C H C while C ran left C pending, and C ran twice
     q = ActionQueue(QueueConfig(max_length=1))
     assert q.offer("C") and q.pop() == "C"
     feed(q, "HC")                                  # pending C while C runs
@@ -149,7 +149,7 @@ def test_blocks_green_is_not_an_approach():
 
 
 def test_an_idle_controller_gets_the_standing_prediction_again():
-    # forced-J suite (session 8): H ran, the forced J ran, the model still said H, and the
+    # forced-J suite: H ran, the forced J ran, the model still said H, and the
     # paper's rule (queue a change only) left the robot idle for the rest of the episode
     q = ActionQueue(QueueConfig(max_length=1, requeue_standing=3))
     assert q.offer("H") and q.pop() == "H"

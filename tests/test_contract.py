@@ -1,4 +1,4 @@
-"""The contract module against the paper's Table 4 (DESIGN.md section 2)."""
+"""The contract module against the paper's Table 4 (docs/design.md)."""
 import pytest
 
 from sil_common import contract as c

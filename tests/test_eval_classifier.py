@@ -160,7 +160,7 @@ def test_tally_and_bad_input(tmp_path):
 
 
 def test_blocks_recovery_home_is_classified_not_rejected():
-    # BLOCKS-006 (session 4): the queue's recovery home `#` ran between block grasps
+    # BLOCKS-006: the queue's recovery home `#` ran between block grasps
     v = ee.classify(episode("YG#G#GPB", task="BLOCKS", initial=tm.BlockState(), goal_at=23.0,
                             failed={1: "failed_grasp", 3: "failed_grasp"}))
     assert v.outcome == "recovered" and any("# (home)" in r for r in v.reasons)

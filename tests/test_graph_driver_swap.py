@@ -104,7 +104,7 @@ DRIVER = textwrap.dedent('''
     except (KeyboardInterrupt, ExternalShutdownException):
         # SIGINT surfaces as either, depending on where it finds the main thread: rclpy's
         # handler shuts the context down (spin raises ExternalShutdownException) and chains
-        # to Python's, which raises KeyboardInterrupt (seen in a session-8 CI run).
+        # to Python's, which raises KeyboardInterrupt (seen in a CI run).
         pass
     with open(out, "w") as f:
         json.dump(got, f)
@@ -138,7 +138,7 @@ def test_graph_runs_on_a_driver_written_from_the_docs(tmp_path):
     try:
         g.wait_for(r"\[dsp_controller\] .*inputs fresh", timeout=150)
         # The ball is seen in the canned frame; the approach moves the (driver's) arm.
-        # A fixed recording window (6 s) missed the motion on loaded cores (CI, session 4):
+        # A fixed recording window (6 s) missed the motion on loaded cores (CI):
         # record until the probe has heard the arm commands, then stop it.
         probe = subprocess.Popen([sys.executable, str(FIXTURES / "graph_probe.py"), "record",
                                   str(tmp_path / "probe.json"), "60", "--force", "H"], env=env,

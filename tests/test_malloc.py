@@ -62,5 +62,5 @@ def test_training_steps_reuse_freed_blocks_instead_of_faulting_them_in(where):
     # glibc's defaults map the step's large blocks afresh and trim them back every step (about
     # 30 000 faults a step here); kept, only the first step's heap growth faults. Forked from
     # a thread, the child kept that thread's own arena, which the thresholds alone left
-    # faulting (455 k against 56 k from the main thread, session 10).
+    # faulting (455 k against 56 k from the main thread).
     assert on * 3 < off, (on, off)

@@ -32,9 +32,9 @@ def graph():
 
 def until(check, *args, tries: int = 6):
     """Run the tool until ``check(result)`` holds: on a loaded machine a fresh participant may
-    answer before discovery completes, and a user would simply run it again. (Session 7: in a
-    full CI run the listener's image reader stayed undiscovered through 3 tries while its node
-    was already listed; endpoint discovery lags participant discovery under load.)"""
+    answer before discovery completes, and a user would simply run it again. (In a full CI
+    run the listener's image reader stayed undiscovered through 3 tries while its node was
+    already listed; endpoint discovery lags participant discovery under load.)"""
     for _ in range(tries):
         r = topic_tool(*args)
         if check(r):

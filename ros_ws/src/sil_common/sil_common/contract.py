@@ -4,7 +4,7 @@ Everything that two parts of the system must agree on lives here and nowhere els
 (as lerobot keeps its ``constants.py``). It is plain Python: no rclpy import, so cores and
 their tests can use it; ``sil_common.ros_qos`` turns the QoS descriptions into rclpy profiles.
 
-Symbol tables follow the paper's Table 4 (DESIGN.md section 2). The blocks table in the paper
+Symbol tables follow the paper's Table 4 (docs/design.md). The blocks table in the paper
 numbers its symbols 0,1,3,3,4,5, a typo: we use 0..5.
 """
 from __future__ import annotations

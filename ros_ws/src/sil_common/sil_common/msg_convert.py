@@ -3,7 +3,7 @@
 Node shells call these on every received message; a malformed message raises ``MessageError``
 (a ValueError) with a message that names the field and the bad value, so the node can log it and
 drop the message instead of dying. ``Image.data`` is filled from ``ndarray.tobytes()``: assigning
-an ndarray directly costs ~100 ms per frame (DESIGN.md section 4).
+an ndarray directly costs ~100 ms per frame (docs/design.md, "Environment facts").
 """
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
 """Symbolic task model and planner: which action orders are valid for a task and a scene.
 
-Manipulation (DESIGN.md section 2). The state is the door (open|closed), the cup
+Manipulation (docs/design.md, "Tasks and symbols"). The state is the door (open|closed), the cup
 (inside|outside the cabinet) and the ball (inside|outside|in_cup). Actions:
 
 ====  ==================  =================================================  ====================

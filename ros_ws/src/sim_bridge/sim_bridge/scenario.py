@@ -31,7 +31,7 @@ from . import assets
 
 MANIP_PLACEABLE = ("cup", "ball")
 DOOR_STATES = ("open", "closed")
-#: Which regions each task's objects may start in (DESIGN.md section 2).
+#: Which regions each task's objects may start in (docs/design.md, "Tasks and symbols").
 TASK_REGIONS = MappingProxyType({
     "C": ("front",), "ABC": ("inside",), "ABCD": ("inside",), "ABCDEF": ("front", "inside"),
     "BLOCKS": ("table",),
@@ -314,7 +314,7 @@ def sample_placements(names, regions: Mapping[str, str], rng: np.random.Generato
 
 
 def sample_scenario(task: str, rng: np.random.Generator) -> Scenario:
-    """A random valid scenario for ``task`` (DESIGN.md section 2)."""
+    """A random valid scenario for ``task`` (docs/design.md, "Tasks and symbols")."""
     contract.task_spec(task)
     seed = int(rng.integers(0, 2**31 - 1))
     door = "open"

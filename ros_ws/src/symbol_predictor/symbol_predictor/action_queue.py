@@ -49,7 +49,7 @@ first-out).
 are dropped. They were predicted while it ran (the model names the running action, and a
 flicker such as ``H C H C`` pushes it again), and running an action just completed a second
 time is wrong: ``C C`` in 4 of 20 ABC episodes, and in ABCDEF-001 the second C grasped at a
-ball already in the cup, failed, and the episode ended in ``#`` (session-3 Table 2). The
+ball already in the cup, failed, and the episode ended in ``#``. The
 predictor's ``mask_completed`` keeps it from being predicted again until another action starts;
 a person undoing it later (ball knocked out) gets it predicted, and queued, afresh.
 
@@ -58,7 +58,7 @@ to change. When the same symbol has been predicted this many times in a row (at 
 the controller was idle and nothing was pending, and it is the symbol pushed last, it is queued
 again: the scene still asks for it and nothing runs. After a forced wrong ``J`` had run, the
 model kept predicting ``H``, pushed (and run) before ``J``, and the robot idled for the rest of
-the episode (forced-``J`` suite, session 8: 7 of 20 episodes). ``#`` and ``_`` are not
+the episode (7 of 20 episodes of the forced-``J`` suite). ``#`` and ``_`` are not
 queued again this way (an arm that is home stays there), nor a symbol the queue gave up on
 (``max_retries``). A holding controller (status ``hold`` or ``hold_stale_input``,
 ``BUSY_STATUSES``) is not idle: its primitive resumes when the hold ends, so a copy queued

@@ -55,15 +55,16 @@ class MaskConfig:
     # outside: door-shut scenes 1002, 1003. Masked only once home was reached, a `#` predicted
     # on the way pushed the retry `J` out of the queue, and `#` ran again: scene 1000.)
     # Unmasked, the models read a resting arm beside unfinished work as "done" and the robot
-    # idled for the rest of the episode (both ABCDEF failures of the session-3 Table 2).
+    # idled for the rest of the episode (both ABCDEF failures of a Table 2 run
+    # without this rule).
     no_done_after_recovery: bool = True
     # > 0: once the arm has been at rest (no primitive running) this many sim seconds, `_` (no
     # action) is masked unless every other symbol is, or a `#` that was no recovery has
     # finished the task: a robot at rest with work left does not finish it by doing nothing.
-    # BLOCKS (session 4), whose table has no `#` to say "done": the model predicted `_` for
-    # good after two blocks (scene 1002). The manipulation tasks since session 9: after
+    # BLOCKS, whose table has no `#` to say "done": the model predicted `_` for good after
+    # two blocks (scene 1002). The manipulation tasks too: after
     # `GAHBHCGDD#IE` (D blocked by a shut door, home, door opened) the model said `_` to the
-    # arm resting at the door for the last 250 s (door-shut scene 1002, session 8). 0: off.
+    # arm resting at the door for the last 250 s (door-shut scene 1002). 0: off.
     idle_no_action_s: float = 2.0
 
     def __post_init__(self) -> None:

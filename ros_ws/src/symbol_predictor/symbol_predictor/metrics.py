@@ -1,4 +1,4 @@
-"""Sequence-prediction metrics, defined once (DESIGN.md section 3; docs/metrics.md).
+"""Sequence-prediction metrics, defined once (docs/metrics.md).
 
 Every function takes predicted and true label sequences as strings (one symbol per frame) or as
 lists of such strings (one per test sequence). All results are fractions in [0, 1] (the paper's

@@ -111,7 +111,7 @@ class Demo(NamedTuple):
     meta: dict          # episode, task, scene seed, symbol, phase
 
 
-class _Session:
+class _TeachingState:
     """What the teachers share with the episode loop: the tick count, this episode's rng and
     where the tool is (base frame)."""
 
@@ -124,8 +124,8 @@ class Teacher:
     """A ``controller.Primitive`` that leads the tool along a human-like path to x = 0 and
     records the DS states it is given (one demo per run of a phase)."""
 
-    def __init__(self, name: str, session: _Session, dt: float):
-        self.name, self.s, self.dt = name, session, dt
+    def __init__(self, name: str, state: _TeachingState, dt: float):
+        self.name, self.s, self.dt = name, state, dt
         self.demos: list[list] = []        # per demo: [(tick, x), ...]
         self._last_tick, self._last_x, self._path, self._k = -2, None, None, 0
 
@@ -327,9 +327,9 @@ def record_demos(config: TeachConfig | None = None, progress: bool = True,
     # The teacher leads each phase all the way to its attractor: with the controller's hybrid
     # switch (final_radius) the last 15 cm would go to the linear DS and no run would reach x = 0.
     cfg = ControllerConfig(home_q=assets.HOME_Q, cabinet_front_x=assets.CAB_FRONT, final_radius=0.0)
-    session = _Session(assets.CAB_FRONT)
+    shared = _TeachingState(assets.CAB_FRONT)
     names = all_ds_names()
-    teachers = {n: Teacher(n, session, cfg.dt) for n in names}
+    teachers = {n: Teacher(n, shared, cfg.dt) for n in names}
     ctrls = {t.name: Controller(teachers, places_from_layout(), cfg, table=t.name)
              for t in (contract.MANIP_TABLE, contract.BLOCK_TABLE)}
     found = {n: [] for n in config.names}
@@ -345,7 +345,7 @@ def record_demos(config: TeachConfig | None = None, progress: bool = True,
             e = teaching_episode(config, ep, *choice)
             task = e.task
             run.append({"task": task, "door": e.scenario.door, "plan": "".join(e.plan)})
-            session.rng = e.rng
+            shared.rng = e.rng
             world.reset(e.scenario)
             _start_posture(world, e.start_q)
             table = contract.symbol_table_for(task).name
@@ -362,9 +362,9 @@ def record_demos(config: TeachConfig | None = None, progress: bool = True,
                     R_f = (spec.frame_rotation(w.object_pose(spec.target)[1])
                            if spec.target in w.object_names() else np.eye(3))
                     tool_pos, tool_R = ctrl.kin.fk(q)
-                    ticks[session.tick] = (out.symbol, out.phase, R_f.T @ tool_R)
-                    session.tool_pos = tool_pos
-                session.tick += 1
+                    ticks[shared.tick] = (out.symbol, out.phase, R_f.T @ tool_R)
+                    shared.tool_pos = tool_pos
+                shared.tick += 1
 
             for sym in symbols_for(task, e.plan):
                 out, _ = run_symbol(world, ctrl, sym, on_tick=on_tick)

@@ -30,7 +30,7 @@ DT = 0.05   # the demos' sample period: one control tick
 # CLFDSConfig defaults moved on with the LASA tuning (kernel residual, margin 0.35, v_floor 0.5),
 # which the robot primitives have not been re-benchmarked with yet.
 PRIMITIVE_CONFIG = dsmod.CLFDSConfig(margin=0.2, v_floor=1.0, kernel_width=0.0)
-# `--learner`: the shipped CLF-DS, or the Tube-DS (the LASA headline since session 6), which the
+# `--learner`: the shipped CLF-DS, or the Tube-DS (the LASA headline), which the
 # closed-loop evaluation has not run with: fitted into another folder for bench_controller.
 PRIMITIVE_LEARNERS = {"clf": PRIMITIVE_CONFIG, "tube": dsmod.TubeDSConfig()}
 _LEARNER_NAMES = {"clf": "CLF-DS", "tube": "Tube-DS"}
@@ -129,17 +129,14 @@ the rollout's distance to the target after 6 demo durations (mm).
 {rows}
 
 Closed loop (`make bench-primitives`: the controller core runs these models in the world from
-random scenes, results/primitives/bench_controller.json): see the last run's JSON. The
-controller runs each phase's last 15 cm with a linear DS (a latched hybrid switch,
-docs/controller.md); it was added while the CLF-DS tails were slow (centimetres out after 6 demo
-durations), before `v_cond_weight` (docs/ds.md) brought `end` above under 1 cm. Measured
-2026-12-14 on these models, `--episodes 10 --seed 0` (40 episodes, tasks C, ABC, ABCDEF,
-BLOCKS): symbol success 95.0 % (target 98 %; linear stand-in 96.1 %; 73 % over 20 episodes
-before the switch); `--episodes 5 --seed 1`: 96.4 %; control step p99 2.5 ms wall / 2.5 ms
-thread CPU on an otherwise idle machine (6.9 ms wall on 2 shared cores). Remaining failures are
-no-progress stalls 1-3 cm short in grasp / lower / slide, the pink block's reach (the stand-in
-fails there too) and J after D in ABCDEF; which 5 demos are drawn moves the per-symbol rates a
-lot.
+random scenes, results/primitives/bench_controller.json): see the last run's JSON. The controller
+runs each phase's last 15 cm with a linear DS (a latched hybrid switch, docs/controller.md says
+why). Measured on these models, `--episodes 10 --seed 0` (40 episodes, tasks C, ABC, ABCDEF,
+BLOCKS): symbol success 95.0 % (target 98 %; linear stand-in 96.1 %; 73 % over 20 episodes without
+the switch); `--episodes 5 --seed 1`: 96.4 %; control step p99 2.5 ms wall / 2.5 ms thread CPU on
+an otherwise idle machine (6.9 ms wall on 2 shared cores). Remaining failures are no-progress
+stalls 1-3 cm short in grasp / lower / slide, the pink block's reach (the stand-in fails there too)
+and J after D in ABCDEF; which 5 demos are drawn moves the per-symbol rates a lot.
 
 Known limits: 5 demos cover a few start regions; far from them the DS is still stable (it
 converges from anywhere) but its path is the Lyapunov correction's, not a demonstrated one.

@@ -28,7 +28,7 @@ from ..ds import LEARNERS, StableDS, fit_ds
 SINGLE_PATTERN = ("Angle", "CShape", "DoubleBendedLine", "GShape", "Khamesh", "LShape", "NShape",
                   "PShape", "Sine", "Snake", "Spoon", "Sshape", "Worm", "heee")
 TRAIN, TEST = (0, 1, 2, 3, 4), (5, 6)
-# the best learner here (docs/ds.md, session 6: chosen by training-demo CV); "clf" was it before,
+# the best learner here (docs/ds.md: chosen by training-demo CV); "clf" was it before,
 # "lpv" is the quadratic-Lyapunov LPV-DS
 MAIN = "tube"
 

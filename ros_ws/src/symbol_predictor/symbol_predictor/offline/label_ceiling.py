@@ -1,5 +1,5 @@
-"""How well can ANY per-frame classifier do on these labels? An upper-bound probe for issue 3's
-embedding target, not a model of the product.
+"""How well can ANY per-frame classifier do on these labels? An upper-bound probe for the embedding
+CNN's per-frame accuracy, not a model of the product.
 
 The embedding CNN classifies one camera frame. Its errors could be the CNN's fault (too little
 capacity or resolution) or the labels' (two frames that look the same carry different symbols,

@@ -4,7 +4,7 @@ Why: every training step allocates and frees the same large tensors (activations
 batches). glibc serves blocks above its mmap threshold with a fresh ``mmap`` and trims the heap
 top back to the OS on free, so the next step faults every page in again, zero-filled by the
 kernel. A whole `make train` took 434 million minor page faults and 1030 s of system time
-(17 of its 124 CPU-minutes, session 9). With large mmap and trim thresholds the blocks stay in
+(17 of its 124 CPU-minutes). With large mmap and trim thresholds the blocks stay in
 the heap and are reused: a seq2seq SL20 micro-benchmark went from 1.6 M to 0.12 M faults and
 26 % less CPU (docs/models.md, "A whole `make train`, measured"). Numerics are untouched (same
 losses, same weights); the price is that memory freed after the peak is not returned until the
@@ -35,7 +35,7 @@ def keep_freed_memory() -> bool:
     # child forked from that thread keeps it: multiprocessing.Pool forks its replacement workers
     # (maxtasksperchild) from its worker-handler thread. Such arenas grow in 64 MB heaps that are
     # unmapped whole once empty, whatever the trim threshold, so those workers faulted every
-    # step in again (session 10: 3.1 M faults per CPU-minute, as with glibc's defaults).
+    # step in again (3.1 M faults per CPU-minute, as with glibc's defaults).
     # The training and scoring loops allocate from one thread (1 torch thread), so one arena
     # costs no lock contention that matters.
     # mallopt returns 1 on success; a value glibc refuses leaves its default in place.
