@@ -81,7 +81,8 @@ def symbols_for(task: str, plan) -> list[str]:
     return [s for a in plan for s in (contract.APPROACH_OF[a], a)] + [contract.TERMINAL]
 
 
-def main(argv=None) -> dict:
+def parse(argv):
+    """The command line, checked: (arguments, task list)."""
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--episodes", type=int, default=4, help="scenes per task")
     ap.add_argument("--tasks", default="C,ABC,ABCDEF,BLOCKS")
@@ -97,7 +98,11 @@ def main(argv=None) -> dict:
             raise SystemExit(f"--tasks: {t!r} is not a task ({', '.join(contract.ALL_TASKS)})")
     if args.episodes < 1:
         raise SystemExit(f"--episodes must be >= 1, got {args.episodes}")
+    return args, tasks
 
+
+def main(argv=None) -> dict:
+    args, tasks = parse(argv)
     from tqdm import tqdm
     from sil_common import task_model
     from sim_bridge import assets, goals
