@@ -53,7 +53,7 @@ run: setup
 
 data: setup
 	$(PY) -m sim_bridge.offline.datagen --scale $(SCALE) --seed $(SEED) --out $(DATA) --jobs $(JOBS)
-	nice -n 10 $(PY) -m dsp_primitives.offline.demos --out $(DEMOS) --seed $(SEED)
+	nice -n 10 $(PY) -m sim_bridge.offline.teach --out $(DEMOS) --seed $(SEED)
 
 bench-data: setup
 	$(PY) -m sim_bridge.offline.bench_data --seed $(SEED)
@@ -62,7 +62,7 @@ bench-perception: setup
 	$(PY) -m perception.offline.bench_perception --seed $(SEED)
 
 bench-primitives: setup
-	nice -n 10 $(PY) -m dsp_primitives.offline.bench_controller --seed $(SEED)
+	nice -n 10 $(PY) -m sim_bridge.offline.bench_controller --seed $(SEED)
 
 bench-lasa: setup
 	nice -n 10 $(PY) -m dsp_primitives.offline.lasa_bench --seed $(SEED)

@@ -4,10 +4,10 @@ truth here (the perception stand-in for this test); the controller's grasp state
 from the finger joints."""
 import pytest
 
-from dsp_primitives.offline.bench_controller import run_symbol
 from dsp_primitives.controller import Controller, LinearDS, Status
 from dsp_primitives.library import all_ds_names, places_from_layout
 from sim_bridge import assets, goals
+from sim_bridge.offline.bench_controller import run_symbol
 from sim_bridge.scenario import Placement, Scenario
 from sim_bridge.world import World
 

@@ -24,8 +24,8 @@ def make_data_commands(seed: int, data: Path) -> list[str]:
     out = subprocess.run(["make", "-n", "data", "SCALE=tiny", f"SEED={seed}", f"DATA={data}"],
                          cwd=ROOT, capture_output=True, text=True, check=True).stdout
     cmds = [ln.strip() for ln in out.splitlines()
-            if re.search(r" -m \S*\.(datagen|demos) ", ln)]
-    assert len(cmds) == 2 and "datagen" in cmds[0] and "demos" in cmds[1], out
+            if re.search(r" -m \S*\.(datagen|teach) ", ln)]
+    assert len(cmds) == 2 and "datagen" in cmds[0] and ".teach " in cmds[1], out
     return cmds
 
 

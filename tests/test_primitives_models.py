@@ -6,10 +6,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dsp_primitives.offline.demos import (Demo, TeachConfig, load_demos, record_demos,
-                                          save_demos, select_diverse)
+from dsp_primitives.offline.demos import Demo, load_demos, save_demos, select_diverse
 from dsp_primitives.offline.fit_primitives import complete_demo
 from dsp_primitives.library import all_ds_names, load_primitives
+from sim_bridge.offline.teach import TeachConfig, record_demos
 
 MODELS = Path(__file__).resolve().parents[1] / "models" / "primitives"
 

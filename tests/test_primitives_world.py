@@ -2,10 +2,10 @@
 (the linear stand-in's version of this is tests/test_controller_world.py)."""
 from pathlib import Path
 
-from dsp_primitives.offline.bench_controller import run_symbol
 from dsp_primitives.controller import Controller, ControllerConfig, Status
 from dsp_primitives.library import load_primitives, places_from_layout
 from sim_bridge import assets
+from sim_bridge.offline.bench_controller import run_symbol
 from sim_bridge.scenario import Placement, Scenario
 from sim_bridge.world import World
 

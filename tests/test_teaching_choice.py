@@ -1,5 +1,5 @@
 """Which teaching episodes `make data` records for the motion primitives
-(dsp_primitives.offline.demos): the task / door choice covers every DS for any seed,
+(sim_bridge.offline.teach): the task / door choice covers every DS for any seed,
 deterministically; no physics here."""
 from collections import Counter
 
@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from sil_common import task_model
-from dsp_primitives.offline import demos as D
 from dsp_primitives.library import all_ds_names
+from sim_bridge.offline import teach as D
 
 CFG = D.TeachConfig()
 DOOR_DS = ("approach_handle", "slide")

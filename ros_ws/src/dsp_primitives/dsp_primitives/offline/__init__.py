@@ -1,2 +1,3 @@
-"""Offline tools: primitive demonstrations, fitting, the controller benchmark in the world and the
-LASA benchmark. Run by hand or through make, never in the graph."""
+"""Offline tools: the primitive demonstrations' files, fitting and the LASA benchmark. Run by
+hand or through make, never in the graph; those that need the simulated world (recording the
+demonstrations, the controller benchmark) are in ``sim_bridge.offline``."""

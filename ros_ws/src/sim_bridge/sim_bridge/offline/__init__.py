@@ -1,2 +1,3 @@
-"""Offline tools: demonstration data generation, the demonstrator benchmark and the data-set
-statistics. Run by hand or through make, never in the graph."""
+"""Offline tools that drive the simulated world: demonstration data generation, the
+demonstrator benchmark, the data-set statistics, the teaching of motion-primitive
+demonstrations and the controller benchmark. Run by hand or through make, never in the graph."""

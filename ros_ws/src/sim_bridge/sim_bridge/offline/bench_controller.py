@@ -1,12 +1,12 @@
 """Benchmark of the 20 Hz controller core in the PyBullet world (no ROS).
 
 Random scenes per task; the task planner's action order (each manipulation action preceded by
-its approach symbol, as the demonstrations are labelled), then ``#``; every symbol run by ``Controller`` until it ends. Reports per-symbol success
-and final error, the task goal rate, and the compute time of one control step (p50/p99; target
-p99 <= 5 ms). Object poses are the world's ground truth here: the benchmark measures the
+its approach symbol, as the demonstrations are labelled), then ``#``; every symbol run by
+``Controller`` until it ends. Reports per-symbol success and final error, the task goal rate,
+and the compute time of one control step (p50/p99; target p99 <= 5 ms). Object poses are the world's ground truth here: the benchmark measures the
 controller and its primitives, not perception.
 
-    python -m dsp_primitives.offline.bench_controller [--episodes 4] [--tasks C,ABC,ABCDEF,BLOCKS]
+    python -m sim_bridge.offline.bench_controller [--episodes 4] [--tasks C,ABC,ABCDEF,BLOCKS]
         [--models models/primitives | --baseline linear] [--out results/primitives]
 
 It runs the learned primitives in ``--models`` (missing or corrupt files are an error naming the
@@ -23,10 +23,9 @@ from pathlib import Path
 
 import numpy as np
 
+from dsp_primitives.controller import Controller, ControllerConfig, LinearDS, ObjectObs, Status
+from dsp_primitives.library import all_ds_names, load_primitives, places_from_layout, primitive_spec
 from sil_common import contract
-
-from ..controller import Controller, ControllerConfig, LinearDS, ObjectObs, Status
-from ..library import all_ds_names, load_primitives, places_from_layout, primitive_spec
 
 
 def run_symbol(world, ctrl: Controller, symbol: str, max_s: float = 30.0,
