@@ -132,7 +132,7 @@ def build_rows(cfg: EvalConfig, suites, models: Path, scenarios: Path,
         # the seq2seq that also reads /joint_states (shipped for ABCDEF; the other tasks' rows
         # are skipped for lack of the file unless `make train` was told to train it)
         "seq2seq_joints_sl20": {"predictor": "seq2seq_joints_sl20"},
-        "with_flicker_filter": {"args": ("-p", f"symbol_predictor.flicker_min_len:="
+        "with_flicker_filter": {"args": ("-p", f"symbol_predictor.flicker.min_len:="
                                                f"{cfg.flicker_min_len}")},
         "with_debounce_queue": {"args": ("--arg", "queue_rule:=debounce", "--arg",
                                          f"queue_min_repeats:={cfg.debounce_repeats}")},
@@ -140,26 +140,27 @@ def build_rows(cfg: EvalConfig, suites, models: Path, scenarios: Path,
         "no_retry_failed": {"args": ("-p", "action_queue.retry_failed:=false")},
         "no_recover_home": {"args": ("-p", "action_queue.recover_home:=false")},
         "no_one_slot_queue": {"args": ("-p", "action_queue.max_length:=16")},
-        "no_mask_completed": {"args": ("-p", "symbol_predictor.mask_completed:=false")},
-        "no_mask_through_approach": {"args": ("-p",
-                                              "symbol_predictor.mask_through_approach:=false")},
-        "no_approach_grammar": {"args": ("-p", "symbol_predictor.approach_grammar:=false")},
-        "no_approach_first": {"args": ("-p", "symbol_predictor.approach_first:=false")},
-        "no_mask_dead_approach": {"args": ("-p", "symbol_predictor.mask_dead_approach:=false")},
-        "no_home_mask_after_recovery": {"args": ("-p",
-                                                 "symbol_predictor.no_done_after_recovery:=false")},
+        "no_mask_completed": {"args": ("-p", "symbol_predictor.mask.mask_completed:=false")},
+        "no_mask_through_approach": {
+            "args": ("-p", "symbol_predictor.mask.mask_through_approach:=false")},
+        "no_approach_grammar": {"args": ("-p", "symbol_predictor.mask.approach_grammar:=false")},
+        "no_approach_first": {"args": ("-p", "symbol_predictor.mask.approach_first:=false")},
+        "no_mask_dead_approach": {
+            "args": ("-p", "symbol_predictor.mask.mask_dead_approach:=false")},
+        "no_home_mask_after_recovery": {
+            "args": ("-p", "symbol_predictor.mask.no_done_after_recovery:=false")},
         "no_drop_done_pending": {"args": ("-p", "action_queue.drop_done_pending:=false")},
         "no_home_after_failures": {"args": ("-p", "action_queue.home_after_failures:=0")},
-        "no_idle_no_action_mask": {"args": ("-p", "symbol_predictor.idle_no_action_s:=0.0")},
+        "no_idle_no_action_mask": {"args": ("-p", "symbol_predictor.mask.idle_no_action_s:=0.0")},
         "no_requeue_standing": {"args": ("-p", "action_queue.requeue_standing:=0")},
         # ... and the approach grammar, recovery and idle rules off together: masking the
         # completed action and retrying from home are all that is left
         "no_grammar_recovery_idle_rules": {"args": (
-            "-p", "symbol_predictor.approach_grammar:=false",
-            "-p", "symbol_predictor.approach_first:=false",
-            "-p", "symbol_predictor.mask_dead_approach:=false",
-            "-p", "symbol_predictor.no_done_after_recovery:=false",
-            "-p", "symbol_predictor.idle_no_action_s:=0.0",
+            "-p", "symbol_predictor.mask.approach_grammar:=false",
+            "-p", "symbol_predictor.mask.approach_first:=false",
+            "-p", "symbol_predictor.mask.mask_dead_approach:=false",
+            "-p", "symbol_predictor.mask.no_done_after_recovery:=false",
+            "-p", "symbol_predictor.mask.idle_no_action_s:=0.0",
             "-p", "action_queue.drop_done_pending:=false",
             "-p", "action_queue.home_after_failures:=0",
             "-p", "action_queue.requeue_standing:=0")},
@@ -179,7 +180,8 @@ def build_rows(cfg: EvalConfig, suites, models: Path, scenarios: Path,
             # BLOCKS with only the last completed block masked (run_episode masks every one)
             # ... and with `_` allowed at rest (masked after 2 s by default)
             rows += [row("ablation", name, "BLOCKS", models / "BLOCKS" / f"{cfg.blocks_model}.pt",
-                         args=("-p", f"perception.objects:={blocks}", "-p", f"symbol_predictor.{p}"))
+                         args=("-p", f"perception.objects:={blocks}",
+                               "-p", f"symbol_predictor.mask.{p}"))
                      for name, p in (("blocks_no_mask_all_done", "mask_all_done:=false"),
                                      ("blocks_no_idle_no_action_mask", "idle_no_action_s:=0.0"))]
         elif suite == "multi":

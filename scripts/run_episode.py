@@ -49,7 +49,7 @@ def parse(argv=None):
                     help="extra launch argument, e.g. queue_rule:=debounce (repeatable)")
     ap.add_argument("-p", "--param", action="append", default=[], metavar="NODE.PARAM:=VALUE",
                     help="node parameter override for the launcher, e.g. "
-                    "symbol_predictor.flicker_min_len:=3 (repeatable)")
+                    "symbol_predictor.flicker.min_len:=3 (repeatable)")
     ap.add_argument("--no-video", action="store_true", help="skip camera.mp4 (saves CPU)")
     ap.add_argument("--run-dir", default="", help="default: runs/<UTC time>-<task>-s<seed>; "
                     "refused when it already holds a run, unless --overwrite")
@@ -88,9 +88,9 @@ def parse(argv=None):
         a.param.append(f"perception.objects:=[{blocks}]")
     # Each block is placed once: the predictor masks every block already done (not only the
     # last), which stopped it re-placing finished blocks (docs/evaluation.md).
-    if a.task == "BLOCKS" and not any(x.startswith("symbol_predictor.mask_all_done:=")
+    if a.task == "BLOCKS" and not any(x.startswith("symbol_predictor.mask.mask_all_done:=")
                                       for x in a.param):
-        a.param.append("symbol_predictor.mask_all_done:=true")
+        a.param.append("symbol_predictor.mask.mask_all_done:=true")
     need = [a.embedding, a.predictor] + ([f"{a.models}/primitives"] if a.primitives == "learned"
                                          else [])
     missing = [p for p in need if not Path(p).exists()]

@@ -17,6 +17,22 @@ _spec.loader.exec_module(E)
 SCEN = REPO / "scenarios"
 
 
+def test_predictor_parameters_the_rows_set_exist():
+    # A misspelt or renamed name would only fail inside an episode, as a launcher error.
+    from dataclasses import fields
+
+    from symbol_predictor.masking import MaskConfig
+    from symbol_predictor.postprocess import FlickerConfig
+    known = {f"{prefix}.{f.name}" for prefix, cls in (("mask", MaskConfig),
+                                                      ("flicker", FlickerConfig))
+             for f in fields(cls)}
+    rows = E.build_rows(E.EvalConfig(tasks=("C",)), E.SUITES, Path("m"), SCEN)
+    given = {a.split(".", 1)[1].split(":=")[0] for r in rows for a in r.args
+             if a.startswith("symbol_predictor.")}
+    assert "mask.mask_all_done" in given and "flicker.min_len" in given
+    assert given <= known, given - known
+
+
 @pytest.mark.parametrize("kw, field", [({"runs": 0}, "runs"), ({"jobs": 9}, "jobs"),
                                        ({"tasks": ("BLOCKS",)}, "tasks"), ({"rtf": 0.0}, "rtf"),
                                        ({"domain_base": 240}, "domain_base")])
@@ -39,21 +55,21 @@ def test_rows_of_each_suite(tmp_path):
     strict = next(r for r in by["ablation"] if r.name == "no_retry_failed")
     assert strict.args == ("-p", "action_queue.retry_failed:=false")
     unmasked = next(r for r in by["ablation"] if r.name == "no_mask_completed")
-    assert unmasked.args == ("-p", "symbol_predictor.mask_completed:=false")
+    assert unmasked.args == ("-p", "symbol_predictor.mask.mask_completed:=false")
     old = next(r for r in by["ablation"] if r.name == "no_grammar_recovery_idle_rules")
-    assert old.args == ("-p", "symbol_predictor.approach_grammar:=false",
-                        "-p", "symbol_predictor.approach_first:=false",
-                        "-p", "symbol_predictor.mask_dead_approach:=false",
-                        "-p", "symbol_predictor.no_done_after_recovery:=false",
-                        "-p", "symbol_predictor.idle_no_action_s:=0.0",
+    assert old.args == ("-p", "symbol_predictor.mask.approach_grammar:=false",
+                        "-p", "symbol_predictor.mask.approach_first:=false",
+                        "-p", "symbol_predictor.mask.mask_dead_approach:=false",
+                        "-p", "symbol_predictor.mask.no_done_after_recovery:=false",
+                        "-p", "symbol_predictor.mask.idle_no_action_s:=0.0",
                         "-p", "action_queue.drop_done_pending:=false",
                         "-p", "action_queue.home_after_failures:=0",
                         "-p", "action_queue.requeue_standing:=0")
-    for name, arg in (("no_idle_no_action_mask", "symbol_predictor.idle_no_action_s:=0.0"),
+    for name, arg in (("no_idle_no_action_mask", "symbol_predictor.mask.idle_no_action_s:=0.0"),
                       ("no_requeue_standing", "action_queue.requeue_standing:=0")):
         assert next(r for r in by["ablation"] if r.name == name).args == ("-p", arg)
     idle = next(r for r in by["ablation"] if r.name == "blocks_no_idle_no_action_mask")
-    assert idle.task == "BLOCKS" and "symbol_predictor.idle_no_action_s:=0.0" in idle.args
+    assert idle.task == "BLOCKS" and "symbol_predictor.mask.idle_no_action_s:=0.0" in idle.args
     assert {r.name for r in by["perturb"]} == {p.stem for p in SCEN.glob("*.yaml")}
     assert by["blocks"][0].embedding.endswith("embedding_blocks.pt")
     tcn = next(r for r in by["ablation"] if r.name == "tcn_sl20" and r.task == "ABC")
@@ -61,7 +77,7 @@ def test_rows_of_each_suite(tmp_path):
     joints = next(r for r in by["ablation"] if r.name == "seq2seq_joints_sl20" and r.task == "C")
     assert joints.predictor == str(tmp_path / "m" / "C" / "seq2seq_joints_sl20.pt")
     flick = next(r for r in by["ablation"] if r.name == "with_flicker_filter")
-    assert "symbol_predictor.flicker_min_len:=3" in flick.args
+    assert "symbol_predictor.flicker.min_len:=3" in flick.args
     wrong = by["wrong"][0]
     assert wrong.forced == "J" and wrong.args == ("--force", "J")
     c = {"task": "C", "door": "open", "objects": {"cup": {"region": "front"},

@@ -29,17 +29,7 @@ def test_node_configs_validate_with_clear_errors():
     with pytest.raises(ValueError, match="publish_hz"):
         PredictorNodeConfig(publish_hz=50.0)
     assert PredictorNodeConfig(task="ABC").model_path == "models/ABC/seq2seq_sl20.pt"
-    from symbol_predictor.postprocess import FlickerConfig
-    assert PredictorNodeConfig().flicker() is None
-    assert PredictorNodeConfig(flicker_min_len=1, flicker_feed_decoder=True,
-                               flicker_start_threshold=0.98).flicker() == \
-        FlickerConfig(0.5, 1, True, start_threshold=0.98)
-    assert PredictorNodeConfig(flicker_min_len=1, flicker_return_window=30).flicker() == \
-        FlickerConfig(0.5, 1, return_window=30)
-    with pytest.raises(ValueError, match="FlickerConfig.return_window"):
-        PredictorNodeConfig(flicker_min_len=1, flicker_return_window=-2)
-    with pytest.raises(ValueError, match="FlickerConfig.threshold"):
-        PredictorNodeConfig(flicker_min_len=1, flicker_threshold=1.5)
+    assert not PredictorNodeConfig().flicker.enabled     # the graph runs unfiltered
 
 
 def test_perception_extrinsics_default_is_the_simulated_camera():

@@ -198,8 +198,12 @@ def test_flicker_filter_suppresses_short_runs_causally():
     unsure[0] = [0.9, 0.05, 0.05]
     unsure[1:, 1] += 0.01
     assert FlickerFilter(FlickerConfig(0.5, 1)).apply(unsure).tolist() == [0] * 5
+    # min_len 0 is no filter: every arg-max goes out as it comes, whatever the other fields say.
+    off = FlickerConfig(0.99, 0, True, start_threshold=0.99, return_window=5)
+    assert not off.enabled and FlickerConfig(min_len=1).enabled
+    assert FlickerFilter(off).apply(probs).tolist() == seq
     with pytest.raises(ValueError, match="min_len"):
-        FlickerConfig(min_len=0)
+        FlickerConfig(min_len=-1)
     with pytest.raises(ValueError, match="threshold"):
         FlickerConfig(threshold=2.0)
 
@@ -267,6 +271,9 @@ def test_batched_streaming_of_unequal_episodes_equals_one_at_a_time(kind):
     lengths, tasks = [9, 31, 2, 17, 31, 5], [0, 2, 1, 1, 0, 2]
     embs = [rng.normal(size=(n, 16)).astype(np.float32) for n in lengths]
     fed = FlickerConfig(0.3, 2, feed_decoder=True)
+    raw = predict_episodes(m, embs, tasks, None, batch=4)
+    off = predict_episodes(m, embs, tasks, FlickerConfig(0.3, 0, feed_decoder=True), batch=4)
+    assert all(a.tolist() == b.tolist() for a, b in zip(raw, off))     # min_len 0: no filter
     for flicker in (None, fed):
         batched = predict_episodes(m, embs, tasks, flicker, batch=4)
         for e, t, got in zip(embs, tasks, batched):

@@ -69,6 +69,35 @@ def test_defaults_overrides_arrays_and_nested(make_node):
     assert node.get_parameter("inner.gain").value == 0.25
 
 
+def test_a_nested_default_instance_gives_its_own_defaults(make_node):
+    @dataclass(frozen=True)
+    class Outer:
+        quiet: Inner = Inner(0.0)      # not the class's 1.5
+    node = make_node()
+    assert declare_params_from_dataclass(node, Outer) == Outer(Inner(0.0))
+    assert node.get_parameter("quiet.gain").value == 0.0
+    assert declare_params_from_dataclass(make_node("quiet.gain:=2.5"), Outer) == Outer(Inner(2.5))
+
+
+def test_predictor_parameters_nest_the_flicker_and_mask_configs(make_node):
+    from symbol_predictor.masking import MaskConfig
+    from symbol_predictor.postprocess import FlickerConfig
+    from symbol_predictor.symbol_predictor_node import PredictorNodeConfig
+    node = make_node()
+    cfg = declare_params_from_dataclass(node, PredictorNodeConfig)
+    assert cfg.flicker == FlickerConfig(min_len=0) and not cfg.flicker.enabled
+    assert cfg.mask == MaskConfig()
+    assert node.get_parameter("flicker.min_len").value == 0
+    assert node.get_parameter("mask.idle_no_action_s").value == MaskConfig().idle_no_action_s
+    cfg = declare_params_from_dataclass(make_node(
+        "flicker.min_len:=1", "flicker.feed_decoder:=true", "flicker.start_threshold:=0.98",
+        "mask.mask_all_done:=true", "mask.idle_no_action_s:=0.0"), PredictorNodeConfig)
+    assert cfg.flicker == FlickerConfig(0.5, 1, True, start_threshold=0.98)
+    assert cfg.mask == MaskConfig(mask_all_done=True, idle_no_action_s=0.0)
+    with pytest.raises(NodeConfigError, match="FlickerConfig.return_window"):
+        declare_params_from_dataclass(make_node("flicker.return_window:=-2"), PredictorNodeConfig)
+
+
 def test_wrong_type_and_invalid_value_raise_config_error(make_node):
     with pytest.raises(NodeConfigError, match=r"parameter 'rate'.*decimal point: 2.0"):
         declare_params_from_dataclass(make_node("rate:=3"), Cfg)

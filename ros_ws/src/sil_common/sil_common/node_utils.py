@@ -112,7 +112,17 @@ def _same_value(a, b) -> bool:
     return a == b                     # NaN is never the same: refused
 
 
-def _declare(node, config_cls, prefix: str, declared: dict):
+def _default(f):
+    if f.default is not dataclasses.MISSING:
+        return f.default
+    if f.default_factory is not dataclasses.MISSING:
+        return f.default_factory()
+    return dataclasses.MISSING
+
+
+def _declare(node, config_cls, prefix: str, declared: dict, base=None):
+    """``base``: an instance whose values are the defaults (a nested field's default may
+    differ from its class's own, e.g. a filter that is off in this node)."""
     if not dataclasses.is_dataclass(config_cls):
         raise TypeError(f"{config_cls!r} is not a dataclass")
     hints = typing.get_type_hints(config_cls)
@@ -121,14 +131,12 @@ def _declare(node, config_cls, prefix: str, declared: dict):
         if not f.init:
             continue
         name, hint = prefix + f.name, hints[f.name]
+        default = getattr(base, f.name) if base is not None else _default(f)
         if dataclasses.is_dataclass(hint):
-            values[f.name] = _declare(node, hint, name + ".", declared)
+            values[f.name] = _declare(node, hint, name + ".", declared,
+                                      None if default is dataclasses.MISSING else default)
             continue
-        if f.default is not dataclasses.MISSING:
-            default = f.default
-        elif f.default_factory is not dataclasses.MISSING:
-            default = f.default_factory()
-        else:
+        if default is dataclasses.MISSING:
             raise TypeError(f"{config_cls.__name__}.{f.name} has no default; every config "
                             f"field needs one to be a ROS parameter")
         # `X | None`: a typed parameter, left unset (None) unless given.

@@ -16,6 +16,8 @@ import numpy as np
 @dataclass(frozen=True)
 class FlickerConfig:
     threshold: float = 0.5
+    # 0: no filter. Every arg-max is then emitted as it comes and the other fields change
+    # nothing (``enabled``), which is how the predictor node runs by default.
     min_len: int = 3
     # The seq2seq decoder reads the emitted (filtered) symbol instead of its raw arg-max
     # (streaming.StreamingPredictor.step). Why: the decoder copies its own history, so a raw first guess
@@ -45,11 +47,16 @@ class FlickerConfig:
         if self.start_threshold is not None and not 0.0 <= self.start_threshold <= 1.0:
             raise ValueError(f"FlickerConfig.start_threshold must be None or in [0, 1], got "
                              f"{self.start_threshold!r}")
-        if not isinstance(self.min_len, int) or self.min_len < 1:
-            raise ValueError(f"FlickerConfig.min_len must be an int >= 1, got {self.min_len!r}")
+        if not isinstance(self.min_len, int) or self.min_len < 0:
+            raise ValueError(f"FlickerConfig.min_len must be an int >= 0 (0: no filter), got "
+                             f"{self.min_len!r}")
         if not isinstance(self.return_window, int) or self.return_window < 0:
             raise ValueError(f"FlickerConfig.return_window must be an int >= 0 (frames), got "
                              f"{self.return_window!r}")
+
+    @property
+    def enabled(self) -> bool:
+        return self.min_len > 0
 
 
 class FlickerFilter:

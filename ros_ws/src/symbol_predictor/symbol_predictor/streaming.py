@@ -37,7 +37,7 @@ class StreamingPredictor:
         self.task = task if self.cfg.n_tasks else None
         # a model may compute its last output alone (AttentionLSTM.forward_last)
         self._last = getattr(model, "forward_last", None) or (lambda *a: model(*a)[:, -1])
-        self.flicker = FlickerFilter(flicker, batch) if flicker else None
+        self.flicker = FlickerFilter(flicker, batch) if flicker and flicker.enabled else None
         self.reset()
 
     def reset(self) -> None:

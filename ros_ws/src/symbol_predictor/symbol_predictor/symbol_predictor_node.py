@@ -44,26 +44,17 @@ class PredictorNodeConfig:
     model_path: str = ""            # empty: models/<task>/seq2seq_sl20.pt
     task: str = "C"
     publish_hz: float = contract.SYMBOL_HZ
-    flicker_min_len: int = 0        # 0: no flicker filter; else FlickerConfig.min_len
-    flicker_threshold: float = 0.5
-    # The decoder reads the emitted symbols, and the first switch's own threshold (< 0: the
-    # same as flicker_threshold); FlickerConfig, eval_offline.TUNED_FILTERS for tuned values.
-    flicker_feed_decoder: bool = False
-    flicker_start_threshold: float = -1.0
-    flicker_return_window: int = 0  # FlickerConfig.return_window (frames; 0: off)
     threads: int = 1
     # Joint-state models only: how far the /joint_states sample paired with a camera frame may
     # lie from the frame's stamp (the sim publishes at 60 Hz: the nearest is <= 8 ms away).
     joint_tolerance_s: float = 0.05
-    # The closed-loop masking rules (masking.MaskConfig: why each one exists).
-    mask_completed: bool = MaskConfig.mask_completed
-    mask_all_done: bool = MaskConfig.mask_all_done
-    mask_through_approach: bool = MaskConfig.mask_through_approach
-    approach_grammar: bool = MaskConfig.approach_grammar
-    approach_first: bool = MaskConfig.approach_first
-    mask_dead_approach: bool = MaskConfig.mask_dead_approach
-    no_done_after_recovery: bool = MaskConfig.no_done_after_recovery
-    idle_no_action_s: float = MaskConfig.idle_no_action_s
+    # Parameters flicker.<field> (postprocess.FlickerConfig). Off by default (min_len 0): the
+    # closed-loop main rows run on the raw predictions; eval_offline.TUNED_FILTERS holds the
+    # settings tuned offline.
+    flicker: FlickerConfig = FlickerConfig(min_len=0)
+    # Parameters mask.<field>: the closed-loop masking rules (masking.MaskConfig: why each one
+    # exists).
+    mask: MaskConfig = MaskConfig()
 
     def __post_init__(self) -> None:
         contract.task_spec(self.task)
@@ -72,25 +63,11 @@ class PredictorNodeConfig:
         if not 0 < self.publish_hz <= contract.CAMERA_HZ:
             raise ValueError(f"PredictorNodeConfig.publish_hz must be in (0, "
                              f"{contract.CAMERA_HZ}], got {self.publish_hz!r}")
-        if self.flicker_min_len < 0:
-            raise ValueError(f"PredictorNodeConfig.flicker_min_len must be >= 0, got "
-                             f"{self.flicker_min_len!r}")
-        self.flicker()          # a bad threshold fails here, naming the FlickerConfig field
         if not 1 <= self.threads <= 64:
             raise ValueError(f"PredictorNodeConfig.threads must be in 1..64, got {self.threads!r}")
         if not 0 < self.joint_tolerance_s <= 1.0:
             raise ValueError(f"PredictorNodeConfig.joint_tolerance_s must be in (0, 1] s, got "
                              f"{self.joint_tolerance_s!r}")
-        self.masks()
-
-    def masks(self) -> MaskConfig:
-        return MaskConfig(**{f: getattr(self, f) for f in MaskConfig.__dataclass_fields__})
-
-    def flicker(self) -> FlickerConfig | None:
-        start = self.flicker_start_threshold if self.flicker_start_threshold >= 0 else None
-        return (FlickerConfig(self.flicker_threshold, self.flicker_min_len,
-                              self.flicker_feed_decoder, start, self.flicker_return_window)
-                if self.flicker_min_len else None)
 
 
 class SymbolPredictorNode(Node):
@@ -107,7 +84,7 @@ class SymbolPredictorNode(Node):
             raise NodeConfigError(msg)
         task = (contract.MANIP_TASKS.index(self.cfg.task) if model.cfg.n_tasks else None)
         try:
-            self.sp = StreamingPredictor(model, 1, task, self.cfg.flicker())
+            self.sp = StreamingPredictor(model, 1, task, self.cfg.flicker)
         except ValueError as e:
             self.get_logger().error(f"model {self.cfg.model_path}: {e}")
             raise NodeConfigError(str(e)) from None
@@ -127,10 +104,11 @@ class SymbolPredictorNode(Node):
         contract_subscription(self, "controller_state", self.on_controller_state)
         if self.joint_buffer is not None:
             contract_subscription(self, "joint_states", self.on_joint_states)
-        self.masker = SymbolMasker(self.cfg.masks(), self.table)
+        self.masker = SymbolMasker(self.cfg.mask, self.table)
         self.stamps, self._last_slot = EpisodeStamps(), None
         self.get_logger().info(f"symbol_predictor: {self.cfg.model_path} (task {self.cfg.task}, "
-                               f"SL {model.cfg.window}, flicker {self.cfg.flicker()})")
+                               f"SL {model.cfg.window}, flicker "
+                               f"{self.cfg.flicker if self.cfg.flicker.enabled else 'off'})")
 
     def on_joint_states(self, msg) -> None:
         try:

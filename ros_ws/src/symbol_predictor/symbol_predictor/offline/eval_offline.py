@@ -247,8 +247,9 @@ TUNED_FILTERS_MULTITASK: Mapping[str, FlickerConfig] = MappingProxyType({
 
 
 def filter_name(f: dict | None) -> str:
-    """asdict(FlickerConfig) -> 'thr 0.9, min 1, feed, start 0.98'; None -> 'raw'."""
-    if f is None:
+    """asdict(FlickerConfig) -> 'thr 0.9, min 1, feed, start 0.98'; None or min_len 0 (no
+    filter) -> 'raw'."""
+    if f is None or not f["min_len"]:
         return "raw"
     return (f"thr {f['threshold']}, min {f['min_len']}" + (", feed" if f["feed_decoder"] else "")
             + (f", start {f['start_threshold']}" if f.get("start_threshold") is not None
