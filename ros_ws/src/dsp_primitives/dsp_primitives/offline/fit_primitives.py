@@ -1,5 +1,6 @@
-"""Learn every motion primitive from its demonstrations (``dsp_primitives.offline.demos``) with
-the main DS learner (CLF-DS, docs/ds.md) and ship the models.
+"""Learn every motion primitive from its demonstrations (recorded by ``sim_bridge.offline.teach``,
+read with ``dsp_primitives.offline.demos``) with the main DS learner (CLF-DS, docs/ds.md) and
+ship the models.
 
     python -m dsp_primitives.offline.fit_primitives --demos data/full-seed0/primitive_demos \
         --out models/primitives [--plots results/primitives]
@@ -111,7 +112,7 @@ def _model_card(records: dict, path: Path) -> None:
 
 One {learner}, docs/ds.md) per DS name of the primitive library
 (`dsp_primitives.library`), in its phase's target frame (attractor at the origin), fitted from
-5 demonstrations recorded in the PyBullet world by `dsp_primitives.offline.demos` (seed {seed}; the
+5 demonstrations recorded in the PyBullet world by `sim_bridge.offline.teach` (seed {seed}; the
 controller with a human-like teacher, the arm really moving, demos expressed with
 `Phase.ds_state`). Globally asymptotically stable by construction; `StableDS.step` makes the
 Lyapunov function decrease every 20 Hz tick, speed capped at 1.5x the fastest demo.
