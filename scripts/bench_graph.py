@@ -343,9 +343,10 @@ def print_report(a, res: dict, speed: dict | None) -> None:
 
 def main(argv=None) -> int:
     a = parse(argv)
-    from sil_tools.launcher import default_domain_id
+    from sil_tools.launcher import default_domain_id, discovery_env
     domain = a.domain_id if a.domain_id is not None else default_domain_id()
-    os.environ.update(ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    # The monitor node in this process joins the graph the way the launched nodes do.
+    os.environ.update(ROS_DOMAIN_ID=str(domain), **discovery_env("LOCALHOST"))
     tmp = Path(tempfile.mkdtemp(prefix="bench_graph_"))
     model_args, model_note = models(tmp)
     print(f"bench-graph: {model_note}; rtf {a.rtf}; {a.load} CPU hogs; domain {domain}")

@@ -611,7 +611,7 @@ def parse(argv=None):
                     help=f"comma-separated, from {', '.join(SUITES)} (or 'all'); the default is "
                     "the issue's whole evaluation: Table 2 and the perturbations")
     ap.add_argument("--rows", default="", help="comma-separated row names to keep (default: "
-                    "every row of the suites), e.g. approach_grammar")
+                    "every row of the suites), e.g. no_approach_grammar")
     ap.add_argument("--runs", type=int, default=20, help="episodes per table cell")
     ap.add_argument("--perturb-runs", type=int, default=EvalConfig.perturb_runs,
                     help="episodes per perturbation scenario (suite perturb)")

@@ -138,13 +138,25 @@ class Monitor:
             Parameter("use_sim_time", Parameter.Type.BOOL, True)])
         self.goal, self.pred, self.queue, self.ctrl = {}, "-", {}, {}
         self.force = contract_publisher(self.node, "queue_force")
-        contract_subscription(self.node, "sim_goal_status",
-                              lambda m: setattr(self, "goal", json.loads(m.data)))
+        contract_subscription(self.node, "sim_goal_status", self._json_into("goal"))
         contract_subscription(self.node, "symbol", lambda m: setattr(self, "pred", m.data))
-        contract_subscription(self.node, "queue_state",
-                              lambda m: setattr(self, "queue", json.loads(m.data)))
-        contract_subscription(self.node, "controller_state",
-                              lambda m: setattr(self, "ctrl", json.loads(m.data)))
+        contract_subscription(self.node, "queue_state", self._json_into("queue"))
+        contract_subscription(self.node, "controller_state", self._json_into("ctrl"))
+
+    def _json_into(self, attr: str):
+        """A callback that keeps the last well-formed JSON object of a topic; a bad message is
+        logged and dropped, so a stray publisher cannot end the run's monitor."""
+        from sil_common.msg_convert import MessageError, decode_json
+
+        def take(msg) -> None:
+            try:
+                value = decode_json(msg.data, attr)
+            except MessageError as e:
+                self.node.get_logger().warning(f"dropped: {e}", throttle_duration_sec=5.0)
+                return
+            if isinstance(value, dict):
+                setattr(self, attr, value)
+        return take
 
     def spin(self, seconds: float) -> None:
         end = time.monotonic() + seconds
