@@ -65,7 +65,8 @@ def tool_until(domain_id, ok, *args, timeout: float = 30.0):
 
 def test_topic_tool_sees_the_graph(graph):
     want = [rf"^{re.escape(t.name)} \[{re.escape(t.type)}\]$" for k, t in contract.TOPICS.items()
-            if k not in ("queue_force",)]       # nobody publishes the force topic
+            if k != "queue_force"                 # nobody publishes the force topic
+            and not k.startswith("teleop_")]      # the recording graph's, not this one's
     missing = lambda out: [w for w in want if not re.search(w, out, re.M)]  # noqa: E731
     listed = tool_until(graph.domain_id, lambda out: not missing(out), "list", "-t")
     assert not missing(listed.stdout), (missing(listed.stdout), listed.stdout)

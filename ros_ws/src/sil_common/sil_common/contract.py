@@ -278,6 +278,12 @@ TOPICS = MappingProxyType({
     "controller_tick": Topic("/dsp_controller/tick", "std_msgs/msg/Header", QOS_RELIABLE,
                              CONTROL_HZ),
     "sim_goal_status": Topic("/sim/goal_status", "std_msgs/msg/String", QOS_LATCHED, 1.0),
+    # Teleoperation (docs/your_robot.md): what an operator's device publishes. The twist is the
+    # tool point's velocity in BASE_FRAME (m/s, rad/s), as SpaceMouse and joystick drivers
+    # publish it; the gripper command is True = close, False = open.
+    "teleop_twist": Topic("/teleop/twist", "geometry_msgs/msg/Twist", QOS_RELIABLE),
+    "teleop_gripper": Topic("/teleop/gripper", "std_msgs/msg/Bool", QOS_RELIABLE),
+    "teleop_state": Topic("/teleop/state", "std_msgs/msg/String", QOS_LATCHED),
 })
 
 #: Limits on the JSON carried by std_msgs/String topics (``controller_state``, ``queue_state``,
