@@ -25,7 +25,7 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 export PYTHONUNBUFFERED := 1
 
 .PHONY: setup test run data train train-primitives eval eval-offline bench bench-data bench-lasa bench-primitives \
-        bench-graph bench-perception eval-closed-loop clean-venv help
+        bench-graph bench-perception eval-closed-loop discovery-server clean-venv help
 
 help:
 	@echo "make run    - set up, then run the main job (learned closed loop, TASK= SEED= RTF= SCENARIO=)"
@@ -107,6 +107,13 @@ eval-closed-loop: setup
 
 # Model quality on the data sets (the closed-loop evaluation joins with its issue).
 eval: eval-offline
+
+# A Fast DDS discovery server for a multi-host graph (docs/launcher.md). The wheel's binary does
+# not find its own libraries, hence the library path. DISCOVERY_ARGS e.g. -i 0 -l 192.168.1.10 -p 11811
+DISCOVERY_ARGS ?= -i 0 -l 127.0.0.1 -p 11811
+discovery-server: setup
+	LD_LIBRARY_PATH=$(VENV)/lib:$(VENV)/lib/python3.11/site-packages/ros_fastrtps.libs$${LD_LIBRARY_PATH:+:$$LD_LIBRARY_PATH} \
+		$(BIN)/fast-discovery-server $(DISCOVERY_ARGS)
 
 clean-venv:
 	rm -rf $(VENV)
