@@ -1,0 +1,1 @@
+"""Teleoperation recordings: reading MCAP files, labelling their frames, making data sets."""
