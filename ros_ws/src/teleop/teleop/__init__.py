@@ -1,0 +1,1 @@
+"""Teleoperation: an operator's tool twist and gripper command drive the arm through IK."""
