@@ -36,6 +36,7 @@ FORMAT_VERSION = 1
 SPLITS = ("train", "val", "test")
 TEMP_PREFIX = ".tmp-"
 _ARRAY_FILES = ("rgb.npz", "depth.npz", "states.npz")
+LABEL_SOURCES = ("demonstrator", "imu", "labels_file")
 
 
 class DatasetError(ValueError):
@@ -79,9 +80,15 @@ class EpisodeRecord:
     imu_labels: str | None = None
     block_t0: float = 0.0
     meta: dict = field(default_factory=dict)
+    #: Where ``labels`` come from when not the demonstrator's: "labels_file" for episodes made
+    #: from recordings (recordings.to_dataset); None = "imu" with imu_labels, else "demonstrator".
+    label_source: str | None = None
 
     def __post_init__(self) -> None:
         spec = contract.task_spec(self.task)
+        if self.label_source not in (None,) + LABEL_SOURCES:
+            raise ValueError(f"EpisodeRecord.label_source: {self.label_source!r} is not one of "
+                             f"{LABEL_SOURCES}")
         if not isinstance(self.labels, str) or not self.labels:
             raise ValueError(f"EpisodeRecord.labels: expected a non-empty str, got {self.labels!r:.60}")
         bad = sorted(set(self.labels) - set(spec.table.symbols))
@@ -369,7 +376,8 @@ class EpisodeRef:
             T_base_camera=s["T_base_camera"],
             depth=self.load_depth() if "depth.npz" in self.info["files"] else None,
             block_states=s["block_states"] or None, imu_hz=s["imu_hz"],
-            imu_labels=self.imu_labels, block_t0=s["block_t0"], meta=self.meta)
+            imu_labels=self.imu_labels, block_t0=s["block_t0"], meta=self.meta,
+            label_source=self.info.get("label_source"))
 
     def verify(self) -> None:
         """Check every array file against the sha256 recorded in episode.json."""
@@ -451,7 +459,8 @@ class Dataset:
             info = {
                 "format": FORMAT_NAME, "version": FORMAT_VERSION, "id": episode_id,
                 "split": split, "task": record.task, "length": record.length,
-                "labels": labels, "label_source": "imu" if record.imu_labels else "demonstrator",
+                "labels": labels, "label_source": record.label_source
+                or ("imu" if record.imu_labels else "demonstrator"),
                 "demo_labels": record.labels, "imu_labels": record.imu_labels,
                 "plan": list(record.plan), "scenario": record.scenario,
                 "image_shape": list(record.rgb.shape[1:]), "has_depth": record.depth is not None,

@@ -235,7 +235,7 @@ def write_figures(ds: Dataset, per_task: int = 2) -> list[Path]:
         path = ds.root / "figures" / f"samples_{task}.png"
         task_figure(refs, path)
         out.append(path)
-        if task == "BLOCKS":
+        if task == "BLOCKS" and refs[0].info.get("blocks"):  # recorded episodes have no IMU
             path = ds.root / "figures" / f"imu_{refs[0].id}.png"
             imu_figure(refs[0], path)
             out.append(path)
