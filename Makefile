@@ -24,7 +24,7 @@ JOBS  ?= 2
 export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 export PYTHONUNBUFFERED := 1
 
-.PHONY: setup test run data train train-primitives eval eval-offline bench bench-data bench-lasa bench-primitives \
+.PHONY: setup test run data dataset train train-primitives eval eval-offline bench bench-data bench-lasa bench-primitives \
         bench-graph bench-perception eval-closed-loop discovery-server clean-venv help
 
 help:
@@ -54,6 +54,13 @@ run: setup
 data: setup
 	$(PY) -m sim_bridge.offline.datagen --scale $(SCALE) --seed $(SEED) --out $(DATA) --jobs $(JOBS)
 	nice -n 10 $(PY) -m sim_bridge.offline.teach --out $(DEMOS) --seed $(SEED)
+
+# Teleoperation recordings (<id>.mcap + <id>.labels.json) -> a data set in the same format
+# (docs/dataset_format.md, "Building a data set from recordings"); reruns skip what is done.
+RECORDINGS ?= recordings
+OUT ?= data/recorded-$(notdir $(abspath $(RECORDINGS)))
+dataset: setup
+	nice -n 10 $(PY) -m recordings.to_dataset $(RECORDINGS) --out $(OUT)
 
 bench-data: setup
 	$(PY) -m sim_bridge.offline.bench_data --seed $(SEED)
