@@ -7,8 +7,9 @@ setup(
     name=PACKAGE,
     version="0.1.0",
     packages=find_packages(exclude=["test"]),
-    # The loopback-only Fast DDS profile the launcher and the topic tool hand to rmw_fastrtps.
-    package_data={PACKAGE: ["fastdds_localhost.xml"]},
+    # The loopback-only Fast DDS profile the launcher and the topic tool hand to rmw_fastrtps,
+    # and the labelling page the label server serves.
+    package_data={PACKAGE: ["fastdds_localhost.xml", "label_page/*"]},
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),
         ("share/" + PACKAGE, ["package.xml"]),
@@ -26,6 +27,7 @@ setup(
             "sil-launch = sil_tools.launcher:main",
             "sil-topic = sil_tools.topic_tool:main",
             "recorder_node = sil_tools.recorder_node:main",
+            "sil-label = sil_tools.label_server:main",
         ],
     },
 )
