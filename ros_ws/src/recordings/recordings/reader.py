@@ -227,10 +227,11 @@ def _check_topics(path: Path, topics: dict, required=REQUIRED_TOPICS) -> None:
 
 
 def _messages(path: Path, reader: SeekingReader, topics) -> Iterator[tuple[str, int, object]]:
-    """(topic, log_time_ns, decoded message) in log-time order."""
+    """(topic, log_time_ns, decoded message) in the order they were written: a clock that went
+    back (a world reset) must show as stamps going back, not be merged by log time."""
     try:
         for _schema, channel, message, decoded in reader.iter_decoded_messages(
-                topics=list(topics), log_time_order=True):
+                topics=list(topics), log_time_order=False):
             yield channel.topic, int(message.log_time), decoded
     except (McapError, EOFError, ValueError, struct.error) as e:
         if isinstance(e, RecordingError):

@@ -44,7 +44,7 @@ def write_recording(path, stamps_ns, rgb, joint_positions, *, depth=None, object
                     joint_stamps_ns=None, depth_stamps_ns=None, K=None,
                     arm_commands=None, gripper_commands=None, twists=None,
                     teleop_gripper=None, skip_topics=(), run_info: dict | None = None,
-                    rgb_encoding: str = "rgb8") -> Path:
+                    rgb_encoding: str = "rgb8", chunk_size: int = 1 << 20) -> Path:
     """Write a recording of T colour frames.
 
     ``joint_positions`` is (N, 9) at ``joint_stamps_ns`` (default: the frame stamps);
@@ -97,7 +97,7 @@ def write_recording(path, stamps_ns, rgb, joint_positions, *, depth=None, object
         events.append((t, R.TOPIC_TELEOP_GRIPPER, {"data": bool(b)}))
     events.sort(key=lambda e: e[0])
     with open(path, "wb") as fh:
-        writer = Writer(fh, compression=CompressionType.ZSTD)
+        writer = Writer(fh, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         schemas = {}
         seq: dict[str, int] = {}
         for t, topic, msg in events:
