@@ -124,7 +124,8 @@ def check_twist(linear, angular, config: TeleopConfig) -> tuple[np.ndarray, np.n
     out = []
     for vec, cap, unit, what in ((v, config.max_linear_speed, "m/s", "linear"),
                                  (w, config.max_angular_speed, "rad/s", "angular")):
-        speed = float(np.linalg.norm(vec))
+        big = float(np.abs(vec).max())      # scaled first: the norm of 1e300s overflows
+        speed = big * float(np.linalg.norm(vec / big)) if big > 0 else 0.0
         if speed > config.refuse_factor * cap:
             return v, w, (f"{what} speed {speed:.4g} {unit} is over {config.refuse_factor:g} x "
                           f"the cap of {cap:g} {unit}"), False
@@ -162,7 +163,6 @@ class Teleop:
         self._q_cmd: np.ndarray | None = None
         self._p_cmd: np.ndarray | None = None
         self._R_cmd: np.ndarray | None = None
-        self._last_now = -math.inf
         self._grip_wanted: float | None = None
         self._grip_sent: float | None = None
 
@@ -200,12 +200,6 @@ class Teleop:
         grip = None
         if self._grip_wanted is not None and self._grip_wanted != self._grip_sent:
             grip = self._grip_sent = self._grip_wanted
-        if now < self._last_now:
-            # The clock went back (a simulator reset): what came before belongs to another
-            # episode; hold until a fresh twist and re-anchor to the arm where it is then.
-            self._twist, self._t_twist = None, -math.inf
-            self._q_cmd = None
-        self._last_now = now
         # A joint state may lead this clock a little (it goes out just before its /clock
         # message in simulation); one from the previous episode leads it by far.
         age = now - self._t_meas
@@ -213,6 +207,8 @@ class Teleop:
                                         <= cfg.max_joint_age_s):
             self.status, self._q_cmd = WAITING, None
             return TeleopOutput(WAITING, None, grip)
+        # A twist received "after" now is one from before a clock reset (a simulator reset):
+        # no input, so the next one re-anchors to wherever the arm is then.
         live = self._twist is not None and 0.0 <= now - self._t_twist <= cfg.deadman_s
         if self._q_cmd is None or (live and self.status != MOVING):
             self._anchor()
