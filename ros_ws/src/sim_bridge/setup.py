@@ -21,6 +21,7 @@ setup(
         # Node entry points are added by the graph issue, one per node, named after it.
         "console_scripts": [
             "sim_bridge_node = sim_bridge.sim_bridge_node:main",
+            "operator_node = sim_bridge.operator_node:main",
         ],
     },
 )

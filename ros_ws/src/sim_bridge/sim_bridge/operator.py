@@ -565,3 +565,55 @@ class Operator:
     def waypoints(self) -> list[Step]:
         """The steps still to run in the current action (for inspection and tests)."""
         return list(self._steps)
+
+
+# ----------------------------------------------------------------------------------------------
+# The operator's labels file
+# ----------------------------------------------------------------------------------------------
+
+OPERATOR_FORMAT = "sil-operator-labels"
+
+
+def operator_record(op: Operator, stamps_ns, symbols) -> dict:
+    """The ``<id>.operator.json`` content: one symbol per camera frame stamp, and the outcome
+    as the operator sees it (it never knows the simulator's goal check)."""
+    if len(stamps_ns) != len(symbols):
+        raise ValueError(f"{len(stamps_ns)} stamps but {len(symbols)} symbols")
+    return {"format": OPERATOR_FORMAT, "task": op.cfg.task, "seed": op.cfg.seed,
+            "plan": list(op.plan), "done": bool(op.done), "error": op.error,
+            "frame_stamps_ns": [int(s) for s in stamps_ns], "symbols": "".join(symbols)}
+
+
+def write_json_atomic(path: str, obj: dict) -> None:
+    """Write ``obj`` whole: a temp file beside ``path``, then a rename onto it."""
+    import json
+    import os
+    import tempfile
+    d = os.path.dirname(os.path.abspath(path))
+    os.makedirs(d, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".json", dir=d)
+    try:
+        with os.fdopen(fd, "w") as f:
+            json.dump(obj, f)
+            f.write("\n")
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def load_operator_record(path) -> dict:
+    """A ``<id>.operator.json`` file, checked; ValueError naming the file and the field."""
+    import json
+    try:
+        d = json.loads(open(path).read())
+    except (OSError, ValueError) as e:
+        raise ValueError(f"operator labels {path}: cannot read ({e})") from None
+    if not isinstance(d, dict) or d.get("format") != OPERATOR_FORMAT:
+        raise ValueError(f"operator labels {path}: format is not {OPERATOR_FORMAT!r}")
+    st, sy = d.get("frame_stamps_ns"), d.get("symbols")
+    if not isinstance(st, list) or not isinstance(sy, str) or len(st) != len(sy):
+        raise ValueError(f"operator labels {path}: frame_stamps_ns and symbols must have one "
+                         f"entry per frame")
+    return d
