@@ -25,7 +25,7 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 export PYTHONUNBUFFERED := 1
 
 .PHONY: setup test run data dataset train train-primitives eval eval-offline bench bench-data bench-lasa bench-primitives \
-        bench-graph bench-perception eval-closed-loop discovery-server clean-venv help
+        bench-graph bench-perception eval-closed-loop discovery-server record clean-venv help
 
 help:
 	@echo "make run    - set up, then run the main job (learned closed loop, TASK= SEED= RTF= SCENARIO=)"
@@ -114,6 +114,15 @@ eval-closed-loop: setup
 
 # Model quality on the data sets (the closed-loop evaluation joins with its issue).
 eval: eval-offline
+
+# Teleoperated recordings by the scripted operator through launch/record.yaml (scripts/record.py):
+# RECORDINGS/<id>.mcap + .scene.json + .operator.json per episode; finished episodes are skipped.
+EPISODES   ?= 1
+RECORDINGS ?= recordings
+RECORD_RTF ?= 1.0
+record: setup
+	$(PY) scripts/record.py --tasks $(TASK) --episodes $(EPISODES) --seed $(SEED) \
+		--out $(RECORDINGS) --rtf $(RECORD_RTF)
 
 # A Fast DDS discovery server for a multi-host graph (docs/launcher.md). The wheel's binary does
 # not find its own libraries, hence the library path. DISCOVERY_ARGS e.g. -i 0 -l 192.168.1.10 -p 11811
