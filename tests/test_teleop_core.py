@@ -261,3 +261,16 @@ def test_clock_going_back_drops_the_old_twist(work_q):
 def test_config_checks_name_the_field(field, value, words):
     with pytest.raises(ValueError, match=words.replace("(", r"\(").replace(")", r"\)")):
         TeleopConfig(**{field: value})
+
+
+def test_the_node_yaml_names_real_fields_and_keeps_the_defaults():
+    import dataclasses
+    from pathlib import Path
+
+    import yaml
+    path = Path(__file__).resolve().parents[1] / "config" / "teleop.yaml"
+    params = yaml.safe_load(path.read_text())["teleop"]["ros__parameters"]
+    fields = {f.name for f in dataclasses.fields(TeleopConfig)}
+    assert set(params) <= fields, set(params) - fields
+    values = {k: tuple(v) if isinstance(v, list) else v for k, v in params.items()}
+    assert TeleopConfig(**values) == TeleopConfig()
