@@ -179,11 +179,11 @@ function render() {
   }
   $("slider").value = String(st.cur);
   const secs = (Number(BigInt(st.rec.stamps_ns[st.cur]) - BigInt(st.rec.stamps_ns[0])) / 1e9);
-  $("frame-info").textContent = `frame ${st.cur} / ${n - 1}   t = ${secs.toFixed(2)} s`;
+  $("frame-info").textContent = `frame ${st.cur} / ${n - 1}, t = ${secs.toFixed(2)} s`;
   if (k >= 0) {
     const s = st.segs[k];
     $("seg-info").textContent =
-      `segment [${s.start}, ${s.end})  ${s.symbol} ${meaning(s.symbol)}  by ${s.by}`;
+      `segment [${s.start}, ${s.end}) ${s.symbol} (${meaning(s.symbol)}) by ${s.by}`;
   }
   drawFrame();
   writeHash();
