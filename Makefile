@@ -124,6 +124,12 @@ record: setup
 	$(PY) scripts/record.py --tasks $(TASK) --episodes $(EPISODES) --seed $(SEED) \
 		--out $(RECORDINGS) --rtf $(RECORD_RTF)
 
+# The labelling page on RECORDINGS (docs/labelling.md): open http://127.0.0.1:$(LABEL_PORT)/.
+LABEL_PORT ?= 8765
+.PHONY: label
+label: setup
+	$(BIN)/sil-label $(RECORDINGS) --port $(LABEL_PORT)
+
 # A Fast DDS discovery server for a multi-host graph (docs/launcher.md). The wheel's binary does
 # not find its own libraries, hence the library path. DISCOVERY_ARGS e.g. -i 0 -l 192.168.1.10 -p 11811
 DISCOVERY_ARGS ?= -i 0 -l 127.0.0.1 -p 11811
