@@ -10,7 +10,6 @@
   <exec_depend>sil_common</exec_depend>
   <exec_depend>dsp_primitives</exec_depend>
   <exec_depend>perception</exec_depend>
-  <exec_depend>sim_bridge</exec_depend>
   <exec_depend>sil_tools</exec_depend>
 
   <test_depend>python3-pytest</test_depend>

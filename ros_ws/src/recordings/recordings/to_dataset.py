@@ -256,7 +256,7 @@ def run(rec_dir: Path, out: Path, cfg: ConvertConfig, figures: bool = True,
         ds.write(splits[c.id], c.id, record, extra=sums)
         written += 1
 
-    from sim_bridge.offline import dataset_stats
+    from sil_common import dataset_stats
     stats = dataset_stats.compute_stats(ds)
     dataset_stats.write_stats(ds, stats)
     figs = dataset_stats.write_figures(ds) if figures and ds.episodes() else []

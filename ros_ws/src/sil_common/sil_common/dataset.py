@@ -3,7 +3,7 @@
 Layout (docs/dataset_format.md is the full description)::
 
     root/meta.json                       format name + version, seed, scale, camera, created, commit
-    root/stats.json, stats.md, figures/  written by sim_bridge.offline.dataset_stats
+    root/stats.json, stats.md, figures/  written by sil_common.dataset_stats
     root/<split>/<episode_id>/episode.json   task, labels, plan, scenario, meta, file checksums
     root/<split>/<episode_id>/rgb.npz        rgb (T,H,W,3) uint8
     root/<split>/<episode_id>/depth.npz      depth (T,H,W) float16 metres (optional)
