@@ -40,6 +40,7 @@ nodes:
 def test_a_twist_moves_the_simulated_tool_point_and_the_arm_holds_after(tmp_path):
     import rclpy
     from geometry_msgs.msg import Twist, Vector3
+    from std_msgs.msg import Bool
     from rclpy.executors import SingleThreadedExecutor
 
     from dsp_primitives.kinematics import PandaKinematics
@@ -54,7 +55,7 @@ def test_a_twist_moves_the_simulated_tool_point_and_the_arm_holds_after(tmp_path
         node = rclpy.create_node("teleop_probe", context=ctx)
         exe = SingleThreadedExecutor(context=ctx)
         exe.add_node(node)
-        seen = {"q": None, "states": [], "traj": []}
+        seen = {"q": None, "states": [], "traj": [], "grip": []}
 
         def on_js(msg):
             seen["q"] = joint_state_to_arrays(msg, contract.ARM_JOINTS)[0]
@@ -63,7 +64,9 @@ def test_a_twist_moves_the_simulated_tool_point_and_the_arm_holds_after(tmp_path
         contract_subscription(node, "teleop_state",
                               lambda m: seen["states"].append(json.loads(m.data)))
         contract_subscription(node, "joint_trajectory", seen["traj"].append)
+        contract_subscription(node, "gripper_command", lambda m: seen["grip"].append(m.data))
         pub = contract_publisher(node, "teleop_twist")
+        pub_grip = contract_publisher(node, "teleop_gripper")
 
         def spin_until(ok, timeout, what):
             end = time.monotonic() + timeout
@@ -107,8 +110,19 @@ def test_a_twist_moves_the_simulated_tool_point_and_the_arm_holds_after(tmp_path
         reach = traj.points[0].time_from_start
         assert (reach.sec, reach.nanosec) == (0, 50_000_000)
         assert traj.header.stamp.sec > 0 or traj.header.stamp.nanosec > 0
-        assert all(s["dropped"] == {"twist_non_finite": 0, "twist_too_fast": 0,
-                                    "joint_states": 0} for s in seen["states"])
+        assert all(sum(s["dropped"].values()) == 0 for s in seen["states"])
+        # bad twists over the topic: dropped and counted, the arm stays held
+        pub.publish(Twist(linear=Vector3(x=float("nan"))))
+        pub.publish(Twist(angular=Vector3(z=50.0)))
+        spin_until(lambda: seen["states"][-1]["dropped"] == {
+            "twist_non_finite": 1, "twist_too_fast": 1, "joint_states": 0}, 10,
+            "bad twists not counted")
+        spin_for(0.5)
+        assert status() == "hold" and np.linalg.norm(tool() - p2) < 2e-3
+        assert "dropped twist on /teleop/twist: twist is not finite" in g.text()
+        spin_until(lambda: pub_grip.get_subscription_count() > 0, 20, "no gripper subscriber")
+        pub_grip.publish(Bool(data=True))
+        spin_until(lambda: seen["grip"] == [0.0], 10, "no gripper close command")
         node.destroy_node()
         rclpy.try_shutdown(context=ctx)
         rc = g.stop(signal.SIGINT, timeout=60)
