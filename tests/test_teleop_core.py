@@ -210,11 +210,11 @@ def test_bad_twists_are_dropped_with_a_reason(work_q, linear, angular, key, word
 
 def test_fast_twists_are_scaled_to_the_cap(work_q):
     cfg = TeleopConfig()
-    v, w, why, scaled = check_twist((0.6, 0.8, 0.0), (0.0, 0.0, 3.0), cfg)
-    assert not why and scaled
-    assert v == pytest.approx([0.15, 0.2, 0.0]) and w == pytest.approx([0, 0, 1.0])
-    v, w, why, scaled = check_twist((0.25, 0, 0), (1.0, 0, 0), cfg)   # exactly the caps
-    assert not why and not scaled and v == pytest.approx([0.25, 0, 0])
+    c = check_twist((0.6, 0.8, 0.0), (0.0, 0.0, 3.0), cfg)
+    assert not c.refused and c.scaled
+    assert c.linear == pytest.approx([0.15, 0.2, 0.0]) and c.angular == pytest.approx([0, 0, 1])
+    c = check_twist((0.25, 0, 0), (1.0, 0, 0), cfg)     # exactly the caps
+    assert not c.refused and not c.scaled and c.linear == pytest.approx([0.25, 0, 0])
     arm = Arm(Teleop(cfg), work_q)
     p0, _ = arm.tool()
     arm.run(0.4, linear=(0, 2.0, 0))        # 8 x the cap: capped, not refused

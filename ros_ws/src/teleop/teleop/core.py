@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import pinocchio as pin
@@ -110,16 +111,24 @@ class TeleopOutput:
     limited: str = ""                    # why the target was limited this tick, if it was
 
 
-def check_twist(linear, angular, config: TeleopConfig) -> tuple[np.ndarray, np.ndarray, str, bool]:
-    """``(linear, angular, refusal, scaled)``: the twist capped at the speed limits, or a
-    non-empty one-line ``refusal`` when it must be dropped."""
+class TwistCheck(NamedTuple):
+    linear: np.ndarray       # m/s, capped
+    angular: np.ndarray      # rad/s, capped
+    refused: str = ""        # "" or the drop count it belongs to: twist_non_finite | twist_too_fast
+    reason: str = ""         # one line, when refused
+    scaled: bool = False     # over a cap and scaled down to it
+
+
+def check_twist(linear, angular, config: TeleopConfig) -> TwistCheck:
+    """The twist capped at the speed limits, or refused with a reason."""
     v = np.asarray(linear, dtype=float).reshape(-1)
     w = np.asarray(angular, dtype=float).reshape(-1)
     if v.shape != (3,) or w.shape != (3,):
-        return v, w, f"twist must have 3 linear and 3 angular values, got {v.size} and " \
-                     f"{w.size}", False
+        return TwistCheck(v, w, "twist_non_finite", f"twist must have 3 linear and 3 angular "
+                                                    f"values, got {v.size} and {w.size}")
     if not (np.all(np.isfinite(v)) and np.all(np.isfinite(w))):
-        return v, w, f"twist is not finite (linear {v.tolist()}, angular {w.tolist()})", False
+        return TwistCheck(v, w, "twist_non_finite",
+                          f"twist is not finite (linear {v.tolist()}, angular {w.tolist()})")
     scaled = False
     out = []
     for vec, cap, unit, what in ((v, config.max_linear_speed, "m/s", "linear"),
@@ -127,14 +136,14 @@ def check_twist(linear, angular, config: TeleopConfig) -> tuple[np.ndarray, np.n
         big = float(np.abs(vec).max())      # scaled first: the norm of 1e300s overflows
         speed = big * float(np.linalg.norm(vec / big)) if big > 0 else 0.0
         if speed > config.refuse_factor * cap:
-            return v, w, (f"{what} speed {speed:.4g} {unit} is over {config.refuse_factor:g} x "
-                          f"the cap of {cap:g} {unit}"), False
+            return TwistCheck(v, w, "twist_too_fast", f"{what} speed {speed:.4g} {unit} is over "
+                              f"{config.refuse_factor:g} x the cap of {cap:g} {unit}")
         # A relative slack keeps an operator who sends exactly the cap from counting as scaled.
         if speed > cap * (1 + 1e-9):
             vec = vec * (cap / speed)
             scaled = True
         out.append(vec)
-    return out[0], out[1], "", scaled
+    return TwistCheck(out[0], out[1], scaled=scaled)
 
 
 class Teleop:
@@ -180,14 +189,12 @@ class Teleop:
     def twist(self, linear, angular, t: float) -> str:
         """The operator's tool twist received at ``t``; '' when taken (capped if over the
         cap), else the reason it was refused. A refused twist does not feed the deadman."""
-        v, w, why, scaled = check_twist(linear, angular, self.config)
-        if why:
-            key = "twist_non_finite" if "not finite" in why or "must have" in why \
-                else "twist_too_fast"
-            self.dropped[key] += 1
-            return why
-        self.scaled += scaled
-        self._twist, self._t_twist = (v, w), float(t)
+        c = check_twist(linear, angular, self.config)
+        if c.refused:
+            self.dropped[c.refused] += 1
+            return c.reason
+        self.scaled += c.scaled
+        self._twist, self._t_twist = (c.linear, c.angular), float(t)
         return ""
 
     def gripper(self, close: bool) -> None:
