@@ -1,0 +1,1 @@
+"""Offline tools of the recordings package: scoring the automatic labeller on a data set."""
