@@ -163,6 +163,11 @@ def test_unlabelled_recording_asks_for_the_task_before_saving(browser, server):
     wait_ready(drv)
     assert "not labelled yet" in text(drv, "message")
     assert timeline(drv) == [(0, 8, "_", "auto")]
+    # Space plays at the camera rate and stops on the last frame.
+    keys(drv, " ")
+    assert text(drv, "play") == "pause"
+    assert shown(drv, 7) == list(frame(7)[0, 0])
+    WebDriverWait(drv, 5).until(lambda d: text(d, "play") == "play")
     keys(drv, "s", mod=Keys.CONTROL)
     WebDriverWait(drv, 10).until(lambda d: "choose the recording's task" in text(d, "message"))
     assert not (folder / "ep2.labels.json").exists()

@@ -3,7 +3,7 @@
 <package format="3">
   <name>sil_tools</name>
   <version>0.1.0</version>
-  <description>Launcher, topic tool, MCAP recorder and run report: the stand-ins for ros2launch, ros2cli and rosbag2</description>
+  <description>Launcher, topic tool, MCAP recorder, run report and labelling page: the stand-ins for ros2launch, ros2cli and rosbag2</description>
   <maintainer email="dev@sil.invalid">SIL developers</maintainer>
   <license>Apache-2.0</license>
 
@@ -16,6 +16,7 @@
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>std_srvs</exec_depend>
   <exec_depend>sil_common</exec_depend>
+  <exec_depend>python3-opencv</exec_depend>
   <test_depend>python3-pytest</test_depend>
 
   <export>

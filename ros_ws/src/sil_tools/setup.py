@@ -18,8 +18,8 @@ setup(
     zip_safe=True,
     maintainer="SIL developers",
     maintainer_email="dev@sil.invalid",
-    description="Launcher, topic tool, MCAP recorder and run report: the stand-ins for ros2launch, "
-                "ros2cli and rosbag2",
+    description="Launcher, topic tool, MCAP recorder, run report and labelling page: the stand-ins "
+                "for ros2launch, ros2cli and rosbag2",
     license="Apache-2.0",
     entry_points={
         # Command-line tools, on PATH the way `ros2` is in a sourced workspace: .venv/bin/...
