@@ -28,7 +28,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "scripts"))
 
-from run_episode import Monitor, failure  # noqa: E402  (the closed-loop job's pieces)
+from run_episode import Monitor, wait_for_clock  # noqa: E402  (the closed-loop job's pieces)
 
 SUFFIXES = (".mcap", ".scene.json", ".operator.json")
 
@@ -110,13 +110,7 @@ def record_one(a, task: str, scene_seed: int, name: str, domain: int, bar) -> di
     mon = Monitor()
     why, op = "time limit", None
     try:
-        while mon.sim_time() <= 0.0:
-            mon.spin(0.5)
-            if launcher.poll() is not None:
-                raise RuntimeError(failure(f"the graph did not start (launcher code "
-                                           f"{launcher.returncode})", log_path))
-            if time.monotonic() - t0 > a.startup_timeout:
-                raise RuntimeError(failure(f"no /clock after {a.startup_timeout} s", log_path))
+        wait_for_clock(mon, launcher, log_path, t0, a.startup_timeout)
         done_at = None
         while True:
             mon.spin(0.5)

@@ -124,6 +124,18 @@ def failure(what: str, log: Path) -> str:
     return "\n".join([what, *(f"  {e}" for e in errors), f"see {log}"])
 
 
+def wait_for_clock(mon, launcher, log_path: Path, t0: float, timeout: float) -> None:
+    """Spin ``mon`` until sim time runs (the graph is starting: model loading); RuntimeError
+    with the launcher's causes when it ends first or ``timeout`` wall seconds pass."""
+    while mon.sim_time() <= 0.0:
+        mon.spin(0.5)
+        if launcher.poll() is not None:
+            raise RuntimeError(failure(f"the graph did not start: the launcher ended (code "
+                                       f"{launcher.returncode})", log_path))
+        if time.monotonic() - t0 > timeout:
+            raise RuntimeError(failure(f"no /clock after {timeout} s", log_path))
+
+
 class Monitor:
     """A small rclpy node that follows the run's progress topics."""
 
@@ -207,14 +219,10 @@ def main(argv=None) -> int:
     mon = Monitor()
     reached_since, t0_wall, why = None, time.monotonic(), "time limit"
     try:
-        while mon.sim_time() <= 0.0:            # the graph is starting (model loading)
-            mon.spin(0.5)
-            if launcher.poll() is not None:
-                raise SystemExit(failure(f"run_episode: the graph did not start: the launcher "
-                                         f"ended (code {launcher.returncode})", log_path))
-            if time.monotonic() - t0_wall > a.startup_timeout:
-                raise SystemExit(failure(f"run_episode: no /clock after {a.startup_timeout} s",
-                                         log_path))
+        try:
+            wait_for_clock(mon, launcher, log_path, t0_wall, a.startup_timeout)
+        except RuntimeError as e:
+            raise SystemExit(f"run_episode: {e}") from None
         to_force, forced_at = a.force, None
         while mon.force.get_subscription_count() == 0 and to_force:
             mon.spin(0.2)

@@ -52,5 +52,4 @@ def test_record_one_c_episode(tmp_path):
                          "--domain-id", str(domain)], env=ros_env(domain), cwd=REPO,
                         capture_output=True, text=True, timeout=60)
     assert r2.returncode == 0 and json.loads(r2.stdout.strip().splitlines()[-1])["episodes"] == 1
-    assert not (tmp_path / ".logs" / name / "launch.log").stat().st_mtime > \
-        (tmp_path / f"{name}.scene.json").stat().st_mtime
+    assert "attempt" not in r2.stdout + r2.stderr                   # no episode was run

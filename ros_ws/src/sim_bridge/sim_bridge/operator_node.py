@@ -12,11 +12,11 @@ import math
 import struct
 import sys
 
-import numpy as np
 from geometry_msgs.msg import Twist
 from rclpy.node import Node
 from std_msgs.msg import Bool
 
+from dsp_primitives.dsp_controller_node import pose_array_to_obs
 from sil_common import contract
 from sil_common.msg_convert import MessageError, joint_state_to_arrays
 from sil_common.node_utils import (Diagnostics, NodeConfigError, PolledSubscription, ThrottledLog,
@@ -40,20 +40,12 @@ def image_stamp_ns(data: bytes) -> int:
 
 
 def poses_from_msg(msg) -> dict:
-    """PoseArray in contract.PERCEIVED_OBJECTS order -> {name: (pos, yaw)} of visible ones."""
-    if len(msg.poses) != len(contract.PERCEIVED_OBJECTS):
-        raise MessageError(f"PoseArray has {len(msg.poses)} poses, expected "
-                           f"{len(contract.PERCEIVED_OBJECTS)}")
-    if msg.header.frame_id != contract.BASE_FRAME:
-        raise MessageError(f"PoseArray frame_id {msg.header.frame_id!r}, expected "
-                           f"{contract.BASE_FRAME!r}")
+    """PoseArray (the controller's reading of it) -> {name: (pos, yaw)} of visible objects."""
     out = {}
-    for name, p in zip(contract.PERCEIVED_OBJECTS, msg.poses):
-        q = p.orientation
-        v = (p.position.x, p.position.y, p.position.z, q.x, q.y, q.z, q.w)
-        if all(math.isfinite(x) for x in v):
-            yaw = math.atan2(2 * (q.w * q.z + q.x * q.y), 1 - 2 * (q.y * q.y + q.z * q.z))
-            out[name] = (np.array(v[:3]), yaw)
+    for name, o in pose_array_to_obs(msg).items():
+        if o.visible:
+            x, y, z, w = o.quat
+            out[name] = (o.pos, math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
     return out
 
 
