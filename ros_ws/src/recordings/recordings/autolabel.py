@@ -172,7 +172,7 @@ def _descent_start(v: np.ndarray, close: int, lo: int, cfg: LabellerConfig) -> i
     while j > lo and v[j - 1] >= v[j]:
         j -= 1
         peak = max(peak, v[j])
-    while j > lo and (v[j - 1] < v[j] or v[j] > 0.3 * peak):
+    while j > lo and v[j] >= cfg.still_speed and (v[j - 1] < v[j] or v[j] > 0.3 * peak):
         j -= 1
     return j
 
