@@ -272,6 +272,21 @@ def test_blocks_letters_while_each_block_moves():
         assert got[m[f"{name}_retreated"]] == "_"
 
 
+def test_a_block_first_seen_after_its_move_is_still_named():
+    h = S.BLOCK_HEIGHT
+    r0, p0, y0 = (0.40, -0.20, h / 2), (0.55, 0.15, h / 2), (0.62, -0.05, h / 2)
+    ep = Episode(HOME, {"block_red": r0, "block_pink": p0, "block_yellow": y0}).still(10)
+    top = (0, 0, h / 2 - 0.015)
+    pick_and_place(ep, "block_pink", np.add(p0, top), np.add(r0, (0, 0, h)) + top, S.BLOCK_UNIT,
+                   up=0.05)
+    ep.move(HOME, 15).still(5)
+    m = ep.marks
+    # pink is hidden until it stands on red (red is then hidden under it); yellow in plain view
+    got = label("BLOCKS", ep, {"block_pink": [slice(0, m["block_pink_open"] + 4)],
+                               "block_red": [slice(m["block_pink_open"], len(ep.P))]})
+    assert compact(got) == "_P_"
+
+
 # -- recordings and the CLI ----------------------------------------------------------------------
 
 

@@ -241,23 +241,39 @@ def _grasp_point(name: str, pos: np.ndarray) -> np.ndarray:
 CLOSED_WIDTH = {"ball": 2 * S.BALL_RADIUS, "cup": S.CUP_OUTER, "handle": S.HANDLE_SIZE_YZ[0]}
 
 
+def _first_seen(pos: np.ndarray | None, after: int) -> np.ndarray | None:
+    if pos is None:
+        return None
+    seen = np.flatnonzero(np.isfinite(pos[after:, 0]))
+    return pos[after + seen[0]].copy() if len(seen) else None
+
+
 def _grasped_object(candidates, poses, P, g: Grasp, lo: int, cfg: LabellerConfig,
                     use_width: bool) -> str | None:
-    tool = P[g.close]
-    best, best_d = None, np.inf
+    """The object held: its grasp point at the tool where the fingers closed (as last seen
+    before), or where they opened (as first seen after: the hand hid it on the way there)."""
+    dist, unseen = {}, []
     for name in candidates:
-        pos = _last_seen(poses.get(name), g.close + 1, lo)
-        if pos is None:
-            pos = _last_seen(poses.get(name), g.close + 1)
-        if pos is None:
-            continue
-        d = float(np.linalg.norm(_grasp_point(name, pos) - tool))
-        if d < best_d:
-            best, best_d = name, d
-    if best is not None and best_d <= cfg.grasp_radius:
+        pos = poses.get(name)
+        before = _last_seen(pos, g.close + 1, lo)
+        if before is None:
+            before = _last_seen(pos, g.close + 1)
+        after = _first_seen(pos, g.open) if g.open is not None else None
+        ds = [float(np.linalg.norm(_grasp_point(name, before) - P[g.close]))] \
+            if before is not None else []
+        if after is not None:
+            ds.append(float(np.linalg.norm(_grasp_point(name, after) - P[g.open])))
+        if ds:
+            dist[name] = min(ds)
+        if before is None:
+            unseen.append(name)
+    best = min(dist, key=dist.get) if dist else None
+    if best is not None and dist[best] <= cfg.grasp_radius:
         return best
     if use_width:
         return min(candidates, key=lambda n: abs(CLOSED_WIDTH.get(n, np.inf) - g.width))
+    if len(unseen) == 1:    # nothing seen there, and one object never seen before: that one
+        return unseen[0]
     return best
 
 
