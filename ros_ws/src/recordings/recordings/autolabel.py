@@ -349,7 +349,6 @@ def _label_manip(task, t, P, w, poses, cfg) -> list[str]:
     out = [contract.NO_ACTION] * T
     scene = _Scene(poses, T)
     prev_end = None
-    actions = []
     for k, g in enumerate(grasps):
         lo = 0 if prev_end is None else prev_end
         name = _grasped_object(objects, poses, P, g, lo, cfg, use_width=True)
@@ -366,7 +365,6 @@ def _label_manip(task, t, P, w, poses, cfg) -> list[str]:
             prev_end = min(first, start)
         out[prev_end:start] = [contract.APPROACH_OF[symbol]] * (start - prev_end)
         out[start:end] = [symbol] * (end - start)
-        actions.append(symbol)
         prev_end = end
     if prev_end is not None and prev_end < T and scene.goal(task, cfg):
         out[prev_end:] = [contract.TERMINAL] * (T - prev_end)
@@ -400,7 +398,6 @@ class _Scene:
         self.poses, self.T = poses, T
         self.ball_in_cup_since: int | None = None     # release frame of the ball into the cup
         self.ball_moved_after: int | None = None      # the cup moved with the ball in it
-        self.cup_inside_cabinet: bool | None = None
 
     def position(self, name: str, before: int) -> np.ndarray | None:
         return _last_seen(self.poses.get(name), before + 1)
