@@ -28,7 +28,8 @@ def stamps(n: int) -> tuple[int, ...]:
 
 
 def write_recording(path: Path, n: int = 30, task: str | None = "C",
-                    topic: str = contract.TOPICS["color_image"].name) -> Path:
+                    topic: str = contract.TOPICS["color_image"].name,
+                    frame_stamps: tuple[int, ...] | None = None) -> Path:
     path = Path(path)
     with open(path, "wb") as fh:
         w = Writer(fh)
@@ -38,7 +39,7 @@ def write_recording(path: Path, n: int = 30, task: str | None = "C",
                                        message_definition("std_msgs/msg/String"))
         if task is not None:
             w.add_metadata("run", {"task": task})
-        for k, t in enumerate(stamps(n)):
+        for k, t in enumerate(frame_stamps or stamps(n)):
             img = frame(k)
             msg = {"header": {"stamp": {"sec": t // 10**9, "nanosec": t % 10**9},
                               "frame_id": contract.CAMERA_FRAME},

@@ -208,11 +208,15 @@ def test_broken_or_missing_recordings_give_clear_errors(tmp_path, serve):
     (tmp_path / "cut.mcap").write_bytes(good[: len(good) // 2])   # a killed recorder
     (tmp_path / "text.mcap").write_text("hello")
     write_recording(tmp_path / "nocam.mcap", 5, topic="/camera/other")
+    # Refused as the data set converter refuses it: the page reads with the same reader.
+    write_recording(tmp_path / "gap.mcap", frame_stamps=stamps(5) + (stamps(9)[-1],))
     url = serve(tmp_path)
     for name, status, words in [
             ("cut.mcap", 422, "cut.mcap: truncated MCAP (no footer"),
             ("text.mcap", 422, "text.mcap: not an MCAP file"),
-            ("nocam.mcap", 422, "nocam.mcap: no colour frames on /camera/color/image_raw"),
+            ("nocam.mcap", 422, "nocam.mcap: topic /camera/color/image_raw [sensor_msgs/msg/"
+                                "Image] is missing (recorded topics: /camera/other, /other)"),
+            ("gap.mcap", 422, "gap.mcap: camera gap of 0.400 s after frame 4"),
             ("gone.mcap", 404, "no recording 'gone.mcap'"),
             ("../good.mcap", 400, "expected the file name of a .mcap"),
             (None, 400, "expected the file name")]:

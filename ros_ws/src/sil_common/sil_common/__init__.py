@@ -1,2 +1,3 @@
-"""The one contract module (symbols, tasks, topics, QoS, frames) and the node toolkit (QoS
-profiles, message conversion, parameter and spin helpers) shared by every package."""
+"""The one contract module (symbols, tasks, topics, QoS, frames), the node toolkit (QoS
+profiles, message conversion, parameter and spin helpers) and the file formats (data set, labels,
+recordings) shared by every package."""

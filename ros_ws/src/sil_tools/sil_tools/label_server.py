@@ -11,8 +11,9 @@ person sets is saved ``by="person"``, and the automatic labeller keeps those fra
 The server is the guard of the file on disk: it refuses labels that do not belong to the
 recording's frames, it refuses to overwrite a labels file it cannot read or one that changed since
 the page loaded it, and it marks as the person's every frame whose symbol differs from the file
-on disk, whatever the page claims. No rclpy here: the recording is read with ``mcap`` and
-``mcap_ros2``.
+on disk, whatever the page claims. No rclpy here: the recording is read by
+``sil_common.recording_reader``, the converter's reader, so the page refuses what the data set
+would refuse of its frames (a truncated file, a camera gap, stamps going back).
 """
 from __future__ import annotations
 
@@ -33,9 +34,9 @@ import numpy as np
 
 from sil_common import contract
 from sil_common import labels as L
+from sil_common import recording_reader as R
+from sil_common.recording_reader import RecordingError
 
-COLOR_TOPIC = contract.TOPICS["color_image"].name
-MCAP_MAGIC = b"\x89MCAP0\r\n"
 PAGE_DIR = Path(__file__).with_name("label_page")
 PAGE_TYPES = {".html": "text/html; charset=utf-8", ".js": "text/javascript; charset=utf-8",
               ".css": "text/css; charset=utf-8"}
@@ -43,10 +44,6 @@ MAX_BODY = 16 << 20   # a labels file of a long recording is well under 1 MB
 UNLABELLED_NOTE = ("not labelled yet: every frame starts as '_' (no action); frames you leave "
                    "untouched are saved as automatic '_' and the automatic labeller may replace "
                    "them")
-
-
-class RecordingError(ValueError):
-    """A recording the page cannot show; the message names the file and what is wrong."""
 
 
 class PageError(ValueError):
@@ -59,7 +56,8 @@ class PageError(ValueError):
 
 @dataclass(frozen=True)
 class Frames:
-    """A recording's colour frames, in recorded order."""
+    """A recording's colour frames, in recorded order, as the page serves them: the stamps as
+    Python ints, since they go into labels files and JSON."""
 
     stamps_ns: tuple[int, ...]
     rgb: np.ndarray             # (T, H, W, 3) uint8
@@ -73,78 +71,10 @@ class Frames:
         return 1.0 / dt if dt > 0 else contract.CAMERA_HZ
 
 
-def _as_rgb(msg, where: str) -> np.ndarray:
-    from sil_common.msg_convert import MessageError, image_to_array
-    try:
-        arr = image_to_array(msg)
-    except MessageError as e:
-        raise RecordingError(f"{where}: {e}") from None
-    if msg.encoding == "rgb8":
-        return arr
-    if msg.encoding == "bgr8":
-        return arr[..., ::-1]
-    if msg.encoding == "mono8":
-        return np.repeat(arr[..., None], 3, axis=2)
-    raise RecordingError(f"{where}: encoding {msg.encoding!r}, expected rgb8 (or bgr8, mono8)")
-
-
-def _task_from_metadata(reader) -> str | None:
-    # The record graph may store the episode's task in the file's metadata (the recorder's
-    # run_info); a value that names no task is ignored rather than trusted.
-    for m in reader.iter_metadata():
-        task = dict(m.metadata).get("task")
-        if task in contract.TASKS:
-            return task
-    return None
-
-
 def read_frames(path: Path) -> Frames:
     """Every colour frame of an MCAP recording; RecordingError names the file and the problem."""
-    from mcap.exceptions import McapError
-    from mcap.reader import make_reader
-    from mcap_ros2.decoder import DecoderFactory
-
-    path = Path(path)
-    if not path.is_file():
-        raise RecordingError(f"{path}: no such recording")
-    with open(path, "rb") as fh:
-        head = fh.read(len(MCAP_MAGIC))
-        if head != MCAP_MAGIC:
-            raise RecordingError(f"{path}: not an MCAP file")
-        fh.seek(0, 2)
-        size = fh.tell()
-        fh.seek(max(0, size - len(MCAP_MAGIC)))
-        if size < 2 * len(MCAP_MAGIC) or fh.read() != MCAP_MAGIC:
-            # A recorder that was killed leaves no footer; its frames cannot be tied to a
-            # complete recording, so the page refuses it rather than label a part.
-            raise RecordingError(f"{path}: truncated MCAP (no footer: the recorder did not "
-                                 f"close it); record it again")
-        fh.seek(0)
-        stamps, images = [], []
-        try:
-            reader = make_reader(fh, decoder_factories=[DecoderFactory()])
-            task = _task_from_metadata(reader)
-            for i, (_, _, _, msg) in enumerate(
-                    reader.iter_decoded_messages(topics=[COLOR_TOPIC])):
-                where = f"{path}: {COLOR_TOPIC} frame {i}"
-                img = _as_rgb(msg, where)
-                if images and img.shape != images[0].shape:
-                    raise RecordingError(f"{where}: size {img.shape[1]}x{img.shape[0]}, the "
-                                         f"first frame is {images[0].shape[1]}x"
-                                         f"{images[0].shape[0]}")
-                t = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
-                if stamps and t <= stamps[-1]:
-                    raise RecordingError(f"{where}: header stamp {t} ns is not after the "
-                                         f"previous frame's {stamps[-1]} ns")
-                stamps.append(t)
-                images.append(np.ascontiguousarray(img))
-        except RecordingError:
-            raise
-        except (McapError, EOFError, ValueError, KeyError, TypeError) as e:
-            raise RecordingError(f"{path}: unreadable MCAP ({type(e).__name__}: {e})") from None
-    if not images:
-        raise RecordingError(f"{path}: no colour frames on {COLOR_TOPIC}")
-    return Frames(tuple(stamps), np.stack(images), task)
+    fr = R.read_frames(path)
+    return Frames(tuple(int(t) for t in fr.frame_stamps_ns), fr.rgb, fr.task)
 
 
 def check_matches(labels: L.Labels, name: str, frames: Frames, what: str) -> None:
