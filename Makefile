@@ -80,10 +80,17 @@ THREADS ?= 1
 # Where eval-offline writes <data set>/table1.{md,json}: results/offline holds the whole grid
 # of a `make train`; OFFLINE_OUT=results/offline/shipped reproduces the shipped files' tables.
 OFFLINE_OUT ?= results/offline
+# TRAIN_ARGS passes trainer options, e.g. TRAIN_ARGS="--tasks C ABC" for a data set of some tasks
+# only (one built from recordings). A data set without primitive demonstrations (recordings
+# have none) trains no primitives: the graph keeps running the shipped ones.
+TRAIN_ARGS ?=
 train: setup
 	nice -n 10 $(PY) -m symbol_predictor.offline.train --data $(DATA) --out $(MODELS) --threads $(THREADS) \
-		--jobs $(JOBS)
-	nice -n 10 $(PY) -m dsp_primitives.offline.fit_primitives --demos $(DEMOS) --out $(MODELS)/primitives
+		--jobs $(JOBS) $(TRAIN_ARGS)
+	@if [ -f $(DEMOS)/index.json ]; then \
+		echo nice -n 10 $(PY) -m dsp_primitives.offline.fit_primitives --demos $(DEMOS) --out $(MODELS)/primitives; \
+		nice -n 10 $(PY) -m dsp_primitives.offline.fit_primitives --demos $(DEMOS) --out $(MODELS)/primitives; \
+	else echo "train: no primitive demonstrations in $(DEMOS); no motion primitives trained"; fi
 
 # Only the motion primitives (seconds): $(DEMOS) from `make data` -> models/primitives.
 train-primitives: setup
