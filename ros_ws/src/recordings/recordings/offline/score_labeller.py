@@ -105,6 +105,7 @@ def main(argv=None) -> int:
     ap.add_argument("--split", default=None, help="one split (default: all)")
     ap.add_argument("--cache", default=None, help="directory for perceived poses per episode")
     ap.add_argument("--show", action="store_true", help="print each mismatching episode")
+    ap.add_argument("--out", default=None, help="also write the JSON line's result to this file")
     args = ap.parse_args(argv)
     tasks = [t for t in args.tasks.split(",") if t]
     for t in tasks:
@@ -123,8 +124,13 @@ def main(argv=None) -> int:
     for task, s in summary.items():
         print(f"{task:>8}: {s['episodes']:4d} episodes  frames {100 * s['frame_agreement']:6.2f} %"
               f"  structure {100 * s['structure_match']:6.2f} %")
-    print(json.dumps({"data": str(args.data), "per_task": summary,
-                      "wall_s": round(time.perf_counter() - t0, 1)}))
+    result = {"data": str(args.data), "per_task": summary,
+              "wall_s": round(time.perf_counter() - t0, 1)}
+    if args.out:
+        out = Path(args.out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(result, indent=1) + "\n")
+    print(json.dumps(result))
     return 0
 
 
