@@ -13,6 +13,10 @@ teleop:
     z_min: 0.0
     z_max: 0.70
     max_reach: 0.85           # m from the shoulder (0, 0, 0.333)
+    # How far the target may lead the measured tool pose: an arm held back by contact does not
+    # wind up, and once free it moves on from where it is.
+    tether_m: 0.04
+    tether_rad: 0.3
     # The driver's cap (contract.ARM_VELOCITY_LIMITS); the per-tick joint step stays within it.
     joint_velocity_cap: [2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61]
     urdf_path: ""             # empty: the simulated Panda's URDF

@@ -86,6 +86,58 @@ def test_a_lagging_arm_does_not_make_the_target_drift(work_q):
     assert p_cmd - p0 == pytest.approx([0.1, 0, 0], abs=2e-3)
 
 
+def _blocked_then_released(cfg, work_q, push=(0, 0.25, 0), blocked_s=3.0):
+    """The arm stuck at ``work_q`` (contact) while the operator pushes for ``blocked_s``, then
+    free (it reaches each target in one tick) with the push going on; per tick the commanded
+    pose's and the target joints' distance from the measured tool point, while blocked, and the
+    tool's travel per tick after the release."""
+    t = Teleop(cfg)
+    q_stuck, now = np.array(work_q), 0.0
+    p_stuck, _ = t.kin.fk(q_stuck)
+    t.joint_state(q_stuck, now)
+    t.step(now)
+    lead, target_lead = [], []
+    for _ in range(int(round(blocked_s / DT))):
+        now = round(now + DT, 9)
+        t.twist(push, (0, 0.8, 0), now)
+        t.joint_state(q_stuck, now)
+        out = t.step(now)
+        lead.append(np.linalg.norm(t.commanded_pose()[0] - p_stuck))
+        target_lead.append(np.linalg.norm(t.kin.fk(out.q_target)[0] - p_stuck))
+    q, hops = q_stuck, []
+    for _ in range(10):
+        now = round(now + DT, 9)
+        t.twist(push, (0, 0, 0), now)
+        t.joint_state(q, now)
+        out = t.step(now)
+        hops.append(np.linalg.norm(t.kin.fk(out.q_target)[0] - t.kin.fk(q)[0]))
+        q = out.q_target
+    return t, np.array(lead), np.array(target_lead), np.array(hops)
+
+
+def test_a_blocked_arm_does_not_wind_the_target_up_nor_jump_when_released(work_q):
+    cfg = TeleopConfig()
+    t, lead, target_lead, hops = _blocked_then_released(cfg, work_q)
+    # Blocked: the target and the joint setpoint stay within the tether of the measured pose
+    # (one IK step's slack on the setpoint), and the tether is what held them.
+    assert lead.max() <= cfg.tether_m + 1e-9
+    assert target_lead.max() <= cfg.tether_m + 5e-3
+    assert t.limited["tether"] > 0
+    # Released: the tool moves on at the commanded speed, never the wound-up distance at once.
+    assert hops.max() <= cfg.tether_m + cfg.max_linear_speed * DT + 5e-3
+    assert hops[-1] == pytest.approx(cfg.max_linear_speed * DT, abs=2e-3)
+    # Without the tether the same push winds the target up far away: what the check catches.
+    loose = TeleopConfig(tether_m=10.0, tether_rad=10.0)
+    _, lead, _, hops = _blocked_then_released(loose, work_q)
+    assert lead.max() > 0.3 and hops.max() > 0.1
+
+
+def test_an_arm_that_keeps_up_is_never_tethered(work_q):
+    arm = Arm(Teleop(), work_q)
+    arm.run(1.0, linear=(0.25, 0, 0), angular=(0, 0, 1.0))
+    assert arm.t.limited["tether"] == 0
+
+
 @pytest.mark.parametrize("linear", [(0.25, 0, 0), (0, 0.25, 0), (0, -0.25, 0), (0, 0, -0.25),
                                     (0, 0, 0.25), (-0.25, 0, 0), (0.2, 0.1, -0.2)])
 def test_targets_at_and_beyond_the_workspace_edge_stay_within_joint_limits(work_q, linear):
@@ -257,6 +309,8 @@ def test_clock_going_back_drops_the_old_twist(work_q):
     ("z_min", 0.8, "z_min (0.8) must be < z_max"),
     ("joint_velocity_cap", (1.0,) * 6, "joint_velocity_cap must be 7 values"),
     ("refuse_factor", 0.5, "refuse_factor must be >= 1"),
+    ("tether_m", 0.01, "tether_m (0.01) must exceed one tick's travel"),
+    ("tether_rad", math.inf, "tether_rad must be > 0 and finite"),
 ])
 def test_config_checks_name_the_field(field, value, words):
     with pytest.raises(ValueError, match=words.replace("(", r"\(").replace(")", r"\)")):

@@ -9,6 +9,14 @@ the measured joints each tick: re-reading would add the arm's tracking lag (and 
 every step, so a steady twist would creep and a zero twist would sink. It is re-anchored to the
 measured pose only when input resumes after a hold, when the arm may have been moved.
 
+Tether: an arm held back by contact (a wall, an object) does not move while the operator keeps
+pushing. Integrated unchecked, the target would run on (tens of centimetres), the servos would
+press ever harder, and the arm would leap there once released. So the target is kept within
+``tether_m`` / ``tether_rad`` of the *measured* tool pose (pulled back onto that bound, so motion
+along the obstacle still acts), and such a tick's IK step starts from the measured joints: the
+setpoint never runs more than the bound ahead of the arm, and a released arm moves on from
+where it is.
+
 Deadman: when no valid twist came for ``deadman_s``, the target stays where it was commanded
 last (status ``hold``). A twist that is not finite, or faster than ``refuse_factor`` times the
 cap, is refused with a reason (a device fault, not an operator's wish); a finite one over the
@@ -68,6 +76,10 @@ class TeleopConfig:
     #: target is pulled back to what the arm reached, so reversing acts at once
     windup_m: float = 0.02
     windup_rad: float = 0.1
+    #: how far the target may lead the measured tool pose (a blocked arm; module docstring);
+    #: above one tick's travel at the caps, and above the servos' lag at full speed (~2 cm)
+    tether_m: float = 0.04
+    tether_rad: float = 0.3
     max_joint_age_s: float = 0.5           # joint state older than this: wait for a fresh one
     #: the arm's URDF; empty: the simulated Panda's (dsp_primitives.kinematics.default_urdf_path)
     urdf_path: str = ""
@@ -75,8 +87,16 @@ class TeleopConfig:
     def __post_init__(self) -> None:
         c = "TeleopConfig"
         for name in ("rate_hz", "deadman_s", "max_linear_speed", "max_angular_speed",
-                     "max_reach", "windup_m", "windup_rad", "max_joint_age_s"):
+                     "max_reach", "windup_m", "windup_rad", "tether_m", "tether_rad",
+                     "max_joint_age_s"):
             _finite_positive(c, name, getattr(self, name))
+        # A bound under one tick's travel would hold back an arm that tracks perfectly.
+        for name, cap, unit in (("tether_m", self.max_linear_speed, "m"),
+                                ("tether_rad", self.max_angular_speed, "rad")):
+            tick = cap / self.rate_hz
+            if getattr(self, name) <= tick:
+                raise ValueError(f"{c}.{name} ({getattr(self, name)!r}) must exceed one tick's "
+                                 f"travel at the cap ({tick:.4g} {unit})")
         if not (math.isfinite(self.refuse_factor) and self.refuse_factor >= 1):
             raise ValueError(f"{c}.refuse_factor must be >= 1, got {self.refuse_factor!r}")
         for axis in "xyz":
@@ -164,7 +184,7 @@ class Teleop:
         self.status = WAITING
         self.dropped = {"twist_non_finite": 0, "twist_too_fast": 0, "joint_states": 0}
         self.scaled = 0
-        self.limited = {"workspace": 0, "reach": 0, "windup": 0}
+        self.limited = {"workspace": 0, "reach": 0, "windup": 0, "tether": 0}
         self._q_meas: np.ndarray | None = None
         self._t_meas = -math.inf
         self._twist: tuple[np.ndarray, np.ndarray] | None = None
@@ -236,9 +256,15 @@ class Teleop:
         p, why = self._limit_position(self._p_cmd, self._p_cmd + v * dt)
         R = pin.exp3(w * dt) @ self._R_cmd      # base-frame angular velocity: left-multiplied
         q_prev = self._q_cmd
+        p, R, tethered = self._tether(p, R)
+        if tethered:
+            q_prev = np.clip(self._q_meas, self.lower, self.upper)
+            why = why or "tether"
         q = self.kin.diff_ik_step(q_prev, p, R, dt, self.ik)
         q = np.clip(q, q_prev - self.cap * dt, q_prev + self.cap * dt)
         q = np.clip(q, self.lower, self.upper)
+        if tethered:
+            q = self._tether_joints(q_prev, q)
         p_got, R_got = self.kin.fk(q)
         if np.linalg.norm(p - p_got) > cfg.windup_m:
             p = p_got
@@ -246,10 +272,43 @@ class Teleop:
         if np.linalg.norm(pin.log3(R @ R_got.T)) > cfg.windup_rad:
             R = R_got
             why = why or "windup"
+        if tethered:        # what the IK reached may lie off the tethered target (saturation)
+            p, R, _ = self._tether(p, R)
         if why:
             self.limited[why] += 1
         self._q_cmd, self._p_cmd, self._R_cmd = q, p, R
         return q, why
+
+    def _tether(self, p: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
+        """``p``, ``R`` pulled back to within the tether of the measured tool pose; whether
+        they had to be."""
+        cfg = self.config
+        p_meas, R_meas = self.kin.fk(np.clip(self._q_meas, self.lower, self.upper))
+        held = False
+        d = p - p_meas
+        dist = float(np.linalg.norm(d))
+        if dist > cfg.tether_m:
+            p, held = p_meas + d * (cfg.tether_m / dist), True
+        r = pin.log3(R @ R_meas.T)
+        angle = float(np.linalg.norm(r))
+        if angle > cfg.tether_rad:
+            R, held = pin.exp3(r * (cfg.tether_rad / angle)) @ R_meas, True
+        return p, R, held
+
+    def _tether_joints(self, q_meas: np.ndarray, q: np.ndarray) -> np.ndarray:
+        """``q`` shortened toward ``q_meas`` until its tool pose lies within the tether of the
+        measured one: a velocity-capped IK step toward a turned target can swing the tool point
+        off the target, and that setpoint would be what a released arm jumps to."""
+        cfg = self.config
+        p_meas, R_meas = self.kin.fk(q_meas)
+        for _ in range(4):
+            p, R = self.kin.fk(q)
+            over = max(float(np.linalg.norm(p - p_meas)) / cfg.tether_m,
+                       float(np.linalg.norm(pin.log3(R @ R_meas.T))) / cfg.tether_rad)
+            if over <= 1.0:
+                break
+            q = q_meas + (q - q_meas) / over
+        return q
 
     def _limit_position(self, p_old: np.ndarray, p_new: np.ndarray) -> tuple[np.ndarray, str]:
         """``p_new`` kept inside the box and the reach sphere. A target that is outside already
