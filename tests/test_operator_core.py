@@ -13,7 +13,7 @@ from sil_common import contract
 from sim_bridge import assets
 from sim_bridge.demonstrator import PRE_GRASP, SAFE_Z
 from sim_bridge.driver import scene_for
-from sim_bridge.operator import (Grip, Label, Move, Operator, OperatorConfig, Planner,
+from sim_bridge.operator import (Grip, Label, Move, Operator, OperatorConfig, Planner, Wait,
                                  episode_plan, load_operator_record, operator_record, rotvec,
                                  twist_toward, write_json_atomic)
 
@@ -171,3 +171,139 @@ def test_operator_file_round_trip(tmp_path, kin):
 def test_bad_config_names_the_field(field, value):
     with pytest.raises(ValueError, match=field if field != "task" else "unknown task"):
         OperatorConfig(**{field: value})
+
+
+def _tick(op, t, pos, R, width):
+    cmd = op.step(t, pos, R, width)
+    return cmd
+
+
+def test_a_waypoint_the_arm_stalls_short_of_counts_as_reached_within_blocked_tol(kin):
+    """Contact holds the tool 1.5 cm short: after stall_s without motion the waypoint counts as
+    reached (and is counted); 4 cm short is a real failure at the timeout."""
+    for short, reached in ((0.015, True), (0.04, False)):
+        op = Operator(OperatorConfig(task="C", seed=3), kin)
+        pos, R = kin.fk(np.array(assets.HOME_Q))
+        goal = pos + (0.0, 0.2, 0.0)
+        op._steps = [Move(goal, R, 0.2), Label("X"), Wait(100.0)]
+        stuck = goal - (0.0, short, 0.0)
+        t = 0.0
+        while t < op.cfg.waypoint_timeout_s + 1.0 and op.label != "X" and not op.done:
+            _tick(op, t, stuck, R, contract.GRIPPER_MAX_WIDTH)
+            t = round(t + 0.05, 9)
+        assert (op.label == "X") == reached and (op.blocked == 1) == reached
+        assert op.done != reached and (reached or "could not reach" in op.error)
+        if reached:
+            assert t <= op.cfg.stall_s + 0.5
+
+
+def test_the_twist_changes_no_faster_than_the_accelerations(kin):
+    op = Operator(OperatorConfig(task="C", seed=3), kin)
+    q, dt, t = np.array(assets.HOME_Q), 0.05, 0.0
+    target_p, target_R = kin.fk(q)
+    prev = (np.zeros(3), np.zeros(3))
+    big = 0.0
+    for _ in range(300):
+        pos, R = kin.fk(q)
+        cmd = op.step(t, pos, R, contract.GRIPPER_MAX_WIDTH)
+        dl = np.linalg.norm(cmd.linear - prev[0])
+        da = np.linalg.norm(cmd.angular - prev[1])
+        assert dl <= op.cfg.max_linear_accel * dt + 1e-9
+        assert da <= op.cfg.max_angular_accel * dt + 1e-9
+        big = max(big, np.linalg.norm(cmd.linear))
+        prev = (cmd.linear, cmd.angular)
+        target_p = target_p + cmd.linear * dt
+        target_R = _rot(cmd.angular * dt) @ target_R
+        q = kin.diff_ik_step(q, target_p, target_R, dt, IKConfig())
+        t += dt
+    assert big > 0.15                       # it did travel at speed
+
+
+def test_a_jammed_release_is_closed_and_opened_again(kin):
+    """The fingers stay shut after the first open command (wedged on the object): the operator
+    closes and opens again, and the episode goes on to its end."""
+    op = Operator(OperatorConfig(task="C", seed=3), kin)
+    q, dt, t = np.array(assets.HOME_Q), 0.05, 0.0
+    target_p, target_R = kin.fk(q)
+    closed, opens, cmds = False, 0, []
+    while not op.done and t < 200:
+        pos, R = kin.fk(q)
+        width = 0.042 if closed or opens == 1 else contract.GRIPPER_MAX_WIDTH
+        cmd = op.step(t, pos, R, width)
+        if cmd.gripper_close is not None:
+            closed = cmd.gripper_close
+            cmds.append(closed)
+            opens += not closed
+        target_p = target_p + cmd.linear * dt
+        target_R = _rot(cmd.angular * dt) @ target_R
+        q = kin.diff_ik_step(q, target_p, target_R, dt, IKConfig())
+        t += dt
+    assert op.done and op.error is None and op.unjammed == 1
+    assert cmds[:4] == [False, True, False, True] or cmds.count(False) >= 3
+
+
+def test_the_door_belief_follows_the_perceived_handle(kin):
+    op = Operator(OperatorConfig(task="ABCDEF", seed=3), kin)
+    op.belief.door = 0.0
+    closed_y = assets.DOOR_Y_CLOSED + assets.HANDLE_DY
+    handle = lambda door: (np.array([assets.HANDLE_GRASP_X, closed_y + door, 0.25]), 0.0)  # noqa
+    op.observe_poses({"handle": handle(0.3)})             # far off: a misdetection
+    assert op.belief.door == 0.0
+    op.belief.door = assets.DOOR_TRAVEL
+    op.observe_poses({"handle": handle(assets.DOOR_TRAVEL + 0.024)})    # pushed further open
+    assert op.belief.door == pytest.approx(assets.DOOR_TRAVEL + 0.024)
+    assert op.belief.handle()[1] == pytest.approx(closed_y + assets.DOOR_TRAVEL + 0.024)
+
+
+def test_the_cup_goes_back_inside_only_where_the_arm_fits(kin):
+    from sim_bridge.operator import INSIDE_Y_CLEAR
+    op = Operator(OperatorConfig(task="ABCD", seed=3), kin)
+    ys = [op.planner.free_spot("cup", "inside").y for _ in range(40)]
+    assert max(ys) <= INSIDE_Y_CLEAR
+    assert max(op.planner.free_spot("cup", "front").y for _ in range(40)) > INSIDE_Y_CLEAR
+
+
+def test_free_space_via_points_keep_off_the_cabinet_face(kin):
+    from sim_bridge.operator import VIA_X_MAX
+    op = Operator(OperatorConfig(task="ABCDEF", seed=3), kin)
+    R = np.diag([1.0, -1.0, -1.0])
+    at_handle = np.array([assets.HANDLE_GRASP_X, 0.53, 0.33])
+    for i in range(30):
+        planner = Planner(op.cfg, op.belief, np.random.default_rng(i))
+        steps = planner.route(at_handle, np.array([0.70, -0.05, 0.12]), R)
+        i = next(i for i, s in enumerate(steps) if isinstance(s, Move) and not s.stop and
+                 s.pos[2] < 0.3)
+        mid, stage = steps[i].pos, steps[i + 1].pos          # the bent leg's midpoint, its end
+        assert mid[0] <= max(VIA_X_MAX, at_handle[0], stage[0]) + 1e-12
+        assert stage[0] <= VIA_X_MAX + planner.cfg.via_jitter
+
+
+def test_block_grasps_keep_the_fingers_off_neighbouring_cells():
+    from sim_bridge.operator import PAD_CLEARANCE, pad_clearance
+    s = assets.BLOCK_SHAPES
+    np.testing.assert_allclose(pad_clearance(s["green"]), [0, PAD_CLEARANCE])   # off the T's bar
+    np.testing.assert_allclose(pad_clearance(s["red"]), [-PAD_CLEARANCE, 0])    # off the L's foot
+    for name in ("blue", "yellow", "pink"):
+        np.testing.assert_allclose(pad_clearance(s[name]), 0)
+
+
+def test_a_placed_block_turns_with_the_hand_folded(kin):
+    """top_rotation folds the hand's yaw modulo pi: the block's offset from the grasp point turns
+    by the hand's own turn, so its centre lands on the target whichever way the fold went."""
+    op = Operator(OperatorConfig(task="BLOCKS", seed=4), kin)
+    planner = op.planner
+    name = "block_green"
+    pos, yaw = op.belief.objects[name]
+    g, R = planner.grasp_pose(name)
+    for dyaw in (0.3, 2.0, -2.5):
+        target = (0.5, 0.1, assets.BLOCK_HEIGHT / 2, yaw + dyaw)
+        steps = planner.block("G", op.ready[0], target)
+        i_open = max(i for i, st in enumerate(steps) if isinstance(st, Grip) and not st.close)
+        place = steps[i_open - 1]
+        turn = np.arctan2(*(place.R @ R.T)[[1, 0], 0])
+        c, s = np.cos(turn), np.sin(turn)
+        d = g - pos
+        centre = place.pos - (c * d[0] - s * d[1], s * d[0] + c * d[1], d[2])
+        np.testing.assert_allclose(centre[:2], target[:2], atol=1e-9)
+        note = next(st for st in steps if type(st).__name__ == "Note")
+        assert np.cos(note.yaw - (yaw + turn)) == pytest.approx(1.0)

@@ -10,6 +10,14 @@ scene as it was set up, where the operator itself put things, and what perceptio
 steps run closed loop on the measured joint state (forward kinematics): a proportional twist
 toward the next waypoint; a grasp counts once the finger width has settled on an object.
 
+Contact: the forearm's wrist housing reaches about 0.13 m to +y of the tool point, so deep in
+the cabinet a hand at y > ~-0.02 m touches the open door's edge or the +y wall (the scenes'
+"inside" region reaches y = 0.03). The demonstrator pushes on there unaware (its check is on the
+commanded pose); the operator, which sees the measured one, counts a waypoint the arm stalls
+short of (within ``blocked_tol``) as reached, as a person accepts "as far as it goes", puts the
+cup back inside only where the arm fits, and reads the door's opening off the handle perception
+reports (a push opens the door further than the operator left it).
+
 ``label`` is the operator's own notion of the action in progress, with the demonstrator's
 labelling rules; it is written per camera frame for scoring an automatic labeller, never into a
 recording.
@@ -32,6 +40,13 @@ from .driver import scene_for
 
 #: Finger width (m) above which a closed gripper holds something (an empty close reaches ~0).
 HOLD_WIDTH = 0.004
+#: Deep in the cabinet, a top-down hand at y above this (m) brings the forearm's wrist housing
+#: within ~5 mm of the open door's edge or the +y wall (measured on the simulated Panda's
+#: collision meshes over the "inside" region): where the operator puts the cup back inside.
+INSIDE_Y_CLEAR = -0.02
+#: Free-space via points stay this far (m) in front of the cabinet face: a jittered midpoint
+#: beyond it brought the wrist within 1 cm of the face or the open door's handle.
+VIA_X_MAX = CAB_FRONT - 0.10
 
 
 def _range(name: str, value) -> None:
@@ -51,12 +66,26 @@ class OperatorConfig:
     travel_speed: tuple[float, float] = (0.18, 0.25)   # m/s drawn per free-space motion
     pos_gain: float = 4.0                # 1/s: twist = gain x remaining error (then capped)
     rot_gain: float = 3.0
+    #: how fast the twist may change (m/s^2, rad/s^2), as a hand on the device moves: a turn of
+    #: the wrist started at full rate wedged a held block's fingers (they could not open)
+    max_linear_accel: float = 1.5
+    max_angular_accel: float = 3.0
     stop_tol: float = 0.005              # m: a stopping waypoint is reached
     pass_tol: float = 0.015              # m: a pass-through waypoint (route via point)
     rot_tol: float = 0.05                # rad
     waypoint_timeout_s: float = 10.0     # a waypoint not reached by then fails the episode
+    #: a waypoint the tool has stalled short of (moved under stall_m in stall_s) counts as
+    #: reached within this distance: the arm is held back by contact (module docstring)
+    blocked_tol: float = 0.025
+    stall_s: float = 0.5
+    stall_m: float = 0.002
     grasp_timeout_s: float = 1.5
     grasp_retries: int = 2
+    #: an opened gripper still this much short of fully open after open_timeout_s has jammed on
+    #: the object it let go (fingers wedged): close once and open again, up to unjam_tries times
+    open_slack: float = 0.01
+    open_timeout_s: float = 0.5
+    unjam_tries: int = 2
     pause: tuple[float, float] = (0.0, 0.5)          # s of stillness before each later action
     start_idle: tuple[float, float] = (0.7, 1.4)     # s of '_' first
     tail: tuple[float, float] = (1.0, 1.8)           # s of rest once the plan is done
@@ -71,8 +100,10 @@ class OperatorConfig:
         contract.task_spec(self.task)
         if not (math.isfinite(self.rate_hz) and 1.0 <= self.rate_hz <= 200.0):
             raise ValueError(f"OperatorConfig.rate_hz must be in 1..200, got {self.rate_hz!r}")
-        for k in ("max_linear_speed", "max_angular_speed", "pos_gain", "rot_gain", "stop_tol",
-                  "pass_tol", "rot_tol", "waypoint_timeout_s", "grasp_timeout_s"):
+        for k in ("max_linear_speed", "max_angular_speed", "pos_gain", "rot_gain",
+                  "max_linear_accel", "max_angular_accel", "stop_tol",
+                  "pass_tol", "rot_tol", "waypoint_timeout_s", "grasp_timeout_s",
+                  "blocked_tol", "stall_s", "stall_m", "open_slack", "open_timeout_s"):
             v = getattr(self, k)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"OperatorConfig.{k} must be > 0, got {v!r}")
@@ -81,10 +112,14 @@ class OperatorConfig:
         if self.travel_speed[0] <= 0 or self.travel_speed[1] > self.max_linear_speed:
             raise ValueError(f"OperatorConfig.travel_speed {self.travel_speed!r} must lie in "
                              f"(0, max_linear_speed={self.max_linear_speed}]")
-        if self.grasp_retries < 0 or self.via_jitter < 0 or not 0 <= self.moved_min < \
+        if self.blocked_tol < max(self.stop_tol, self.pass_tol):
+            raise ValueError(f"OperatorConfig.blocked_tol ({self.blocked_tol!r}) must be >= "
+                             f"stop_tol and pass_tol")
+        if self.grasp_retries < 0 or self.unjam_tries < 0 or self.via_jitter < 0 or \
+                not 0 <= self.moved_min < \
                 self.moved_max:
-            raise ValueError("OperatorConfig: grasp_retries >= 0, via_jitter >= 0 and "
-                             "0 <= moved_min < moved_max needed")
+            raise ValueError("OperatorConfig: grasp_retries >= 0, unjam_tries >= 0, "
+                             "via_jitter >= 0 and 0 <= moved_min < moved_max needed")
 
 
 # ----------------------------------------------------------------------------------------------
@@ -190,8 +225,8 @@ class Planner:
             return pos.copy(), top_rotation(np.pi / 2 + self.rng.uniform(-0.2, 0.2))
         shape = BLOCK_SHAPES[name.removeprefix("block_")]
         c, s = np.cos(yaw), np.sin(yaw)
-        off = shape.grasp_offset()
-        g = pos + (c * off[0] - s * off[1], s * off[0] + c * off[1], BLOCK_HEIGHT / 2 - 0.015)
+        off = shape.grasp_offset() + pad_clearance(shape)
+        g = pos + (c * off[0] - s * off[1], s * off[0] + c * off[1], BLOCK_HEIGHT / 2 - BLOCK_GRIP)
         return g, top_rotation(yaw + (np.pi / 2 if shape.grasp_axis == "y" else 0.0))
 
     # -- routes ------------------------------------------------------------------------------
@@ -213,7 +248,9 @@ class Planner:
             cur = np.array((cur[0], cur[1], hz))
             out.append(Move(cur, R, sp, stop=False))
         stage = self.via(stage) if _inside(goal) else stage
-        out.append(Move(self.via((cur + stage) / 2), R, sp, stop=False))
+        mid = self.via((cur + stage) / 2)
+        mid[0] = min(mid[0], max(VIA_X_MAX, cur[0], stage[0]))
+        out.append(Move(mid, R, sp, stop=False))
         out.append(Move(stage, R, sp, stop=_inside(goal)))
         if _inside(goal):
             out += [Move(np.array(pt), R, sp) for pt in
@@ -244,7 +281,11 @@ class Planner:
                  for n, (p, _) in self.b.objects.items() if n != name}
         if name == "cup":
             taken.pop("ball", None) if self._ball_in_cup() else None
-        return scen.sample_placements([name], {name: region}, self.rng, taken=taken)[name]
+        for _ in range(50):
+            pl = scen.sample_placements([name], {name: region}, self.rng, taken=taken)[name]
+            if region != "inside" or pl.y <= INSIDE_Y_CLEAR:
+                return pl
+        return pl           # nowhere clear: as far as the arm goes (blocked_tol)
 
     def _ball_in_cup(self) -> bool:
         if "ball" not in self.b.objects or "cup" not in self.b.objects:
@@ -300,15 +341,21 @@ class Planner:
         tx, ty, tz, tyaw = target
         R_goal = top_rotation(tyaw + (np.pi / 2 if BLOCK_SHAPES[name.removeprefix("block_")]
                                       .grasp_axis == "y" else 0.0))
+        # The block turns with the hand, and top_rotation folds the hand's yaw modulo pi: the
+        # turn is the hand's own (tyaw - yaw, or that plus pi), and so is the block's final yaw.
+        # An off-centre grasp (the T's) turned by the unfolded angle would land the block a
+        # grasp offset or two beside its target.
+        turn = float(np.arctan2(*(R_goal @ R.T)[[1, 0], 0]))
         d = g - pos
-        c, s = np.cos(tyaw - yaw), np.sin(tyaw - yaw)
+        c, s = np.cos(turn), np.sin(turn)
         goal_g = np.array([tx, ty, tz + 0.003]) + (c * d[0] - s * d[1], s * d[0] + c * d[1], d[2])
+        end_yaw = float(np.angle(np.exp(1j * (yaw + turn))))
         return [Label(contract.NO_ACTION), Grip(False)] + self.route(
             cur, g + (0, 0, 0.05), R, z_out=BLOCK_Z) + self.pick(name, g, R) + [
             Label(letter), Move(g + (0, 0, 0.05), R, 0.12, settle=0.05)] + self.route(
             g + (0, 0, 0.05), goal_g + (0, 0, 0.05), R_goal, z_out=BLOCK_Z, settle=0.0) + [
             Move(goal_g, R_goal, 0.06, settle=0.2), Grip(False, settle=0.25),
-            Note(name, np.array([tx, ty, tz]), float(tyaw)), Label(contract.NO_ACTION),
+            Note(name, np.array([tx, ty, tz]), end_yaw), Label(contract.NO_ACTION),
             Move(goal_g + (0, 0, 0.05), R_goal, 0.15, stop=False)]
 
     def block_target(self, letter: str) -> tuple[float, float, float, float]:
@@ -323,6 +370,34 @@ class Planner:
                  for n, (p, _) in self.b.objects.items() if n != name}
         pl = scen.sample_placements([name], {name: "table"}, self.rng, taken=taken)[name]
         return pl.x, pl.y, BLOCK_HEIGHT / 2, pl.yaw
+
+
+#: How deep (m) below a block's top the tool point grips it: 3 mm deeper than the demonstrator's
+#: 15 mm. A block that rides a millimetre up between the fingers (a wrist turn while carried)
+#: meets the fingers' inward bulge above the pads and wedges there, so the hand cannot open.
+BLOCK_GRIP = 0.018
+#: How far (m) the grasp point moves along the fingers' width, away from block cells that lie
+#: diagonally beside the grasped one. A Panda finger is ~3.3 cm wide, over a 3 cm cell: on the
+#: T's stem its side rubbed the bar's face and wedged there, so the hand could not open.
+PAD_CLEARANCE = 0.004
+
+
+def pad_clearance(shape) -> np.ndarray:
+    """Shift (m, block frame) of the grasp point along the fingers' width, away from cells that
+    lie diagonally beside the grasped one (where a finger's side overlaps them), or zero."""
+    cells = set(shape.cells)
+    g = np.asarray(shape.grasp_cell, float)
+    # The fingers close along grasp_axis and stand one cell away on that axis; their width
+    # runs along the other axis and spills a little past the cell at both ends.
+    along = np.array((0, 1) if shape.grasp_axis == "x" else (1, 0))
+    across = np.array((1, 0) if shape.grasp_axis == "x" else (0, 1))
+    shift = 0
+    for side in (-1, 1):
+        for end in (-1, 1):
+            c = g + side * across + end * along
+            if np.all(c == np.round(c)) and (int(c[0]), int(c[1])) in cells:
+                shift -= end
+    return PAD_CLEARANCE * np.sign(shift) * along
 
 
 def _region_of(name: str, pos) -> str:
@@ -403,8 +478,16 @@ class Operator:
         self._sent_grip: bool | None = None
         self._width_hist: list[tuple[float, float]] = []
         self._retries = 0
+        self._unjams = 0
+        self._unjam_t0: float | None = None
         self._pick: tuple | None = None         # (name, g, R) of the grasp in progress
         self._pos = self._R = None
+        self._pos_hist: list[tuple[float, np.ndarray]] = []
+        self._twist = (ZERO, ZERO, None)            # last twist sent and its time
+        #: waypoints counted as reached while the arm was held back short of them
+        self.blocked = 0
+        #: gripper openings that jammed and were closed and opened again
+        self.unjammed = 0
 
     # -- helpers -----------------------------------------------------------------------------
     def _fail(self, why: str) -> Command:
@@ -416,7 +499,14 @@ class Operator:
         """Perception (name -> (pos, yaw) of visible objects) corrects the belief about an
         object only where it clearly moved, as a person trusts memory unless seeing otherwise."""
         for name, (pos, yaw) in poses.items():
-            if name not in self.belief.objects or (self._pick and self._pick[0] == name):
+            if self._pick and self._pick[0] == name:
+                continue
+            if name == "handle":
+                door = float(pos[1]) - (DOOR_Y_CLOSED + HANDLE_DY)
+                if self.cfg.moved_min < abs(door - self.belief.door) < self.cfg.moved_max:
+                    self.belief.door = door
+                continue
+            if name not in self.belief.objects:
                 continue
             old, old_yaw = self.belief.objects[name]
             d = float(np.linalg.norm(np.asarray(pos[:2]) - old[:2]))
@@ -461,6 +551,8 @@ class Operator:
         self._pos, self._R = np.asarray(pos, float), np.asarray(R, float)
         self._width_hist = [(t, w) for t, w in self._width_hist if now - t <= 0.5] + \
             [(now, float(width))]
+        self._pos_hist = [(t, p) for t, p in self._pos_hist
+                          if now - t <= 2 * self.cfg.stall_s] + [(now, self._pos)]
         if poses:
             self.observe_poses(poses)
         for _ in range(100):            # instantaneous steps (labels, notes) do not take a tick
@@ -475,10 +567,21 @@ class Operator:
                 self._step_t0 = now
             out = self._run(st, now, width)
             if out is not None:
-                return self._with_gripper(out)
+                return self._with_gripper(self._slew(out, now))
             self._steps.pop(0)
-            self._step_t0 = self._settle_t0 = None
-        return self._with_gripper(Command(ZERO, ZERO))
+            self._step_t0 = self._settle_t0 = self._unjam_t0 = None
+            self._unjams = 0
+        return self._with_gripper(self._slew(Command(ZERO, ZERO), now))
+
+    def _slew(self, cmd: Command, now: float) -> Command:
+        """``cmd``'s twist moved from the last one sent by no more than the accelerations
+        allow over the time since."""
+        lin0, ang0, t0 = self._twist
+        dt = min(max(now - t0, 0.0), 1.0 / self.cfg.rate_hz) if t0 is not None else 0.0
+        lin = lin0 + saturate(cmd.linear - lin0, self.cfg.max_linear_accel * dt)
+        ang = ang0 + saturate(cmd.angular - ang0, self.cfg.max_angular_accel * dt)
+        self._twist = (lin, ang, now)
+        return Command(lin, ang, cmd.gripper_close)
 
     def _with_gripper(self, cmd: Command) -> Command:
         if self._grip_cmd is not None and self._grip_cmd != self._sent_grip:
@@ -511,11 +614,23 @@ class Operator:
         return self._move(st, now, elapsed, width)
 
     def _grip(self, st: Grip, now: float, elapsed: float, width: float) -> Command | None:
-        self._grip_cmd = st.close
+        cfg = self.cfg
         if not st.close:
+            if self._unjam_t0 is not None:          # closed for a moment, then open afresh
+                if now - self._unjam_t0 < 0.3:
+                    return Command(ZERO, ZERO)
+                self._unjam_t0, self._step_t0, elapsed = None, now, 0.0
+            self._grip_cmd = False
+            opened = width >= contract.GRIPPER_MAX_WIDTH - cfg.open_slack
             if self._sent_grip is False and elapsed >= st.settle:
-                return None
+                if opened or self._unjams >= cfg.unjam_tries:
+                    return None
+                if elapsed >= st.settle + cfg.open_timeout_s:
+                    self._unjams += 1
+                    self.unjammed += 1
+                    self._unjam_t0, self._grip_cmd = now, True
             return Command(ZERO, ZERO)
+        self._grip_cmd = True
         if self._settle_t0 is None:
             if elapsed > 0.2 and self._width_settled(now) and width > HOLD_WIDTH:
                 self._settle_t0 = now
@@ -553,6 +668,10 @@ class Operator:
         rtol = self.cfg.rot_tol if st.stop else 3 * self.cfg.rot_tol
         if self._settle_t0 is None and err <= tol and rerr <= rtol:
             self._settle_t0 = now
+        elif self._settle_t0 is None and err <= self.cfg.blocked_tol and rerr <= rtol and \
+                self._stalled(now, elapsed):
+            self._settle_t0 = now
+            self.blocked += 1
         if self._settle_t0 is not None and now - self._settle_t0 >= st.settle:
             return None
         if elapsed > self.cfg.waypoint_timeout_s:
@@ -561,6 +680,14 @@ class Operator:
                               f"{rerr:.2f} rad)")
         lin, ang = twist_toward(self._pos, self._R, st, self.cfg)
         return Command(lin, ang)
+
+    def _stalled(self, now: float, elapsed: float) -> bool:
+        """The tool has moved less than ``stall_m`` over the last ``stall_s`` of this step."""
+        cfg = self.cfg
+        if elapsed < cfg.stall_s or now - self._pos_hist[0][0] < cfg.stall_s - 1e-6:
+            return False
+        pts = np.array([p for t, p in self._pos_hist if now - t <= cfg.stall_s + 1e-6])
+        return float(np.linalg.norm(pts - pts[-1], axis=1).max()) < cfg.stall_m
 
     def waypoints(self) -> list[Step]:
         """The steps still to run in the current action (for inspection and tests)."""
@@ -581,6 +708,7 @@ def operator_record(op: Operator, stamps_ns, symbols) -> dict:
         raise ValueError(f"{len(stamps_ns)} stamps but {len(symbols)} symbols")
     return {"format": OPERATOR_FORMAT, "task": op.cfg.task, "seed": op.cfg.seed,
             "plan": list(op.plan), "done": bool(op.done), "error": op.error,
+            "blocked_waypoints": int(op.blocked), "unjammed_releases": int(op.unjammed),
             "frame_stamps_ns": [int(s) for s in stamps_ns], "symbols": "".join(symbols)}
 
 
