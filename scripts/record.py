@@ -10,7 +10,9 @@ seed, as data generation does). Each episode leaves ``<id>.mcap``, ``<id>.scene.
 scene, plan and the simulator's goal check: for evaluation only) and ``<id>.operator.json`` (the
 operator's own per-frame labels: for scoring the labeller only), each written under a temp name
 and renamed once complete; finished episodes are skipped on a rerun, failed attempts go to
-``failed/``. When ``recordings.autolabel`` is installed, every recording is labelled and scored
+``failed/``. An episode whose graph fails to start or dies is a failed attempt too (the
+launcher's first error line in its ``failed/`` note) and the run goes on; the same episode's
+graph failing to start twice in a row stops the run. When ``recordings.autolabel`` is installed, every recording is labelled and scored
 against the operator files. Ends with ONE JSON line: episodes, frames, label_frame_agreement,
 structure_match_rate, recordings.
 """
@@ -20,15 +22,14 @@ import argparse
 import itertools
 import json
 import os
-import subprocess
 import sys
 import time
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO / "scripts"))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from run_episode import Monitor, wait_for_clock  # noqa: E402  (the closed-loop job's pieces)
+from graph_job import (Monitor, graph_env, launch_causes, start_graph,  # noqa: E402
+                       wait_for_clock, watch)
 
 SUFFIXES = (".mcap", ".scene.json", ".operator.json")
 
@@ -80,8 +81,14 @@ def _write_json(path: Path, obj: dict) -> None:
     os.replace(part, path)
 
 
+class GraphStartError(RuntimeError):
+    """The record graph of an episode failed to start twice in a row."""
+
+
 def record_one(a, task: str, scene_seed: int, name: str, domain: int, bar) -> dict:
-    """One episode through launch/record.yaml; its files under temp names, and the outcome."""
+    """One episode through launch/record.yaml; its files under temp names, and the outcome
+    (``start_error``: why the graph did not start, else None; ``launch_error``: the launcher's
+    first error line, if it wrote one)."""
     from sim_bridge.operator import episode_plan
     from sil_common import contract
     out = a.out
@@ -90,46 +97,36 @@ def record_one(a, task: str, scene_seed: int, name: str, domain: int, bar) -> di
         p.unlink(missing_ok=True)
     log_dir = out / ".logs" / name
     log_dir.mkdir(parents=True, exist_ok=True)
-    env = dict(os.environ, ROS_DOMAIN_ID=str(domain),
-               ROS_AUTOMATIC_DISCOVERY_RANGE=os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE",
-                                                            "LOCALHOST"))
-    from sil_tools.launcher import discovery_env, stop_launched
-    os.environ.update(env, **discovery_env(env["ROS_AUTOMATIC_DISCOVERY_RANGE"], env))
-    cmd = [sys.executable, str(REPO / "scripts" / "launch.py"), str(REPO / "launch" / "record.yaml"),
-           "--task", task, "--seed", str(scene_seed), "--rtf", str(a.rtf), "--no-color",
-           "--domain-id", str(domain), "--log-dir", str(log_dir),
-           f"mcap:={mcap}", f"operator_labels:={ops}"]
+    from sil_tools.launcher import stop_launched
+    env = graph_env(domain)
+    args = ["--task", task, "--seed", str(scene_seed), "--rtf", str(a.rtf), "--no-color",
+            "--domain-id", str(domain), "--log-dir", str(log_dir),
+            f"mcap:={mcap}", f"operator_labels:={ops}"]
     if task == "BLOCKS":
         blocks = ",".join(f"block_{c}" for c in contract.BLOCK_COLOURS.values())
-        cmd += ["-p", f"perception.objects:=[{blocks}]"]
+        args += ["-p", f"perception.objects:=[{blocks}]"]
     log_path = log_dir / "launch.log"
     t0 = time.monotonic()
-    with open(log_path, "w") as log:
-        launcher = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env, cwd=REPO,
-                                    start_new_session=True)
-    mon = Monitor()
-    why, op = "time limit", None
+    launcher = start_graph("launch/record.yaml", args, env, log_path)
+    mon = Monitor("record")
+    why, start_error, done_at = "", None, None
+
+    def step(t):
+        nonlocal done_at
+        bar.set_postfix_str(f"{name} {t:.0f} s sim")
+        if done_at is None and ops.is_file():
+            if json.loads(ops.read_text()).get("done"):
+                done_at = t
+        # One more goal status after the operator is done (1 Hz sim): the outcome is the
+        # simulator's check then, not the operator's belief.
+        return "operator done" if done_at is not None and t - done_at >= 1.5 else None
     try:
-        wait_for_clock(mon, launcher, log_path, t0, a.startup_timeout)
-        done_at = None
-        while True:
-            mon.spin(0.5)
-            t = mon.sim_time()
-            bar.set_postfix_str(f"{name} {t:.0f} s sim")
-            if done_at is None and ops.is_file():
-                op = json.loads(ops.read_text())
-                if op.get("done"):
-                    done_at = t
-            # One more goal status after the operator is done (1 Hz sim): the outcome is the
-            # simulator's check then, not the operator's belief.
-            if done_at is not None and t - done_at >= 1.5:
-                why = "operator done"
-                break
-            if t >= a.time_limit:
-                break
-            if launcher.poll() is not None:
-                why = f"the launcher ended (code {launcher.returncode})"
-                break
+        try:
+            wait_for_clock(mon, launcher, log_path, t0, a.startup_timeout)
+        except RuntimeError as e:
+            start_error = why = str(e).splitlines()[0]
+        else:
+            why = watch(mon, launcher, a.time_limit, step)
     finally:
         goal = dict(mon.goal)
         mon.close()
@@ -137,12 +134,16 @@ def record_one(a, task: str, scene_seed: int, name: str, domain: int, bar) -> di
     wall = time.monotonic() - t0
     sc, plan = episode_plan(task, scene_seed)
     op = json.loads(ops.read_text()) if ops.is_file() else {}
+    causes = launch_causes(log_path)
     return {"name": name, "task": task, "seed": scene_seed, "scenario": sc.to_dict(),
-            "plan": plan, "goal_reached": bool(goal.get("goal_reached")),
+            "plan": plan, "start_error": start_error,
+            "launch_error": causes[0] if causes else None,
+            "goal_reached": bool(goal.get("goal_reached")),
             "goal_first_reached_s": goal.get("first_reached_at"),
             "sim_time_s": goal.get("sim_time"), "stop_reason": why,
             "operator_done": bool(op.get("done")), "operator_error": op.get("error"),
             "frames": len(op.get("symbols", "")), "wall_s": round(wall, 1),
+            "blocked_waypoints": op.get("blocked_waypoints"),
             "mcap_ok": mcap.is_file() and launcher.returncode == 0, "log": str(log_path)}
 
 
@@ -156,6 +157,19 @@ def keep(out: Path, name: str, info: dict, ok: bool) -> None:
         if part.is_file():
             os.replace(part, dest / f"{name}{s}")
     _write_json(dest / f"{name}.scene.json", info)
+
+
+def attempt_line(info: dict) -> str:
+    """One line on how an attempt went."""
+    if info["start_error"]:
+        return (f"{info['name']} attempt {info['attempt']}: the graph did not start: "
+                f"{info['launch_error'] or info['start_error']}")
+    why = info["launch_error"] if not info["mcap_ok"] and info["launch_error"] else ""
+    return (f"{info['name']} attempt {info['attempt']}: goal "
+            f"{'reached' if info['goal_reached'] else 'NOT reached'}, {info['frames']} frames, "
+            f"{info['sim_time_s']} s sim, {info['wall_s']} s wall"
+            + (f", operator: {info['operator_error']}" if info["operator_error"] else "")
+            + (f", graph: {why}" if why else ""))
 
 
 def compact(symbols: str) -> str:
@@ -187,6 +201,14 @@ def score(out: Path, names: list[str], tasks: dict) -> tuple[float | None, float
 
 def main(argv=None) -> int:
     a = parse(argv)
+    try:
+        return run(a)
+    except GraphStartError as e:
+        print(e, file=sys.stderr)
+        return 3
+
+
+def run(a) -> int:
     from tqdm import tqdm
 
     from sil_tools.launcher import default_domain_id
@@ -203,20 +225,23 @@ def main(argv=None) -> int:
                 names.append(name)
                 results.append(json.loads((a.out / f"{name}.scene.json").read_text()))
                 continue
+            start_failed = None
             for attempt in range(a.max_attempts):
                 info = record_one(a, task, episode_seed(a.seed, task, i, attempt), name, domain,
                                   bar)
                 info["attempt"] = attempt
                 ok = info["goal_reached"] and info["operator_done"] and info["mcap_ok"]
                 keep(a.out, name, info, ok)
-                tqdm.write(f"{name} attempt {attempt}: goal {'reached' if info['goal_reached'] else 'NOT reached'}"
-                           f", {info['frames']} frames, {info['sim_time_s']} s sim, "
-                           f"{info['wall_s']} s wall" + (f", operator: {info['operator_error']}"
-                                                         if info["operator_error"] else ""))
+                tqdm.write(attempt_line(info))
                 if ok:
                     names.append(name)
                     results.append(info)
                     break
+                if info["start_error"] and start_failed:
+                    raise GraphStartError(
+                        f"record: the graph of {name} failed to start twice in a row: "
+                        f"{info['launch_error'] or info['start_error']} (see {info['log']})")
+                start_failed = info["start_error"]
     agreement, structure = (None, None) if a.no_score else score(a.out, names, tasks)
     print(json.dumps({"episodes": len(names), "frames": sum(r["frames"] for r in results),
                       "label_frame_agreement": agreement, "structure_match_rate": structure,

@@ -13,14 +13,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import subprocess
 import sys
 import time
 from datetime import datetime, timezone
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
+from graph_job import REPO, Monitor, failure, graph_env, start_graph, wait_for_clock, watch
 #: What an episode writes into its run dir; a dir holding any of them holds an earlier run.
 RUN_OUTPUTS = ("launch.log", "logs", "run.mcap", "camera.mp4", "timeline.png", "summary.json")
 
@@ -117,107 +115,28 @@ def clear_run(run_dir: Path) -> None:
             path.unlink()
 
 
-def failure(what: str, log: Path) -> str:
-    """``what``, then the causes the launcher named in ``log``, then where the log is."""
-    from sil_tools.launcher import launch_errors
-    errors = launch_errors(log.read_text(errors="replace")) if log.is_file() else []
-    return "\n".join([what, *(f"  {e}" for e in errors), f"see {log}"])
-
-
-def wait_for_clock(mon, launcher, log_path: Path, t0: float, timeout: float) -> None:
-    """Spin ``mon`` until sim time runs (the graph is starting: model loading); RuntimeError
-    with the launcher's causes when it ends first or ``timeout`` wall seconds pass."""
-    while mon.sim_time() <= 0.0:
-        mon.spin(0.5)
-        if launcher.poll() is not None:
-            raise RuntimeError(failure(f"the graph did not start: the launcher ended (code "
-                                       f"{launcher.returncode})", log_path))
-        if time.monotonic() - t0 > timeout:
-            raise RuntimeError(failure(f"no /clock after {timeout} s", log_path))
-
-
-class Monitor:
-    """A small rclpy node that follows the run's progress topics."""
-
-    def __init__(self):
-        import rclpy
-        from rclpy.parameter import Parameter
-
-        from sil_common.node_utils import contract_publisher, contract_subscription
-        rclpy.init(args=[])
-        self.rclpy = rclpy
-        self.node = rclpy.create_node("run_episode", parameter_overrides=[
-            Parameter("use_sim_time", Parameter.Type.BOOL, True)])
-        self.goal, self.pred, self.queue, self.ctrl = {}, "-", {}, {}
-        self.force = contract_publisher(self.node, "queue_force")
-        contract_subscription(self.node, "sim_goal_status", self._json_into("goal"))
-        contract_subscription(self.node, "symbol", lambda m: setattr(self, "pred", m.data))
-        contract_subscription(self.node, "queue_state", self._json_into("queue"))
-        contract_subscription(self.node, "controller_state", self._json_into("ctrl"))
-
-    def _json_into(self, attr: str):
-        """A callback that keeps the last well-formed JSON object of a topic; a bad message is
-        logged and dropped, so a stray publisher cannot end the run's monitor."""
-        from sil_common.msg_convert import MessageError, decode_json
-
-        def take(msg) -> None:
-            try:
-                value = decode_json(msg.data, attr)
-            except MessageError as e:
-                self.node.get_logger().warning(f"dropped: {e}", throttle_duration_sec=5.0)
-                return
-            if isinstance(value, dict):
-                setattr(self, attr, value)
-        return take
-
-    def spin(self, seconds: float) -> None:
-        end = time.monotonic() + seconds
-        while time.monotonic() < end:
-            self.rclpy.spin_once(self.node, timeout_sec=0.05)
-
-    def sim_time(self) -> float:
-        return self.node.get_clock().now().nanoseconds * 1e-9
-
-    def line(self) -> str:
-        c = self.ctrl
-        return (f"pred {self.pred} | queue [{' '.join(self.queue.get('pending', []))}] | exec "
-                f"{c.get('symbol') or '-'} {c.get('phase') or ''} {c.get('status', '')}")
-
-    def close(self) -> None:
-        self.node.destroy_node()
-        self.rclpy.try_shutdown()
-
-
 def main(argv=None) -> int:
     a = parse(argv)
     from tqdm import tqdm
 
-    from sil_tools.launcher import default_domain_id, discovery_env, stop_launched
+    from sil_tools.launcher import default_domain_id, stop_launched
     from sil_tools.report import make_report
 
     a.run_dir.mkdir(parents=True, exist_ok=True)
     clear_run(a.run_dir)
     domain = a.domain_id if a.domain_id is not None else default_domain_id()
-    env = dict(os.environ, ROS_DOMAIN_ID=str(domain),
-               ROS_AUTOMATIC_DISCOVERY_RANGE=os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE",
-                                                            "LOCALHOST"))
-    # This process's monitor node joins the graph the way the launched nodes do (loopback only
-    # for LOCALHOST); the launcher itself gets the range as the user gave it.
-    os.environ.update(env, **discovery_env(env["ROS_AUTOMATIC_DISCOVERY_RANGE"], env))
-    cmd = [sys.executable, str(REPO / "scripts" / "launch.py"), str(REPO / "launch" / "graph.yaml"),
-           "--task", a.task, "--seed", str(a.seed), "--rtf", str(a.rtf), "--record",
-           "--run-dir", str(a.run_dir), "--log-dir", str(a.run_dir / "logs"), "--no-color",
-           "--domain-id", str(domain), f"embedding:={a.embedding}", f"predictor:={a.predictor}",
-           f"primitives:={a.primitives}"] + (["--scenario", a.scenario] if a.scenario else []) + (
-               ["queue_rule:=debounce", "queue_min_repeats:=1000000"] if a.ignore_predictions
-               else []) + a.arg + [x for p in a.param for x in ("-p", p)]
+    env = graph_env(domain)
+    args = ["--task", a.task, "--seed", str(a.seed), "--rtf", str(a.rtf), "--record",
+            "--run-dir", str(a.run_dir), "--log-dir", str(a.run_dir / "logs"), "--no-color",
+            "--domain-id", str(domain), f"embedding:={a.embedding}", f"predictor:={a.predictor}",
+            f"primitives:={a.primitives}"] + (["--scenario", a.scenario] if a.scenario else []) + (
+                ["queue_rule:=debounce", "queue_min_repeats:=1000000"] if a.ignore_predictions
+                else []) + a.arg + [x for p in a.param for x in ("-p", p)]
     print(f"run_episode: task {a.task}, seed {a.seed}, rtf {a.rtf}, run dir {a.run_dir}")
     log_path = a.run_dir / "launch.log"
-    with open(log_path, "w") as log:
-        launcher = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env, cwd=REPO,
-                                    start_new_session=True)
+    launcher = start_graph("launch/graph.yaml", args, env, log_path)
     mon = Monitor()
-    reached_since, t0_wall, why = None, time.monotonic(), "time limit"
+    reached_since, t0_wall = None, time.monotonic()
     try:
         try:
             wait_for_clock(mon, launcher, log_path, t0_wall, a.startup_timeout)
@@ -238,24 +157,17 @@ def main(argv=None) -> int:
                 to_force, forced_at = "", round(mon.sim_time(), 3)
         force_if_due()
         with tqdm(total=round(a.time_limit), unit="sim s", dynamic_ncols=True) as bar:
-            while True:
-                mon.spin(0.5 if not to_force else 0.05)
+            def step(t):
+                nonlocal reached_since
                 force_if_due()
-                t = mon.sim_time()
                 bar.n = min(round(t), bar.total)
                 bar.set_postfix_str(mon.line())
-                if mon.goal.get("goal_reached"):
-                    reached_since = reached_since if reached_since is not None else t
-                    if t - reached_since >= a.settle:
-                        why = "goal reached"
-                        break
-                else:
+                if not mon.goal.get("goal_reached"):
                     reached_since = None
-                if t >= a.time_limit:
-                    break
-                if launcher.poll() is not None:
-                    why = f"the launcher ended (code {launcher.returncode})"
-                    break
+                    return None
+                reached_since = reached_since if reached_since is not None else t
+                return "goal reached" if t - reached_since >= a.settle else None
+            why = watch(mon, launcher, a.time_limit, step, lambda: 0.5 if not to_force else 0.05)
     finally:
         mon.close()
         stop_launched(launcher)
