@@ -206,6 +206,11 @@ def main(argv=None) -> int:
     except GraphStartError as e:
         print(e, file=sys.stderr)
         return 3
+    except KeyboardInterrupt:
+        # The episode in flight was written under a .part name, so nothing half-made is kept.
+        print(f"record: interrupted; finished episodes stay in {a.out}, the same command goes on",
+              file=sys.stderr)
+        return 130
 
 
 def run(a) -> int:
