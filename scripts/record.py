@@ -183,11 +183,16 @@ def score(out: Path, names: list[str], tasks: dict) -> tuple[float | None, float
         from recordings.autolabel import label_recording
     except ImportError:
         return None, None
+    from sil_common.recording_reader import RecordingError
     from sim_bridge.operator import load_operator_record
     agree = total = same = 0
     for name in names:
         op = load_operator_record(out / f"{name}.operator.json")
-        labels = label_recording(out / f"{name}.mcap", tasks[name])
+        try:
+            labels = label_recording(out / f"{name}.mcap", tasks[name])
+        except RecordingError as e:
+            print(f"record: not scored: {e}", file=sys.stderr)
+            continue
         auto = [""] * len(labels.frame_stamps_ns)
         for seg in labels.segments:
             auto[seg.start:seg.end] = [seg.symbol] * (seg.end - seg.start)

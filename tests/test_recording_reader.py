@@ -133,3 +133,25 @@ def test_missing_and_not_mcap(tmp_path):
     (tmp_path / "x.mcap").write_text("hello")
     with pytest.raises(R.RecordingError, match=r"x\.mcap: not an MCAP file"):
         R.read_recording(tmp_path / "x.mcap")
+
+
+def test_frames_before_the_first_joint_state_are_dropped_by_every_reader(tmp_path, demo):
+    # A recorder subscribes to each topic on its own: its first camera frames can come before
+    # the arm's first joint state (seen: frame 0, 0.067 s before it). Every reader drops the
+    # same frames, so labels made on one reader's frames fit the others'.
+    st = demo["stamps_ns"]
+    path = _write(tmp_path / "late.mcap", demo, joint_stamps_ns=st[2:],
+                  joint_positions=demo["joint_positions"][2:])
+    r = R.read_recording(path)
+    assert r.frames == 28 and np.array_equal(r.frame_stamps_ns, st[2:])
+    assert np.array_equal(r.rgb, demo["rgb"][2:])
+    assert np.allclose(r.joint_positions, demo["joint_positions"][2:])
+    assert np.array_equal(R.read_frame_stamps(path), st[2:])
+    assert [i for i, _, _ in R.iter_frames(path)] == list(range(28))
+    assert [t for _, t, _ in R.iter_frames(path)] == st[2:].tolist()
+    # More than edge_trim_s (1 s) of frames without joint states is no start-up edge.
+    path = _write(tmp_path / "late2.mcap", demo, joint_stamps_ns=st[15:],
+                  joint_positions=demo["joint_positions"][15:])
+    with pytest.raises(R.RecordingError, match=r"late2\.mcap: colour frame 0 .* no "
+                                               r"/joint_states message"):
+        R.read_recording(path)

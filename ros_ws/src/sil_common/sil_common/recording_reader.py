@@ -81,9 +81,11 @@ class ReadConfig:
     pose_tolerance_s: float = 0.05
     camera_hz: float = contract.CAMERA_HZ
     gap_factor: float = GAP_FACTOR
+    edge_trim_s: float = 1.0       # colour frames this far before/after the joint states: dropped
 
     def __post_init__(self) -> None:
-        for name in ("joint_tolerance_s", "depth_tolerance_s", "pose_tolerance_s", "camera_hz"):
+        for name in ("joint_tolerance_s", "depth_tolerance_s", "pose_tolerance_s", "camera_hz",
+                     "edge_trim_s"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"ReadConfig.{name} must be > 0, got {getattr(self, name)!r}")
         if not self.gap_factor > 1:
@@ -437,9 +439,32 @@ def _collect(path: Path, reader: SeekingReader, topics: dict, want, images: bool
     return s
 
 
+def _within_joint_span(s: _Streams, config: ReadConfig) -> None:
+    """Drop the colour frames before the first and after the last joint state (within the
+    pairing tolerance). A recorder subscribes to each topic on its own, so its first camera
+    frames can come before the arm's first state; those frames cannot be paired, and every
+    reader (converter, labeller, page) drops the same ones so labels stay aligned. A frame
+    without a joint state inside that span is still an error."""
+    joint_t = s.stamped[TOPIC_JOINTS][0]
+    if not joint_t or not s.frame_t:
+        return
+    tol = int(config.joint_tolerance_s * 1e9)
+    lo, hi = min(joint_t) - tol, max(joint_t) + tol
+    # Only a start-up or shut-down edge: joint states that stop for longer mid-recording
+    # stay an error below instead of silently shortening the episode.
+    edge = int(config.edge_trim_s * 1e9)
+    if lo - s.frame_t[0] > edge or s.frame_t[-1] - hi > edge:
+        return
+    keep = [i for i, t in enumerate(s.frame_t) if lo <= t <= hi]
+    if keep and len(keep) < len(s.frame_t):
+        s.frame_t = [s.frame_t[i] for i in keep]
+        s.frames = [s.frames[i] for i in keep]
+
+
 def _frame_arrays(path: Path, s: _Streams, images: bool,
                   config: ReadConfig) -> tuple[np.ndarray, np.ndarray | None]:
     """The checked frame stamps, and the frames stacked (None without images)."""
+    _within_joint_span(s, config)
     stamps = np.asarray(s.frame_t, np.int64)
     _check_frames(path, stamps, config)
     if not images:
@@ -543,7 +568,7 @@ def read_frames(path: str | os.PathLike, images: bool = True,
     """Only the colour frames (and the file's topics and metadata), checked like
     read_recording's: a recording without joint states or camera info reads here too."""
     path, reader, topics = _open_checked(path, (TOPIC_COLOR,))
-    s = _collect(path, reader, topics, [TOPIC_COLOR], images)
+    s = _collect(path, reader, topics, [TOPIC_COLOR, TOPIC_JOINTS], images)
     stamps, rgb = _frame_arrays(path, s, images, config)
     return ColourFrames(path=path, frame_stamps_ns=stamps, rgb=rgb, topics=topics,
                         metadata=_metadata(reader))
@@ -557,9 +582,13 @@ def read_frame_stamps(path: str | os.PathLike) -> np.ndarray:
 def iter_frames(path: str | os.PathLike) -> Iterator[tuple[int, int, np.ndarray]]:
     """(frame index, stamp ns, rgb (H,W,3) uint8) one at a time, decoding each frame only when
     it is asked for (a page showing one frame need not decode the rest)."""
+    kept = set(read_frame_stamps(path).tolist())     # the same frames read_frames keeps
     path, reader, _ = _open_checked(path, (TOPIC_COLOR,))
-    for i, (_, _, m) in enumerate(_messages(path, reader, [TOPIC_COLOR])):
-        yield i, _stamp_ns(m.header), _rgb(path, m, i)
+    i = 0
+    for _, _, m in _messages(path, reader, [TOPIC_COLOR]):
+        if _stamp_ns(m.header) in kept:
+            yield i, _stamp_ns(m.header), _rgb(path, m, i)
+            i += 1
 
 
 def summary(path: str | os.PathLike) -> dict:
