@@ -32,6 +32,10 @@ def test_merge_refuses_labels_of_other_frames():
     other = lab([(9, "H", "person")], stamps=STAMPS[:9])
     with pytest.raises(L.LabelsError, match="other frames"):
         L.merge_auto(other, lab([(10, "H", "auto")]))
+    # Labels nobody touched are the labeller's own: a relabel of other frames replaces them.
+    untouched = lab([(9, "H", "auto")], stamps=STAMPS[:9])
+    fresh = lab([(10, "C", "auto")])
+    assert L.merge_auto(untouched, fresh) is fresh
 
 
 @pytest.mark.parametrize("spec, match", [

@@ -155,3 +155,13 @@ def test_frames_before_the_first_joint_state_are_dropped_by_every_reader(tmp_pat
     with pytest.raises(R.RecordingError, match=r"late2\.mcap: colour frame 0 .* no "
                                                r"/joint_states message"):
         R.read_recording(path)
+
+
+def test_a_last_frame_without_its_depth_image_is_dropped_alike(tmp_path, demo):
+    st = demo["stamps_ns"]
+    path = _write(tmp_path / "d_end.mcap", demo, depth=demo["depth"][:-1],
+                  depth_stamps_ns=st[:-1])
+    r = R.read_recording(path)
+    assert r.frames == 29 and np.array_equal(r.depth, demo["depth"][:-1])
+    assert R.read_recording(path, images=False).frames == 29
+    assert np.array_equal(R.read_frame_stamps(path), st[:-1])

@@ -102,8 +102,8 @@ def segments_from_frames(symbols, sources) -> tuple[Segment, ...]:
 def merge_auto(existing: Labels | None, auto: Labels) -> Labels:
     """``auto`` (every segment by "auto") with each frame a person labelled in ``existing`` kept
     as the person left it. ``existing`` must belong to the same recording."""
-    if existing is None or not existing.segments:
-        return auto
+    if existing is None or all(s.by == "auto" for s in existing.segments):
+        return auto     # nothing a person set: the labeller's own earlier output goes
     if existing.frame_stamps_ns != auto.frame_stamps_ns:
         raise LabelsError(f"{existing.recording}: the labels on disk were made for other frames "
                           f"({existing.frames} frames) than the recording has ({auto.frames})")

@@ -81,7 +81,7 @@ class ReadConfig:
     pose_tolerance_s: float = 0.05
     camera_hz: float = contract.CAMERA_HZ
     gap_factor: float = GAP_FACTOR
-    edge_trim_s: float = 1.0       # colour frames this far before/after the joint states: dropped
+    edge_trim_s: float = 1.0       # colour frames up to this far outside the paired streams: dropped
 
     def __post_init__(self) -> None:
         for name in ("joint_tolerance_s", "depth_tolerance_s", "pose_tolerance_s", "camera_hz",
@@ -400,6 +400,9 @@ def _commands(logged: dict[str, list]) -> Commands:
 
 #: Paired to the colour frames by header stamp.
 STAMPED_TOPICS = (TOPIC_DEPTH, TOPIC_JOINTS, TOPIC_POSES)
+#: The streams paired to every colour frame: a frame outside their span at a recording's start
+#: or end is dropped (``_within_stream_span``).
+SPAN_TOPICS = (TOPIC_JOINTS, TOPIC_DEPTH)
 #: Returned raw with the recorder's log time (most of them carry no header).
 COMMAND_TOPICS = (TOPIC_TRAJ, TOPIC_GRIPPER, TOPIC_TWIST, TOPIC_TELEOP_GRIPPER)
 
@@ -439,19 +442,24 @@ def _collect(path: Path, reader: SeekingReader, topics: dict, want, images: bool
     return s
 
 
-def _within_joint_span(s: _Streams, config: ReadConfig) -> None:
-    """Drop the colour frames before the first and after the last joint state (within the
-    pairing tolerance). A recorder subscribes to each topic on its own, so its first camera
-    frames can come before the arm's first state; those frames cannot be paired, and every
-    reader (converter, labeller, page) drops the same ones so labels stay aligned. A frame
-    without a joint state inside that span is still an error."""
-    joint_t = s.stamped[TOPIC_JOINTS][0]
-    if not joint_t or not s.frame_t:
+def _within_stream_span(s: _Streams, config: ReadConfig) -> None:
+    """Drop the colour frames before the first and after the last joint state and depth image
+    (within their pairing tolerances). A recorder subscribes to each topic on its own, so its
+    first camera frame can come before the arm's first state or the first depth image, and the
+    last after theirs; those frames cannot be paired, and every reader (converter, labeller,
+    page) drops the same ones so labels stay aligned. A frame without a partner inside that
+    span is still an error, and so is an edge longer than ``edge_trim_s``."""
+    if not s.frame_t:
         return
-    tol = int(config.joint_tolerance_s * 1e9)
-    lo, hi = min(joint_t) - tol, max(joint_t) + tol
-    # Only a start-up or shut-down edge: joint states that stop for longer mid-recording
-    # stay an error below instead of silently shortening the episode.
+    lo, hi = s.frame_t[0], s.frame_t[-1]
+    for topic, tol_s in ((TOPIC_JOINTS, config.joint_tolerance_s),
+                         (TOPIC_DEPTH, config.depth_tolerance_s)):
+        t = s.stamped[topic][0]
+        if t:
+            lo = max(lo, min(t) - int(tol_s * 1e9))
+            hi = min(hi, max(t) + int(tol_s * 1e9))
+    # Only a start-up or shut-down edge: a stream that stops for longer mid-recording stays an
+    # error instead of silently shortening the episode.
     edge = int(config.edge_trim_s * 1e9)
     if lo - s.frame_t[0] > edge or s.frame_t[-1] - hi > edge:
         return
@@ -464,7 +472,7 @@ def _within_joint_span(s: _Streams, config: ReadConfig) -> None:
 def _frame_arrays(path: Path, s: _Streams, images: bool,
                   config: ReadConfig) -> tuple[np.ndarray, np.ndarray | None]:
     """The checked frame stamps, and the frames stacked (None without images)."""
-    _within_joint_span(s, config)
+    _within_stream_span(s, config)
     stamps = np.asarray(s.frame_t, np.int64)
     _check_frames(path, stamps, config)
     if not images:
@@ -546,8 +554,8 @@ def read_recording(path: str | os.PathLike, images: bool = True, depth: bool = T
     RecordingError naming the file and the fault."""
     path, reader, topics = _open_checked(path, REQUIRED_TOPICS)
     read_depth = images and depth and TOPIC_DEPTH in topics
-    want = [TOPIC_COLOR, TOPIC_INFO, TOPIC_JOINTS, TOPIC_POSES, *COMMAND_TOPICS,
-            *([TOPIC_DEPTH] if read_depth else [])]
+    # Depth stamps are read even when depth is not wanted: they decide which frames count.
+    want = [TOPIC_COLOR, TOPIC_INFO, TOPIC_POSES, *SPAN_TOPICS, *COMMAND_TOPICS]
     s = _collect(path, reader, topics, want, images)
     stamps, rgb = _frame_arrays(path, s, images, config)
     if rgb is not None:
@@ -568,7 +576,7 @@ def read_frames(path: str | os.PathLike, images: bool = True,
     """Only the colour frames (and the file's topics and metadata), checked like
     read_recording's: a recording without joint states or camera info reads here too."""
     path, reader, topics = _open_checked(path, (TOPIC_COLOR,))
-    s = _collect(path, reader, topics, [TOPIC_COLOR, TOPIC_JOINTS], images)
+    s = _collect(path, reader, topics, [TOPIC_COLOR, *SPAN_TOPICS], images)
     stamps, rgb = _frame_arrays(path, s, images, config)
     return ColourFrames(path=path, frame_stamps_ns=stamps, rgb=rgb, topics=topics,
                         metadata=_metadata(reader))
