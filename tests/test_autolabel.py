@@ -53,6 +53,13 @@ class Episode:
             self._push(a + (b - a) * (10 * s ** 3 - 15 * s ** 4 + 6 * s ** 5), self.w[-1])
         return self
 
+    def speeds(self, direction, speeds):
+        """One frame per speed (m/s) along ``direction``: a teleoperated, uneven move."""
+        d = np.asarray(direction, float) / np.linalg.norm(direction)
+        for v in speeds:
+            self._push(self.P[-1] + d * v * DT, self.w[-1])
+        return self
+
     def grip(self, width, n=2, obj=None):
         w0 = self.w[-1]
         if obj is None and self.held is not None:
@@ -162,6 +169,32 @@ def test_c_episode_survives_perception_gaps():
     # every pose lost for a stretch of frames mid-carry (a perception restart)
     gap = slice(m["ball_close"] + 4, m["ball_open"] - 2)
     assert label("C", ep, {"ball": [gap], "cup": [gap]}) == clean
+
+
+@pytest.mark.parametrize("arrival", ["creeping", "straight_down"])
+def test_a_pause_too_short_to_be_still_still_starts_the_action(arrival):
+    """Teleoperated at a faster-than-real-time factor the hand may never stop above the grasp
+    point (it creeps down through the pause, or comes straight down from above in one
+    column), and the descent's speed wavers (speeds as recorded). The action still starts at
+    the pre-grasp height, not where the arm first moved."""
+    ball, cup = np.array((0.45, -0.12, S.BALL_RADIUS)), np.array((0.45, 0.10, 0.0))
+    ep = Episode(HOME, {"ball": ball, "cup": cup}).still(10).mark("moving")
+    down = (0, 0, -1)
+    if arrival == "creeping":   # the pause: above still_speed
+        ep.move(ball + (0, 0, 0.07), 14).speeds(down, [0.021, 0.039, 0.023, 0.014])
+    else:
+        ep.move(ball + (0, 0, 0.25), 10).move(ball + (0, 0, 0.06 + 0.0023), 8) \
+            .speeds(down, [0.023])
+    descent = [0.054, 0.074, 0.070, 0.065, 0.075, 0.070, 0.065, 0.042, 0.045, 0.031, 0.009]
+    ep.mark("ball_descent").speeds(down, descent).still(2)
+    ep.mark("ball_close").grip(2 * S.BALL_RADIUS, obj="ball").still(2)
+    above_cup = cup + (0, 0, S.CUP_HEIGHT + S.BALL_RADIUS + 0.03)
+    ep.move(ep.P[-1] + (0, 0, 0.04), 4).move(above_cup, 14).still(2)
+    ep.mark("ball_open").grip(OPEN)
+    ep.obj["ball"][-1] = IN_CUP + cup
+    ep.still(3).move(ep.P[-1] + (0, 0, 0.06), 5).mark("ball_retreated").still(2)
+    ep.move(HOME, 15).still(10)
+    assert_labels(label("C", ep), expected_c(ep))
 
 
 def test_ball_never_seen_falls_back_to_the_gripper_width():

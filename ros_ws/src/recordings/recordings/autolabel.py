@@ -12,7 +12,8 @@ The rules reproduce the scripted demonstrator's labelling (sim_bridge.demonstrat
   where it is taken: the cup released inside the cabinet is D, elsewhere A; the ball released
   over the cup is C, elsewhere B; the handle pulled toward +y (the door's opening direction) is
   E, the other way F. The action's symbol starts where its final descent to the grasp starts
-  (the last pause of the tool before the closing), and lasts through grasp, carry, release and
+  (the slowest frame at about the pre-grasp height while the tool is above the grasp point:
+  the pause there may be too short to be still), and lasts through grasp, carry, release and
   the retreat (up, and out of the cabinet when released inside it). The approach symbol
   (contract.APPROACH_OF) covers the frames before: from the end of the previous action's
   retreat, or for the first action from the arm's first motion. Frames before that are ``_``;
@@ -57,6 +58,10 @@ class LabellerConfig:
     onset_m: float = 0.002
     #: Tool speed below which the tool counts as still (m/s).
     still_speed: float = 0.01
+    #: Height above the grasp point where the final, vertical descent onto it begins (m).
+    pre_grasp: float = 0.06
+    #: Horizontal distance from the grasp point within which the tool counts as above it (m).
+    column_radius: float = 0.02
     #: Speed under which a retreat has come to its end (m/s).
     stop_speed: float = 0.03
     #: How far the tool must have risen after a release before its retreat can end (m).
@@ -162,9 +167,30 @@ def _onset(P: np.ndarray, rest: int, cfg: LabellerConfig, stop: int | None = Non
     return max(rest, rest + int(moved[0]) - 1)
 
 
-def _descent_start(v: np.ndarray, close: int, lo: int, cfg: LabellerConfig) -> int:
-    """The frame the final move onto the grasp begins: going back from the closing, past the
-    pause at the grasp point and through the descent, to the speed minimum before it."""
+def _descent_start(P: np.ndarray, v: np.ndarray, close: int, lo: int,
+                   cfg: LabellerConfig) -> int:
+    """The frame the final move onto the grasp begins: the slowest frame at about the
+    pre-grasp height while the tool stays above the grasp point (the last still one, where it
+    pauses). The pause there can be shorter than a frame (or absent, when the last leg of the
+    approach already goes down), so its speed need not fall under ``still_speed``; going only
+    by speed would then run back through the whole approach. Without such a column (the tool
+    came in sideways) the speed minimum before the descent decides."""
+    dz = P[:close + 1, 2] - P[close, 2]
+    horiz = np.linalg.norm(P[:close + 1, :2] - P[close, :2], axis=1)
+    k = close
+    while k > lo and horiz[k - 1] <= cfg.column_radius and dz[k - 1] <= 1.5 * cfg.pre_grasp:
+        k -= 1
+    top = np.arange(k, close + 1)
+    top = top[dz[top] >= 0.5 * cfg.pre_grasp]
+    if len(top):
+        still = top[v[top] < cfg.still_speed]
+        return int(still[-1] if len(still) else top[np.argmin(v[top])])
+    return _speed_minimum_before(v, close, lo, cfg)
+
+
+def _speed_minimum_before(v: np.ndarray, close: int, lo: int, cfg: LabellerConfig) -> int:
+    """Going back from the closing, past the pause at the grasp point and through the
+    descent, to the speed minimum before it."""
     j = close
     while j > lo and v[j] < cfg.still_speed:
         j -= 1
@@ -357,7 +383,7 @@ def _label_manip(task, t, P, w, poses, cfg) -> list[str]:
         hi = T if k + 1 == len(grasps) else grasps[k + 1].close
         release = g.open if g.open is not None else T - 1
         symbol = _which_action(name, spec.actions, P, g, release, scene, cfg)
-        start = _descent_start(v, g.close, lo, cfg)
+        start = _descent_start(P, v, g.close, lo, cfg)
         end = T if g.open is None else _retreat_end(P, v, g.open, hi, cfg)
         scene.moved(name, P, g, release)
         if prev_end is None:
