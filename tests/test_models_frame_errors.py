@@ -45,7 +45,11 @@ def test_cnn_only_training_and_embedding_errors(tmp_path):
     assert train._fit_embedding(ds, "manip", tmp_path, cfg, None, {}, False, False) is None
     _, meta = load_checkpoint(tmp_path / "embedding_manip.pt", "embedding")
     assert set(meta["metrics"]) == {"val_frame_accuracy"}      # nothing embedded, no test
-    assert meta["fit"]["label_smoothing"] == 0.1 and meta["cpu_s"]["cnn_cpu_s"] > 0
+    # A one-epoch fit of a few 32 px frames can take under a millisecond of CPU: the cost is
+    # recorded (per phase, not negative), not required to be large.
+    assert meta["fit"]["label_smoothing"] == 0.1
+    assert set(meta["cpu_s"]) == {"cnn_cpu_s", "embed_cpu_s"}
+    assert min(meta["cpu_s"].values()) >= 0
     res = eval_offline.embedding_errors(ds, tmp_path, None, ("test",))
     r = res["manip"]
     assert r["frames"] == sum(e.length for e in ds.episodes("test"))
