@@ -70,7 +70,10 @@ def test_topic_tool_sees_the_graph(graph):
     missing = lambda out: [w for w in want if not re.search(w, out, re.M)]  # noqa: E731
     listed = tool_until(graph.domain_id, lambda out: not missing(out), "list", "-t")
     assert not missing(listed.stdout), (missing(listed.stdout), listed.stdout)
-    nodes = tool_until(graph.domain_id, lambda out: all(n in out for n in NODES), "nodes")
+    # Node names travel after the participants are found, and the tool answers after 0.8 s of
+    # quiet: on loaded cores one answer can hold only some of them, so more tries are allowed.
+    nodes = tool_until(graph.domain_id, lambda out: all(n in out for n in NODES), "nodes",
+                       timeout=90.0)
     assert all(n in nodes.stdout for n in NODES), nodes.stdout
     info = tool_until(graph.domain_id, lambda out: "/dsp_controller " in out and
                       "/perception " in out, "info", "/perception/object_poses")
