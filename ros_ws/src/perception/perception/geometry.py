@@ -35,6 +35,27 @@ def check_extrinsics(T) -> np.ndarray:
     return T
 
 
+def check_camera_pose(owner: str, position, quat) -> None:
+    """A camera pose as configured: 3 finite values and a unit quaternion xyzw. ValueError
+    names ``owner`` (the config class) and the field."""
+    if len(position) != 3 or not all(map(math.isfinite, position)):
+        raise ValueError(f"{owner}.camera_position needs 3 finite values, got {position!r}")
+    q = np.asarray(quat, float)
+    if q.shape != (4,) or not np.all(np.isfinite(q)) or abs(np.linalg.norm(q) - 1) > 1e-3:
+        raise ValueError(f"{owner}.camera_quat needs a unit quaternion xyzw, got {quat!r}")
+
+
+def pose_matrix(position, quat) -> np.ndarray:
+    """(4,4) transform from a position and a quaternion xyzw (normalised here)."""
+    x, y, z, w = np.asarray(quat, float) / np.linalg.norm(quat)
+    T = np.eye(4)
+    T[:3, :3] = [[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                 [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                 [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]]
+    T[:3, 3] = position
+    return T
+
+
 def correct_depth(depth: np.ndarray, inv_offset: float) -> np.ndarray:
     """Apply the calibrated inverse-depth offset: 1/d_true = 1/d_measured + inv_offset.
 

@@ -28,6 +28,7 @@ from sil_common.node_utils import (Diagnostics, NodeConfigError, ThrottledLog,
                                    declare_params_from_dataclass, run_node)
 
 from .detector import Detector, PerceptionConfig
+from .geometry import check_camera_pose, pose_matrix
 from .smoothing import PoseSmoother, SmoothingConfig
 
 
@@ -46,22 +47,10 @@ class PerceptionNodeConfig:
         if bad or not self.objects:
             raise ValueError(f"PerceptionNodeConfig.objects has unknown names {bad or '(empty)'}; "
                              f"expected some of {', '.join(contract.PERCEIVED_OBJECTS)}")
-        if len(self.camera_position) != 3 or not all(map(math.isfinite, self.camera_position)):
-            raise ValueError(f"PerceptionNodeConfig.camera_position needs 3 finite values, got "
-                             f"{self.camera_position!r}")
-        q = np.asarray(self.camera_quat, float)
-        if q.shape != (4,) or not np.all(np.isfinite(q)) or abs(np.linalg.norm(q) - 1) > 1e-3:
-            raise ValueError(f"PerceptionNodeConfig.camera_quat needs a unit quaternion xyzw, got "
-                             f"{self.camera_quat!r}")
+        check_camera_pose("PerceptionNodeConfig", self.camera_position, self.camera_quat)
 
     def T_base_camera(self) -> np.ndarray:
-        x, y, z, w = np.asarray(self.camera_quat, float) / np.linalg.norm(self.camera_quat)
-        T = np.eye(4)
-        T[:3, :3] = [[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]]
-        T[:3, 3] = self.camera_position
-        return T
+        return pose_matrix(self.camera_position, self.camera_quat)
 
 
 #: The three parts of a camera frame, as the drop warnings name them.

@@ -32,6 +32,7 @@ import numpy as np
 from sil_common import contract, labels as L
 from sil_common.dataset import SPLITS, Dataset, DatasetError, EpisodeRecord, assign_splits
 
+from perception.geometry import check_camera_pose, pose_matrix
 from recordings.reader import ReadConfig, RecordingError, read_recording
 
 CONVERTER_VERSION = 1
@@ -52,13 +53,7 @@ class ConvertConfig:
     depth_tolerance_s: float = ReadConfig.depth_tolerance_s
 
     def __post_init__(self) -> None:
-        if len(self.camera_position) != 3 or not np.all(np.isfinite(self.camera_position)):
-            raise ValueError(f"ConvertConfig.camera_position needs 3 finite values, got "
-                             f"{self.camera_position!r}")
-        q = np.asarray(self.camera_quat, float)
-        if q.shape != (4,) or not np.all(np.isfinite(q)) or abs(np.linalg.norm(q) - 1) > 1e-3:
-            raise ValueError(f"ConvertConfig.camera_quat needs a unit quaternion xyzw, got "
-                             f"{self.camera_quat!r}")
+        check_camera_pose("ConvertConfig", self.camera_position, self.camera_quat)
         object.__setattr__(self, "camera_position", tuple(map(float, self.camera_position)))
         object.__setattr__(self, "camera_quat", tuple(map(float, self.camera_quat)))
 
@@ -70,11 +65,7 @@ class ConvertConfig:
                           depth_tolerance_s=self.depth_tolerance_s)
 
     def T_base_camera(self) -> np.ndarray:
-        from scipy.spatial.transform import Rotation
-        T = np.eye(4)
-        T[:3, :3] = Rotation.from_quat(self.camera_quat).as_matrix()
-        T[:3, 3] = self.camera_position
-        return T
+        return pose_matrix(self.camera_position, self.camera_quat)
 
 
 def config_from_perception_yaml(path: Path, **kw) -> ConvertConfig:
